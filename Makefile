@@ -1,0 +1,34 @@
+# One entry point for the two jobs the README names. Each target creates .venv on first use.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+SHARED := ../shared/data
+
+.PHONY: setup demo test lint bench lab clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[all]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/curvelab slice data/ring_genus1.tet --method geodesic --layer-height 0.5 --out out/demo --png out/demo.png
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check curvelab tests bench
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench_foundation.py
+
+lab: $(STAMP)
+	$(BIN)/jupyter lab notebooks
+
+clean:
+	rm -rf out .pytest_cache
