@@ -13,6 +13,11 @@ import numpy as np
 
 from curvelab.errors import InputError
 
+# Relative tolerances for degenerate elements: a triangle is degenerate when its area is at most
+# _REL_TOL * d^2 and a tet when |volume| <= _REL_TOL * d^3, d the bounding-box diagonal.  Far
+# above double-precision round-off (~1e-16 d^k), far below any printable element.
+_REL_TOL = 1e-12
+
 __all__ = [
     "TetMesh",
     "parse_up",
@@ -21,6 +26,8 @@ __all__ = [
     "mean_edge_length",
     "tet_edges",
     "find_base",
+    "check_surface",
+    "tetrahedralize",
 ]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -43,7 +50,9 @@ def parse_up(up) -> np.ndarray:
             up = [float(c) for c in s.replace(" ", "").split(",")]
             up = [sign * c for c in up[:1]] + up[1:]
         except ValueError:
-            raise InputError(f"up: expected an axis like +z or -y, or 'x,y,z', got {up!r}") from None
+            raise InputError(
+                f"up: expected an axis like +z or -y, or 'x,y,z', got {up!r}"
+            ) from None
     v = np.asarray(up, dtype=float).reshape(-1)
     if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
         raise InputError(f"up: expected a non-zero finite 3-vector, got {up!r}")
@@ -194,3 +203,171 @@ def find_base(mesh: TetMesh, tol: float = 0.5) -> np.ndarray:
             f"no base vertices: no surface vertex within {tol} mm of the platform", mesh.source
         )
     return base.astype(np.int64)
+
+
+def _first_pairs(E: np.ndarray, k: int = 3) -> str:
+    return ", ".join(f"({int(a)}, {int(b)})" for a, b in E[:k])
+
+
+def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Check that a triangle surface can be tetrahedralised: finite, in range, closed, manifold.
+
+    Parameters
+    ----------
+    Vs : (n,3) array_like, vertex positions (any length unit)
+    Fs : (k,3) array_like of int, triangles (0-based)
+    source : str
+        Name used in error messages (file name or argument).
+
+    Returns
+    -------
+    Vs : (n,3) float64, Fs : (k,3) int64 (copies).
+
+    Raises
+    ------
+    InputError
+        Bad shapes, non-finite coordinates, indices out of range, zero-area triangles, open
+        boundary edges (used by one triangle) or non-manifold edges (used by more than two);
+        the message gives the count, the first few edges as vertex pairs and what to do.
+    """
+    src = source or None
+    try:
+        V = np.array(Vs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("surface vertices: not convertible to float64", src) from None
+    try:
+        F = np.array(Fs)
+        if F.dtype.kind == "f":
+            if F.size and not (np.all(np.isfinite(F)) and np.all(F == np.round(F))):
+                raise ValueError
+        elif F.dtype.kind not in "iu":
+            raise ValueError
+        F = F.astype(np.int64)
+    except (TypeError, ValueError):
+        raise InputError("surface triangles: not convertible to int64 indices", src) from None
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise InputError(f"surface vertices: expected shape (n,3), got {V.shape}", src)
+    if F.ndim != 2 or F.shape[1] != 3:
+        raise InputError(f"surface triangles: expected shape (k,3), got {F.shape}", src)
+    if len(V) == 0 or len(F) == 0:
+        raise InputError(f"surface is empty ({len(V)} vertices, {len(F)} triangles)", src)
+    bad = ~np.all(np.isfinite(V), axis=1)
+    if bad.any():
+        raise InputError(
+            f"surface: {int(bad.sum())} vertices have non-finite coordinates "
+            f"(first: {int(np.flatnonzero(bad)[0])})",
+            src,
+        )
+    bad = np.any((F < 0) | (F >= len(V)), axis=1)
+    if bad.any():
+        raise InputError(
+            f"surface: {int(bad.sum())} triangles have vertex indices outside 0..{len(V) - 1} "
+            f"(first: triangle {int(np.flatnonzero(bad)[0])})",
+            src,
+        )
+    diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+    area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    bad = area2 / 2 <= _REL_TOL * diag**2
+    if bad.any():
+        raise InputError(
+            f"surface: {int(bad.sum())} triangles have zero area "
+            f"(first: triangle {int(np.flatnonzero(bad)[0])}); remove degenerate faces, "
+            "e.g. with pymeshlab's meshing_remove_null_faces",
+            src,
+        )
+    E = np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    key, cnt = np.unique(E, axis=0, return_counts=True)
+    open_e = key[cnt == 1]
+    if len(open_e):
+        raise InputError(
+            f"surface is open: {len(open_e)} boundary edges used by one triangle only "
+            f"(first: {_first_pairs(open_e)}); close the surface, "
+            "e.g. with pymeshlab's meshing_close_holes",
+            src,
+        )
+    nm = key[cnt > 2]
+    if len(nm):
+        raise InputError(
+            f"surface is not manifold: {len(nm)} edges used by more than two triangles "
+            f"(first: {_first_pairs(nm)}); repair non-manifold edges, "
+            "e.g. with pymeshlab's meshing_repair_non_manifold_edges",
+            src,
+        )
+    return V, F
+
+
+def _enclosed_volume(V: np.ndarray, F: np.ndarray) -> float:
+    """Volume enclosed by a closed triangle surface (divergence theorem), absolute value."""
+    return abs(float(np.einsum("ij,ij->", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]]))) / 6.0)
+
+
+def tetrahedralize(
+    Vs,
+    Fs,
+    *,
+    target_tets: int | None = None,
+    max_volume: float | None = None,
+    quality: bool = True,
+    source: str = "",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fill a closed, manifold triangle surface with tetrahedra (TetGen).
+
+    Parameters
+    ----------
+    Vs : (n,3) array_like, surface vertices (any length unit; the output has the same unit)
+    Fs : (k,3) array_like of int, surface triangles
+    target_tets : int, optional
+        Approximate number of tets wanted: sets ``max_volume`` to the enclosed volume divided by
+        it.  TetGen keeps every surface triangle, so a fine surface gives more tets than asked
+        (``kitten_nf20k.off`` never goes below ~97k).
+    max_volume : float, optional
+        Upper bound on a tet's volume (unit^3); ignored when ``target_tets`` is given.
+    quality : bool
+        TetGen's ``-q`` refinement (radius-edge ratio <= 1.5).
+    source : str
+        Name for error messages.
+
+    Returns
+    -------
+    V : (p,3) float64, T : (m,4) int64, positively oriented.
+
+    Raises
+    ------
+    InputError
+        From :func:`check_surface`, for bad options, or when TetGen fails (e.g. a
+        self-intersecting surface).
+    """
+    src = source or None
+    V, F = check_surface(Vs, Fs, source=source)
+    if target_tets is not None:
+        if isinstance(target_tets, bool) or int(target_tets) != target_tets or target_tets < 1:
+            raise InputError(f"target_tets: expected a positive integer, got {target_tets!r}")
+        max_volume = _enclosed_volume(V, F) / int(target_tets)
+    if max_volume is not None and not (np.isfinite(max_volume) and max_volume > 0):
+        raise InputError(f"max_volume: expected a finite volume > 0, got {max_volume!r}")
+    import tetgen
+
+    opts = {"order": 1, "quality": bool(quality), "quiet": True}
+    if quality:
+        opts["minratio"] = 1.5
+    if max_volume is not None:
+        opts["maxvolume"] = float(max_volume)
+    try:
+        out = tetgen.TetGen(V, F.astype(np.int32)).tetrahedralize(**opts)
+    except Exception as exc:  # TetGen reports self-intersections etc. as RuntimeError
+        msg = str(exc).strip().splitlines()
+        raise InputError(
+            "TetGen could not tetrahedralise the surface"
+            + (f" ({msg[0]})" if msg else "")
+            + "; check for self-intersections, e.g. with pymeshlab's "
+            "compute_selection_by_self_intersections_per_face",
+            src,
+        ) from None
+    Vt = np.ascontiguousarray(out[0], dtype=np.float64)
+    Tt = np.ascontiguousarray(out[1], dtype=np.int64)
+    if len(Tt) == 0:
+        raise InputError("TetGen produced no tetrahedra (is the surface closed?)", src)
+    neg = tet_volumes(Vt, Tt) < 0
+    if neg.any():
+        Tt[neg] = Tt[neg][:, [0, 1, 3, 2]]
+    return Vt, Tt
