@@ -352,6 +352,7 @@ def tetrahedralize(
         opts["minratio"] = 1.5
     if max_volume is not None:
         opts["maxvolume"] = float(max_volume)
+        opts["fixedvolume"] = True  # TetGen's -a switch; without it maxvolume is ignored
     try:
         out = tetgen.TetGen(V, F.astype(np.int32)).tetrahedralize(**opts)
     except Exception as exc:  # TetGen reports self-intersections etc. as RuntimeError
