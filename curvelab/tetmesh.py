@@ -317,9 +317,11 @@ def tetrahedralize(
     Vs : (n,3) array_like, surface vertices (any length unit; the output has the same unit)
     Fs : (k,3) array_like of int, surface triangles
     target_tets : int, optional
-        Approximate number of tets wanted: sets ``max_volume`` to the enclosed volume divided by
-        it.  TetGen keeps every surface triangle, so a fine surface gives more tets than asked
-        (``kitten_nf20k.off`` never goes below ~97k).
+        Approximate number of tets wanted. First ``max_volume`` = enclosed volume / target;
+        when the count is off by more than 20 %, the bound is corrected once from a run without
+        it, and the run closest to the target is returned. TetGen keeps every surface triangle,
+        so a fine surface cannot give fewer tets than its unbounded run (``kitten_nf20k.off``:
+        ~97k).
     max_volume : float, optional
         Upper bound on a tet's volume (unit^3); ignored when ``target_tets`` is given.
     quality : bool
@@ -342,9 +344,33 @@ def tetrahedralize(
     if target_tets is not None:
         if isinstance(target_tets, bool) or int(target_tets) != target_tets or target_tets < 1:
             raise InputError(f"target_tets: expected a positive integer, got {target_tets!r}")
-        max_volume = _enclosed_volume(V, F) / int(target_tets)
-    if max_volume is not None and not (np.isfinite(max_volume) and max_volume > 0):
+        target_tets = int(target_tets)
+    elif max_volume is not None and not (np.isfinite(max_volume) and max_volume > 0):
         raise InputError(f"max_volume: expected a finite volume > 0, got {max_volume!r}")
+    Fi = F.astype(np.int32)
+    if target_tets is None:
+        Vt, Tt = _tetgen(V, Fi, max_volume, quality, src)
+    else:
+        # Tets near the surface are as small as its triangles whatever the volume bound, so
+        # vol / target gives too many on a fine surface. Model the count as
+        # m(a) = m0 + c / a (m0: no volume bound) and correct the bound once.
+        tol = 0.2
+        mv1 = _enclosed_volume(V, F) / target_tets
+        runs = [_tetgen(V, Fi, mv1, quality, src)]
+        m1 = len(runs[0][1])
+        if abs(m1 / target_tets - 1) > tol:
+            runs.append(_tetgen(V, Fi, None, quality, src))
+            m0 = len(runs[-1][1])
+            if m0 < target_tets * (1 - tol) and m1 > target_tets:
+                runs.append(_tetgen(V, Fi, mv1 * (m1 - m0) / (target_tets - m0), quality, src))
+        Vt, Tt = min(runs, key=lambda r: abs(len(r[1]) - target_tets))
+    neg = tet_volumes(Vt, Tt) < 0
+    if neg.any():
+        Tt[neg] = Tt[neg][:, [0, 1, 3, 2]]
+    return Vt, Tt
+
+
+def _tetgen(V, F, max_volume, quality, src):
     import tetgen
 
     opts = {"order": 1, "quality": bool(quality), "quiet": True}
@@ -354,7 +380,7 @@ def tetrahedralize(
         opts["maxvolume"] = float(max_volume)
         opts["fixedvolume"] = True  # TetGen's -a switch; without it maxvolume is ignored
     try:
-        out = tetgen.TetGen(V, F.astype(np.int32)).tetrahedralize(**opts)
+        out = tetgen.TetGen(V, F).tetrahedralize(**opts)
     except Exception as exc:  # TetGen reports self-intersections etc. as RuntimeError
         msg = str(exc).strip().splitlines()
         raise InputError(
@@ -368,7 +394,4 @@ def tetrahedralize(
     Tt = np.ascontiguousarray(out[1], dtype=np.int64)
     if len(Tt) == 0:
         raise InputError("TetGen produced no tetrahedra (is the surface closed?)", src)
-    neg = tet_volumes(Vt, Tt) < 0
-    if neg.any():
-        Tt[neg] = Tt[neg][:, [0, 1, 3, 2]]
     return Vt, Tt
