@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from curvelab.errors import InputError
+
 __all__ = ["Layer"]
 
 
@@ -55,3 +57,278 @@ class Layer:
         if not self.boundary_loops:
             return np.zeros(0, dtype=np.int64)
         return np.concatenate(self.boundary_loops)
+
+
+__all__ += ["layer_values", "extract_isosurface", "slice_field", "boundary_loops", "vertex_normals"]
+
+_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+_EDGE_ID = {tuple(e): i for i, e in enumerate(_EDGES.tolist())}
+
+
+def _edge(a: int, b: int) -> int:
+    return _EDGE_ID[(min(a, b), max(a, b))]
+
+
+def _case_tables():
+    """Crossed tet edges for each of the 16 above/below cases, as up to two triangles.
+
+    Bit i of the case is set when vertex i is "above" (phi >= F). One or three vertices above
+    give one triangle; two give a quad cut along a diagonal into two triangles (paper Fig. 5).
+    Orientation is fixed later against grad phi, so only the cyclic order matters here.
+    """
+    tri = -np.ones((16, 2, 3), dtype=np.int64)
+    for case in range(16):
+        up = [i for i in range(4) if case >> i & 1]
+        dn = [i for i in range(4) if not case >> i & 1]
+        if len(up) in (1, 3):
+            lone, others = (up[0], dn) if len(up) == 1 else (dn[0], up)
+            tri[case, 0] = [_edge(lone, o) for o in others]
+        elif len(up) == 2:
+            (a, b), (c, d) = up, dn
+            quad = [_edge(a, c), _edge(a, d), _edge(b, d), _edge(b, c)]
+            tri[case, 0] = quad[:3]
+            tri[case, 1] = [quad[0], quad[2], quad[3]]
+    return tri
+
+
+_CASE_TRIS = _case_tables()
+
+
+def layer_values(phi: np.ndarray, layer_height: float, first: float | None = None) -> np.ndarray:
+    """Iso-values ``first + k * layer_height`` up to ``max(phi)``.
+
+    The default ``first = layer_height`` puts layer k at the top of the k-th printed layer, so a
+    slab of height Z sliced planar gives ``Z / layer_height`` layers, the last on its top face.
+    """
+    if not (np.isfinite(layer_height) and layer_height > 0):
+        raise InputError(f"layer_height: must be > 0 mm, got {layer_height}")
+    first = layer_height if first is None else float(first)
+    top = float(np.max(phi))
+    if first > top:
+        raise InputError(f"first layer at {first} lies above the field's maximum {top:.4g}")
+    n = int(np.floor((top - first) / layer_height + 1e-9)) + 1
+    return first + layer_height * np.arange(n)
+
+
+def _tet_edge_ids(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Global edge list ``(e,2)`` and the per-tet edge ids ``(m,6)`` (order of ``_EDGES``)."""
+    E = np.sort(T[:, _EDGES].reshape(-1, 2), axis=1)
+    E, inv = np.unique(E, axis=0, return_inverse=True)
+    return E, inv.reshape(-1, 6)
+
+
+def _march(V, T, phi, values, TE=None, grad=None):
+    """All iso-surfaces at once. Returns per-layer (P, F, face_tet) lists."""
+    values = np.asarray(values, dtype=float)
+    if TE is None:
+        _, TE = _tet_edge_ids(T)
+    n, n_edges = len(V), int(TE.max()) + 1
+    pt = phi[T]
+    lo = np.searchsorted(values, pt.min(axis=1), side="right")  # first k with value > min
+    hi = np.searchsorted(values, pt.max(axis=1), side="right")  # k with value <= max are < hi
+    count = hi - lo
+    tet = np.repeat(np.arange(len(T)), count)
+    k = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(count.sum())
+    F = values[k]
+    ptk = pt[tet]
+    above = ptk >= F[:, None]
+    case = (above * (1 << np.arange(4))).sum(axis=1)
+    tris = _CASE_TRIS[case]  # (p,2,3) local edge ids, -1 for none
+    has = tris[:, :, 0] >= 0
+    pair_idx, slot = np.nonzero(has)
+    le = tris[pair_idx, slot]  # (f,3) local edge ids
+    ft = tet[pair_idx]
+    fk = k[pair_idx]
+    Ff = F[pair_idx]
+    # endpoints of each crossed edge, ordered (below, above)
+    ea = T[ft[:, None], _EDGES[le, 0]]
+    eb = T[ft[:, None], _EDGES[le, 1]]
+    pa, pb = phi[ea], phi[eb]
+    swap = pa >= Ff[:, None]
+    lo_v = np.where(swap, eb, ea)
+    hi_v = np.where(swap, ea, eb)
+    plo, phi_hi = phi[lo_v], phi[hi_v]
+    snapped = phi_hi == Ff[:, None]  # iso-value exactly on the upper vertex: the point is it
+    local_key = np.where(snapped, n_edges + hi_v, TE[ft[:, None], le])
+    key = fk[:, None].astype(np.int64) * (n_edges + n) + local_key
+    ukey, first, inv = np.unique(key.ravel(), return_index=True, return_inverse=True)
+    inv = inv.reshape(-1, 3)
+    s = ((Ff[:, None] - plo) / (phi_hi - plo)).ravel()[first]
+    a, b = lo_v.ravel()[first], hi_v.ravel()[first]
+    s = np.where(snapped.ravel()[first], 1.0, s)
+    P = V[a] + s[:, None] * (V[b] - V[a])
+    pk = ukey // (n_edges + n)
+    # drop triangles collapsed by snapping
+    ok = (inv[:, 0] != inv[:, 1]) & (inv[:, 1] != inv[:, 2]) & (inv[:, 0] != inv[:, 2])
+    inv, ft, fk = inv[ok], ft[ok], fk[ok]
+    # orient along grad phi
+    nrm = np.cross(P[inv[:, 1]] - P[inv[:, 0]], P[inv[:, 2]] - P[inv[:, 0]])
+    g = grad[ft] if grad is not None else _tet_grad(V, T, phi, ft)
+    flip = np.einsum("ij,ij->i", nrm, g) < 0
+    inv[flip] = inv[flip][:, [0, 2, 1]]
+    # split into layers: points are sorted by key, hence by layer
+    out = []
+    p_start = np.searchsorted(pk, np.arange(len(values) + 1))
+    order = np.argsort(fk, kind="stable")
+    inv, ft, fk = inv[order], ft[order], fk[order]
+    f_start = np.searchsorted(fk, np.arange(len(values) + 1))
+    for j in range(len(values)):
+        Fj = inv[f_start[j] : f_start[j + 1]] - p_start[j]
+        tj = ft[f_start[j] : f_start[j + 1]]
+        Fj, tj = _dedupe_faces(Fj, tj)
+        out.append((P[p_start[j] : p_start[j + 1]], Fj, tj))
+    return out
+
+
+def _dedupe_faces(F, ft):
+    """A tet face lying exactly on the iso-value with both neighbours below yields it twice."""
+    if len(F) < 2:
+        return F, ft
+    key = np.sort(F, axis=1)
+    _, idx = np.unique(key, axis=0, return_index=True)
+    if len(idx) == len(F):
+        return F, ft
+    idx.sort()
+    return F[idx], ft[idx]
+
+
+def _tet_grad(V, T, phi, tets):
+    x0 = V[T[tets, 0]]
+    D = np.stack([V[T[tets, i]] - x0 for i in (1, 2, 3)], axis=1)
+    d = np.stack([phi[T[tets, i]] - phi[T[tets, 0]] for i in (1, 2, 3)], axis=1)
+    return np.linalg.solve(D, d[..., None])[..., 0]
+
+
+def extract_isosurface(V: np.ndarray, T: np.ndarray, phi: np.ndarray, value: float):
+    """Welded iso-surface ``phi = value`` of a piecewise-linear field by marching tetrahedra.
+
+    Parameters
+    ----------
+    V : (n,3) float64, T : (m,4) int64, phi : (n,) float64, value : float
+
+    Returns
+    -------
+    P : (k,3) float64 points, F : (f,3) int64 triangles oriented along grad phi.
+    Vertices with ``phi == value`` count as above and become surface points themselves.
+    """
+    P, F, _ = _march(V, T, np.asarray(phi, dtype=float), [float(value)])[0]
+    used = np.zeros(len(P), bool)
+    used[F.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return P[used], remap[F]
+
+
+def vertex_normals(P: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals ``(k,3)`` (zero rows for unused vertices)."""
+    fn = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
+    N = np.zeros_like(P)
+    for i in range(3):
+        np.add.at(N, F[:, i], fn)
+    norm = np.linalg.norm(N, axis=1, keepdims=True)
+    return N / np.where(norm > 0, norm, 1.0)
+
+
+def boundary_loops(F: np.ndarray) -> tuple:
+    """Closed boundary loops of a triangle mesh, each an int64 array of vertex ids.
+
+    Boundary edges are those used by one triangle; they are followed in the faces' direction.
+    A vertex where two loops touch is visited once per loop.
+    """
+    if len(F) == 0:
+        return ()
+    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = np.sort(he, axis=1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    b = he[cnt[inv.ravel()] == 1]
+    if len(b) == 0:
+        return ()
+    order = np.argsort(b[:, 0], kind="stable")
+    b = b[order]
+    starts = {}
+    for i, v in enumerate(b[:, 0].tolist()):
+        starts.setdefault(v, []).append(i)
+    used = np.zeros(len(b), bool)
+    loops = []
+    ends = b[:, 1].tolist()
+    for e0 in range(len(b)):
+        if used[e0]:
+            continue
+        loop, e = [], e0
+        while not used[e]:
+            used[e] = True
+            loop.append(int(b[e, 0]))
+            nxt = [c for c in starts.get(ends[e], ()) if not used[c]]
+            if not nxt:
+                break
+            e = nxt[0]
+        loops.append(np.array(loop, dtype=np.int64))
+    return tuple(loops)
+
+
+def _compact(P, F):
+    used = np.zeros(len(P), bool)
+    used[F.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return P[used], remap[F].astype(np.int64)
+
+
+def slice_field(mesh, phi: np.ndarray, values, *, grad=None, thickness=True, progress=None):
+    """Curved layers of ``phi`` at the iso-values ``values`` (ascending).
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    phi : (n,) float64 per-vertex field
+    values : (L,) ascending iso-values (see :func:`layer_values`)
+    grad : (m,3) per-tet gradient of phi, optional (computed when missing)
+    thickness : bool, compute the local thickness (distance to the previous layer)
+    progress : callable wrapping an iterable (``curvelab.progress.progress``), optional
+
+    Returns
+    -------
+    list of :class:`Layer`, one per value that cuts the mesh (empty cuts are dropped).
+    """
+    phi = np.asarray(phi, dtype=float)
+    if phi.shape != (mesh.n_vertices,):
+        raise InputError(f"phi: expected shape ({mesh.n_vertices},), got {phi.shape}")
+    if not np.all(np.isfinite(phi)):
+        raise InputError(f"phi: {int((~np.isfinite(phi)).sum())} values are not finite")
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 1 or np.any(np.diff(values) <= 0):
+        raise InputError("values: iso-values must be a strictly increasing 1-D sequence")
+    raw = _march(mesh.V, mesh.T, phi, values, grad=grad)
+    layers = []
+    it = range(len(values)) if progress is None else progress(range(len(values)), desc="layers")
+    prev = None
+    for j in it:
+        P, F, ft = raw[j]
+        if len(F) == 0:
+            continue
+        P, F = _compact(P, F)
+        if thickness:
+            th = _thickness(mesh, P, prev)
+        else:
+            th = np.full(len(P), np.nan)
+        layer = Layer(
+            index=len(layers),
+            value=float(values[j]),
+            V=P,
+            F=F,
+            normals=vertex_normals(P, F),
+            face_tet=ft.astype(np.int64),
+            boundary_loops=boundary_loops(F),
+            thickness=th,
+        )
+        layers.append(layer)
+        prev = layer
+    return layers
+
+
+def _thickness(mesh, P, prev):
+    """Distance from each point to the previous layer (to the platform for the first)."""
+    if prev is None:
+        return P @ mesh.up - float((mesh.V @ mesh.up).min())
+    import igl
+
+    d2, _, _ = igl.point_mesh_squared_distance(P, prev.V, prev.F)
+    return np.sqrt(d2)
