@@ -28,6 +28,7 @@ __all__ = [
     "find_base",
     "check_surface",
     "tetrahedralize",
+    "validate",
 ]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -78,6 +79,25 @@ class TetMesh:
     scale: float = 1.0
     source: str = ""
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def from_arrays(cls, V, T, *, up="+z", scale: float = 1.0, source: str = "") -> TetMesh:
+        """Validate ``V``, ``T`` with :func:`validate` and wrap them; see :attr:`findings`.
+
+        ``V`` is taken as already scaled (``scale`` is only recorded). Raises
+        :class:`InputError` for unusable meshes.
+        """
+        if not (np.isfinite(scale) and scale > 0):
+            raise InputError(f"scale: expected a finite factor > 0, got {scale!r}")
+        V, T, findings = validate(V, T, source=source)
+        mesh = cls(V=V, T=T, up=parse_up(up), scale=float(scale), source=source)
+        mesh._cache["findings"] = tuple(findings)
+        return mesh
+
+    @property
+    def findings(self) -> tuple[str, ...]:
+        """What :func:`validate` repaired or noticed when the mesh was built (may be empty)."""
+        return self._cache.get("findings", ())
 
     @property
     def n_vertices(self) -> int:
@@ -395,3 +415,152 @@ def _tetgen(V, F, max_volume, quality, src):
     if len(Tt) == 0:
         raise InputError("TetGen produced no tetrahedra (is the surface closed?)", src)
     return Vt, Tt
+
+
+def _as_index_array(T, name: str, src) -> np.ndarray:
+    T = np.asarray(T)
+    if T.dtype.kind in "iu":
+        return T.astype(np.int64)
+    if T.dtype.kind == "f":
+        bad = ~np.isfinite(T) | (T != np.round(T))
+        if bad.any():
+            rows = np.flatnonzero(bad.reshape(len(T), -1).any(axis=1)) if T.ndim else [0]
+            raise InputError(
+                f"{name}: {int(bad.sum())} indices are not integers (first: row {int(rows[0])})",
+                src,
+            )
+        return T.astype(np.int64)
+    if T.dtype.kind == "O":
+        try:
+            return T.astype(np.int64)
+        except (TypeError, ValueError):
+            pass
+    raise InputError(f"{name}: expected integer vertex indices, got dtype {T.dtype}", src)
+
+
+def validate(V, T, *, source: str = "", return_map: bool = False):
+    """Check and repair a tetrahedral mesh so that it meets the :class:`TetMesh` contract.
+
+    Errors (raise :class:`InputError`, one line: source, what, how many, first index):
+    wrong shapes or dtypes, empty mesh, non-finite coordinates, indices out of range,
+    zero-volume tets (``|vol| <= 1e-12 * d^3``, d the bounding-box diagonal).
+
+    Repairs and notes (returned as ``findings``, the mesh stays usable): inverted tets are
+    re-oriented (two vertices swapped), duplicate tets (same vertex set) removed, unused
+    vertices removed (indices remapped), several connected components reported.
+
+    Parameters
+    ----------
+    V : (n,3) array_like, float64-convertible, mm
+    T : (m,4) array_like, int64-convertible vertex indices (0-based)
+    source : str
+        Name in messages (file name).
+    return_map : bool
+        Also return ``vmap (n,) int64``: the new index of each input vertex, -1 if removed.
+
+    Returns
+    -------
+    V : (n',3) float64, T : (m',4) int64 positively oriented, findings : list of str
+    (and ``vmap`` when ``return_map``). Inputs are never modified.
+
+    Examples
+    --------
+    >>> V = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [5, 5, 5]]
+    >>> V2, T2, notes = validate(V, [[0, 2, 1, 3]])
+    >>> T2.tolist()
+    [[0, 2, 3, 1]]
+    >>> for note in notes:
+    ...     print(note)
+    T: re-oriented 1 inverted tetrahedra (first: 0)
+    V: removed 1 unused vertices (first: 4)
+    """
+    src = source or None
+    Va = np.asarray(V)
+    if Va.dtype.kind not in "iuf":
+        try:
+            Va = Va.astype(np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"V: expected real coordinates, got dtype {Va.dtype}", src) from None
+        if Va.dtype.kind == "c":
+            raise InputError("V: expected real coordinates, got complex", src)
+    V = np.array(Va, dtype=np.float64)
+    T = _as_index_array(T, "T", src)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise InputError(f"V: expected shape (n,3), got {V.shape}", src)
+    if T.ndim != 2 or T.shape[1] != 4:
+        raise InputError(f"T: expected shape (m,4), got {T.shape}", src)
+    if len(V) == 0:
+        raise InputError("V: mesh has no vertices", src)
+    if len(T) == 0:
+        raise InputError("T: mesh has no tetrahedra", src)
+    bad = ~np.all(np.isfinite(V), axis=1)
+    if bad.any():
+        raise InputError(
+            f"V: {int(bad.sum())} vertices have non-finite coordinates "
+            f"(first: {int(np.flatnonzero(bad)[0])})",
+            src,
+        )
+    n = len(V)
+    bad = np.any((T < 0) | (T >= n), axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(
+            f"T: {int(bad.sum())} tetrahedra have vertex indices outside 0..{n - 1} "
+            f"(first: {i}, {T[i].tolist()})",
+            src,
+        )
+    findings: list[str] = []
+    diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+    vol = tet_volumes(V, T)
+    bad = np.abs(vol) <= _REL_TOL * diag**3
+    if bad.all():
+        raise InputError(
+            f"T: all {len(T)} tetrahedra have zero volume (a flat or collapsed mesh)", src
+        )
+    if bad.any():
+        raise InputError(
+            f"T: {int(bad.sum())} tetrahedra have zero volume "
+            f"(first: {int(np.flatnonzero(bad)[0])})",
+            src,
+        )
+    neg = vol < 0
+    if neg.any():
+        T[neg] = T[neg][:, [0, 1, 3, 2]]
+        findings.append(
+            f"T: re-oriented {int(neg.sum())} inverted tetrahedra "
+            f"(first: {int(np.flatnonzero(neg)[0])})"
+        )
+    _, first = np.unique(np.sort(T, axis=1), axis=0, return_index=True)
+    if len(first) < len(T):
+        keep = np.zeros(len(T), dtype=bool)
+        keep[first] = True
+        findings.append(
+            f"T: removed {len(T) - len(first)} duplicate tetrahedra "
+            f"(first: {int(np.flatnonzero(~keep)[0])})"
+        )
+        T = T[keep]
+    used = np.zeros(n, dtype=bool)
+    used[T.ravel()] = True
+    vmap = np.full(n, -1, dtype=np.int64)
+    vmap[used] = np.arange(int(used.sum()))
+    if not used.all():
+        findings.append(
+            f"V: removed {int((~used).sum())} unused vertices "
+            f"(first: {int(np.flatnonzero(~used)[0])})"
+        )
+        V = V[used]
+        T = vmap[T]
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rows = np.repeat(T[:, 0], 3)
+    cols = T[:, 1:].ravel()
+    g = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(len(V), len(V)))
+    ncomp, labels = connected_components(g, directed=False)
+    if ncomp > 1:
+        sizes = np.sort(np.bincount(labels[T[:, 0]], minlength=ncomp))[::-1]
+        shown = ", ".join(str(int(k)) for k in sizes[:5]) + (", ..." if ncomp > 5 else "")
+        findings.append(f"T: {ncomp} connected components (tets per component: {shown})")
+    if return_map:
+        return V, T, findings, vmap
+    return V, T, findings
