@@ -113,8 +113,9 @@ def layer_values(phi: np.ndarray, layer_height: float, first: float | None = Non
 def _tet_edge_ids(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Global edge list ``(e,2)`` and the per-tet edge ids ``(m,6)`` (order of ``_EDGES``)."""
     E = np.sort(T[:, _EDGES].reshape(-1, 2), axis=1)
-    E, inv = np.unique(E, axis=0, return_inverse=True)
-    return E, inv.reshape(-1, 6)
+    n = int(T.max()) + 1
+    key, inv = np.unique(E[:, 0] * n + E[:, 1], return_inverse=True)
+    return np.stack([key // n, key % n], axis=1), inv.reshape(-1, 6)
 
 
 def _march(V, T, phi, values, TE=None, grad=None):
@@ -184,8 +185,9 @@ def _dedupe_faces(F, ft):
     """A tet face lying exactly on the iso-value with both neighbours below yields it twice."""
     if len(F) < 2:
         return F, ft
-    key = np.sort(F, axis=1)
-    _, idx = np.unique(key, axis=0, return_index=True)
+    S = np.sort(F, axis=1).astype(np.int64)
+    n = int(S.max()) + 1
+    _, idx = np.unique((S[:, 0] * n + S[:, 1]) * n + S[:, 2], return_index=True)
     if len(idx) == len(F):
         return F, ft
     idx.sort()
@@ -237,8 +239,9 @@ def boundary_loops(F: np.ndarray) -> tuple:
     if len(F) == 0:
         return ()
     he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key = np.sort(he, axis=1)
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    n = int(F.max()) + 1
+    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     b = he[cnt[inv.ravel()] == 1]
     if len(b) == 0:
         return ()
@@ -296,7 +299,9 @@ def slice_field(mesh, phi: np.ndarray, values, *, grad=None, thickness=True, pro
     values = np.asarray(values, dtype=float)
     if values.ndim != 1 or np.any(np.diff(values) <= 0):
         raise InputError("values: iso-values must be a strictly increasing 1-D sequence")
-    raw = _march(mesh.V, mesh.T, phi, values, grad=grad)
+    if "tet_edge_ids" not in mesh._cache:
+        mesh._cache["tet_edge_ids"] = _tet_edge_ids(mesh.T)[1]
+    raw = _march(mesh.V, mesh.T, phi, values, TE=mesh._cache["tet_edge_ids"], grad=grad)
     layers = []
     it = range(len(values)) if progress is None else progress(range(len(values)), desc="layers")
     prev = None

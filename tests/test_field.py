@@ -1,0 +1,84 @@
+"""Fields against analytic truth: gradients of linear functions, geodesic = height on a bar."""
+
+import numpy as np
+import pytest
+from conftest import box_mesh
+
+from curvelab.errors import InputError
+from curvelab.field import FieldSolver, geodesic_field, gradient_operator, planar_field
+from curvelab.tetmesh import TetMesh, find_base
+
+
+def test_gradient_of_linear_function_is_exact():
+    V, T = box_mesh(4, 3, 5, jitter=0.3)
+    a = np.array([0.3, -1.2, 2.5])
+    G, vol = gradient_operator(V, T)
+    g = (G @ (V @ a + 4.0)).reshape(-1, 3)
+    assert np.all(vol > 0)
+    np.testing.assert_allclose(g, np.broadcast_to(a, g.shape), atol=1e-12)
+    assert vol.sum() == pytest.approx(1.0, rel=1e-12)
+
+
+def test_poisson_reproduces_a_linear_field():
+    V, T = box_mesh(3, 3, 6, size=(10, 10, 20), jitter=0.25)
+    mesh = TetMesh(V, T)
+    solver = FieldSolver(mesh, find_base(mesh, 1e-9))
+    phi = solver.poisson(np.tile([0.0, 0.0, 1.0], (len(T), 1)))
+    np.testing.assert_allclose(phi, V[:, 2], atol=1e-9)
+
+
+def _bar_error(n):
+    V, T = box_mesh(n, n, 6 * n, size=(10, 10, 60), jitter=0.2)
+    mesh = TetMesh(V, T)
+    f = geodesic_field(mesh, base_tol=1e-9)
+    return np.abs(f.phi - V[:, 2]).max(), mesh.mean_edge_length
+
+
+def test_geodesic_on_a_bar_is_the_height_and_converges():
+    # The heat method smooths near the source; its error is O(h) and shrinks with refinement.
+    e1, h1 = _bar_error(2)
+    e2, h2 = _bar_error(4)
+    assert e2 < 0.5 * h2 + 0.05, (e2, h2)  # within half a mean edge length on the fine mesh
+    assert e2 < 0.75 * e1, (e1, e2)
+
+
+def test_planar_field_is_height_along_up():
+    V, T = box_mesh(2, 3, 2, size=(4, 6, 3))
+    mesh = TetMesh(V, T, up=np.array([0.0, 1.0, 0.0]))
+    f = planar_field(mesh)
+    np.testing.assert_allclose(f.phi, V[:, 1])
+    np.testing.assert_allclose(f.direction, np.tile([0, 1, 0], (len(T), 1)), atol=1e-12)
+
+
+def test_weight_validation():
+    V, T = box_mesh(2, 2, 2)
+    mesh = TetMesh(V, T)
+    solver = FieldSolver(mesh, find_base(mesh, 1e-9))
+    with pytest.raises(InputError, match="weight: expected shape"):
+        solver.field(np.ones(3))
+    with pytest.raises(InputError, match="weight: must be finite"):
+        solver.field(np.full(len(T), np.nan))
+    with pytest.raises(InputError, match="base"):
+        FieldSolver(mesh, [])
+    with pytest.raises(InputError, match="t_factor"):
+        FieldSolver(mesh, [0], t_factor=-1)
+
+
+def test_uniform_weight_scales_the_field():
+    V, T = box_mesh(2, 2, 4, size=(5, 5, 10))
+    mesh = TetMesh(V, T)
+    solver = FieldSolver(mesh, find_base(mesh, 1e-9))
+    f1 = solver.field()
+    f2 = solver.field(np.full(len(T), 2.0))
+    np.testing.assert_allclose(f2.phi, 2 * f1.phi, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_kitten_geodesic_never_below_height(kitten):
+    # DESIGN.md's invariant: a distance from the base is never shorter than the height above it.
+    f = geodesic_field(kitten)
+    tol = 2 * kitten.mean_edge_length
+    below = f.phi < kitten.height - tol
+    assert np.all(np.isfinite(f.phi))
+    assert below.mean() == 0.0, f"{below.mean():.1%} of vertices below their height"
+    assert f.phi.max() >= kitten.height.max() - tol
