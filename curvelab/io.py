@@ -15,19 +15,48 @@ names the file.
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import os
+import re
 import shutil
 import tempfile
-from collections.abc import Iterator
+import warnings
+from collections.abc import Iterator, Sequence
 from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
 
 from curvelab.errors import InputError
+from curvelab.tetmesh import TetMesh, parse_up, tetrahedralize, validate
 
 __all__ = [
+    "VOLUME_EXTENSIONS",
+    "SURFACE_EXTENSIONS",
     "atomic_dir",
     "atomic_write",
+    "read_tet",
+    "write_tet",
+    "read_volume",
+    "read_surface",
+    "load_model",
+    "write_surface",
+    "write_field_vtu",
+    "write_polydata_vtp",
+    "write_vtm",
 ]
+
+VOLUME_EXTENSIONS = (".tet", ".mesh", ".msh", ".vtu", ".vtk")
+SURFACE_EXTENSIONS = (".stl", ".obj", ".off", ".ply")
+_MESHIO_FORMATS = {
+    ".mesh": "medit",
+    ".msh": "gmsh",
+    ".vtu": "vtu",
+    ".vtk": "vtk",
+    ".stl": "stl",
+    ".ply": "ply",
+}
 
 
 def _umask() -> int:
@@ -179,3 +208,621 @@ def atomic_write(path, data: bytes | str) -> Path:
         with open(tmp, "wb") as f:
             f.write(data)
     return Path(path)
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading
+
+
+def _input_file(path) -> Path:
+    """Check that ``path`` names an existing, non-empty regular file."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError("file not found", str(path))
+    if p.is_dir():
+        raise InputError("is a folder, not a mesh file", str(path))
+    if not p.is_file():
+        raise InputError("is not a regular file", str(path))
+    if p.stat().st_size == 0:
+        raise InputError("file is empty", str(path))
+    return p
+
+
+def _read_text(p: Path, src: str) -> list[str]:
+    raw = p.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not a text file (binary data at byte {exc.start})", src) from None
+    if not text.strip():
+        raise InputError("file has no data (only white space)", src)
+    return text.splitlines()
+
+
+_TET_HEADER = (
+    re.compile(r"^\s*(\S+)\s+vert(?:ex|ices|s)?\s*$", re.IGNORECASE),
+    re.compile(r"^\s*(\S+)\s+tet(?:s|ra|rahedra|rahedrons)?\s*$", re.IGNORECASE),
+)
+
+
+def _header_count(lines: list[str], k: int, src: str) -> int:
+    what = ("vertices", "tets")[k]
+    if len(lines) <= k:
+        raise InputError(f"line {k + 1}: missing, expected '<count> {what}'", src)
+    m = _TET_HEADER[k].match(lines[k])
+    if m is None:
+        raise InputError(
+            f"line {k + 1}: expected '<count> {what}', got {lines[k].strip()[:40]!r}", src
+        )
+    try:
+        n = int(m.group(1))
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise InputError(
+            f"line {k + 1}: the {what} count {m.group(1)!r} is not a whole number >= 0", src
+        )
+    return n
+
+
+def _bad_token(toks, lines_no, conv, what, src) -> InputError:
+    """Locate the first token that ``conv`` rejects (slow path, only after a failure)."""
+    for t, no in zip(toks, lines_no, strict=True):
+        for x in t:
+            try:
+                conv(x)
+            except ValueError:
+                return InputError(f"line {no}: {what}, got {x[:30]!r}", src)
+    return InputError(f"{what} somewhere in the file", src)
+
+
+def read_tet(path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a ``.tet`` file (the Manchester multi-axis printing format).
+
+    Layout: line 1 ``<N> vertices``, line 2 ``<M> tets``, N lines ``x y z``, M lines
+    ``4 i j k l`` (0-based). Blank lines and trailing spaces are allowed.
+
+    Returns
+    -------
+    V : (N,3) float64, T : (M,4) int64, as stored (not validated; see :func:`load_model`).
+
+    Raises
+    ------
+    InputError
+        Empty or missing file, bad header counts, truncated file, wrong number of values on a
+        line, non-numeric tokens, data after the last tet; with the line number.
+    """
+    p = _input_file(path)
+    src = str(path)
+    lines = _read_text(p, src)
+    n = _header_count(lines, 0, src)
+    m = _header_count(lines, 1, src)
+    toks, nos = [], []
+    for no, line in enumerate(lines[2:], start=3):
+        t = line.split()
+        if t:
+            toks.append(t)
+            nos.append(no)
+    if len(toks) < n + m:
+        got_v = min(len(toks), n)
+        raise InputError(
+            f"truncated: the header promises {n} vertices and {m} tets but the file ends at "
+            f"line {len(lines)} after {got_v} vertices and {len(toks) - got_v} tets",
+            src,
+        )
+    if len(toks) > n + m:
+        raise InputError(
+            f"line {nos[n + m]}: unexpected data after the {m} tets the header promises "
+            "(is the tets count on line 2 too small?)",
+            src,
+        )
+    vt, vn = toks[:n], nos[:n]
+    tt, tn = toks[n:], nos[n:]
+    lens = np.fromiter(map(len, vt), dtype=np.int64, count=n)
+    if np.any(lens != 3):
+        i = int(np.flatnonzero(lens != 3)[0])
+        hint = " (is the vertices count on line 1 right?)" if lens[i] == 5 else ""
+        raise InputError(f"line {vn[i]}: expected 3 coordinates 'x y z', got {lens[i]}{hint}", src)
+    lens = np.fromiter(map(len, tt), dtype=np.int64, count=m)
+    bad = lens != 5
+    if not bad.any():
+        bad = np.fromiter((t[0] != "4" for t in tt), dtype=bool, count=m)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        hint = " (is the vertices count on line 1 right?)" if lens[i] == 3 else ""
+        raise InputError(
+            f"line {tn[i]}: expected a tet '4 i j k l', got {' '.join(tt[i])[:40]!r}{hint}", src
+        )
+    try:
+        V = np.array([x for t in vt for x in t], dtype=np.float64).reshape(n, 3)
+    except ValueError:
+        raise _bad_token(vt, vn, float, "expected a number", src) from None
+    try:
+        T = np.array([x for t in tt for x in t[1:]], dtype=np.int64).reshape(m, 4)
+    except (ValueError, OverflowError):
+        raise _bad_token(
+            [t[1:] for t in tt], tn, int, "expected an integer vertex index", src
+        ) from None
+    return V, T
+
+
+def _meshio_read(p: Path, src: str):
+    import meshio
+
+    fmt = _MESHIO_FORMATS[p.suffix.lower()]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return meshio.read(p, file_format=fmt)
+    except Exception as exc:  # meshio raises many kinds (ReadError, ValueError, IndexError...)
+        detail = str(exc).strip().splitlines()
+        detail = detail[0][:120] if detail else type(exc).__name__
+        raise InputError(f"cannot read as a {fmt} file ({detail})", src) from None
+
+
+def _cell_summary(mesh) -> str:
+    found = ", ".join(f"{c.type} x {len(c.data)}" for c in mesh.cells)
+    return found or "no cells"
+
+
+def read_volume(path) -> tuple[np.ndarray, np.ndarray]:
+    """Read the tetrahedra of a ``.tet``, ``.mesh``, ``.msh``, ``.vtu`` or ``.vtk`` file.
+
+    Returns ``V (n,3) float64``, ``T (m,4) int64`` as stored (not validated). For quadratic
+    ``tetra10`` cells the four corners are taken. Raises :class:`InputError` when the file cannot
+    be read or holds no tetrahedra.
+    """
+    p = _input_file(path)
+    src = str(path)
+    ext = p.suffix.lower()
+    if ext == ".tet":
+        return read_tet(path)
+    if ext not in VOLUME_EXTENSIONS:
+        raise InputError(
+            f"not a volume mesh extension {ext or '(none)'!r}; "
+            f"expected one of {' '.join(VOLUME_EXTENSIONS)}",
+            src,
+        )
+    mesh = _meshio_read(p, src)
+    blocks = [c.data[:, :4] for c in mesh.cells if c.type in ("tetra", "tetra10")]
+    if not blocks:
+        raise InputError(f"no tetrahedra in the file (found: {_cell_summary(mesh)})", src)
+    V = np.asarray(mesh.points, dtype=np.float64)
+    if V.ndim == 2 and V.shape[1] == 2:
+        raise InputError("points are 2-D; a tetrahedral mesh needs x y z", src)
+    return V, np.concatenate(blocks).astype(np.int64)
+
+
+def _polygons_to_triangles(polys: list[list[int]]) -> np.ndarray:
+    tris = [(f[0], f[i], f[i + 1]) for f in polys for i in range(1, len(f) - 1)]
+    return np.array(tris, dtype=np.int64).reshape(-1, 3)
+
+
+def _read_off(p: Path, src: str) -> tuple[np.ndarray, np.ndarray]:
+    lines = _read_text(p, src)
+    items = []  # (line number, tokens) without comments and blank lines
+    for no, line in enumerate(lines, start=1):
+        t = line.split("#", 1)[0].split()
+        if t:
+            items.append((no, t))
+    head = items[0][1]
+    if not head[0].upper().endswith("OFF"):
+        raise InputError(f"line {items[0][0]}: expected 'OFF', got {head[0][:20]!r}", src)
+    if head[0].upper() != "OFF":
+        raise InputError(f"line {items[0][0]}: {head[0]!r} variant is not supported", src)
+    rest = head[1:]
+    k = 1
+    if not rest:
+        if len(items) < 2:
+            raise InputError("truncated: no 'V F E' counts line after 'OFF'", src)
+        rest = items[1][1]
+        k = 2
+    cno = items[k - 1][0]
+    try:
+        nv, nf = int(rest[0]), int(rest[1])
+        if nv < 0 or nf < 0:
+            raise ValueError
+    except (ValueError, IndexError):
+        raise InputError(
+            f"line {cno}: expected counts 'V F E', got {' '.join(rest)[:40]!r}", src
+        ) from None
+    body = items[k:]
+    if len(body) < nv + nf:
+        raise InputError(
+            f"truncated: the header promises {nv} vertices and {nf} faces, the file has "
+            f"{len(body)} data lines",
+            src,
+        )
+    V = np.empty((nv, 3))
+    for i, (no, t) in enumerate(body[:nv]):
+        try:
+            if len(t) < 3:
+                raise ValueError
+            V[i] = [float(x) for x in t[:3]]
+        except ValueError:
+            raise InputError(
+                f"line {no}: expected a vertex 'x y z', got {' '.join(t)[:40]!r}", src
+            ) from None
+    polys = []
+    for no, t in body[nv : nv + nf]:
+        try:
+            c = int(t[0])
+            f = [int(x) for x in t[1 : 1 + c]]
+            if c < 3 or len(f) != c:
+                raise ValueError
+        except ValueError:
+            raise InputError(
+                f"line {no}: expected a face 'n i j k ...', got {' '.join(t)[:40]!r}", src
+            ) from None
+        polys.append(f)
+    if len(body) > nv + nf:
+        raise InputError(
+            f"line {body[nv + nf][0]}: unexpected data after the {nf} faces the header promises",
+            src,
+        )
+    return V, _polygons_to_triangles(polys)
+
+
+def _read_obj(p: Path, src: str) -> tuple[np.ndarray, np.ndarray]:
+    lines = _read_text(p, src)
+    verts, polys = [], []
+    for no, line in enumerate(lines, start=1):
+        t = line.split("#", 1)[0].split()
+        if not t:
+            continue
+        if t[0] == "v":
+            try:
+                if len(t) < 4:
+                    raise ValueError
+                verts.append([float(x) for x in t[1:4]])
+            except ValueError:
+                raise InputError(
+                    f"line {no}: expected 'v x y z', got {line.strip()[:40]!r}", src
+                ) from None
+        elif t[0] == "f":
+            try:
+                f = [int(x.split("/", 1)[0]) for x in t[1:]]
+                if len(f) < 3 or 0 in f:
+                    raise ValueError
+            except ValueError:
+                raise InputError(
+                    f"line {no}: expected a face 'f i j k ...', got {line.strip()[:40]!r}", src
+                ) from None
+            n = len(verts)  # negative indices count back from the last vertex read so far
+            polys.append([i - 1 if i > 0 else n + i for i in f])
+    if not verts or not polys:
+        raise InputError(f"no surface: {len(verts)} vertices and {len(polys)} faces", src)
+    return np.array(verts, dtype=np.float64), _polygons_to_triangles(polys)
+
+
+def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a triangle surface from ``.stl``, ``.obj``, ``.off`` or ``.ply``.
+
+    Polygons are fan-triangulated; exactly coincident vertices (as in STL) are welded.
+
+    Returns
+    -------
+    V : (n,3) float64, F : (k,3) int64 (not checked; :func:`curvelab.tetmesh.check_surface`
+    does that before tetrahedralising).
+    """
+    p = _input_file(path)
+    src = str(path)
+    ext = p.suffix.lower()
+    if ext == ".off":
+        V, F = _read_off(p, src)
+    elif ext == ".obj":
+        V, F = _read_obj(p, src)
+    elif ext in (".stl", ".ply"):
+        mesh = _meshio_read(p, src)
+        V = np.asarray(mesh.points, dtype=np.float64)
+        blocks = []
+        for c in mesh.cells:
+            if c.type == "triangle":
+                blocks.append(c.data.astype(np.int64))
+            elif c.type == "quad" or c.type.startswith("polygon"):
+                blocks.append(_polygons_to_triangles(c.data.tolist()))
+        if not blocks:
+            raise InputError(f"no triangles in the file (found: {_cell_summary(mesh)})", src)
+        F = np.concatenate(blocks)
+    else:
+        raise InputError(
+            f"not a surface extension {ext or '(none)'!r}; "
+            f"expected one of {' '.join(SURFACE_EXTENSIONS)}",
+            src,
+        )
+    if len(F) == 0:
+        raise InputError("the surface has no faces", src)
+    if V.ndim == 2 and V.shape[1] == 3 and len(V):
+        U, first, inv = np.unique(V, axis=0, return_index=True, return_inverse=True)
+        if len(U) < len(V):  # weld, keeping the first occurrence's order
+            order = np.argsort(first)
+            rank = np.empty_like(order)
+            rank[order] = np.arange(len(order))
+            V = U[order]
+            F = rank[inv.reshape(-1)][F]
+    return V, F
+
+
+def load_model(path, *, up="+z", scale: float = 1.0, target_tets: int | None = None) -> TetMesh:
+    """Read a model file into a validated :class:`TetMesh`.
+
+    Volume meshes (``.tet .mesh .msh .vtu .vtk``) are read as they are; surfaces
+    (``.stl .obj .off .ply``) are tetrahedralised with TetGen (``target_tets`` sets the
+    approximate count). Coordinates are multiplied by ``scale`` (the result is in mm).
+    ``mesh.source`` is the file name; ``mesh.findings`` lists what validation repaired or
+    noticed.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    up : str or (3,) array_like
+        Build direction, e.g. ``"+y"`` (see :func:`curvelab.tetmesh.parse_up`).
+    scale : float
+        Factor applied to the file's coordinates, > 0.
+    target_tets : int, optional
+        Approximate tet count when tetrahedralising a surface; ignored (with a finding) for
+        volume meshes.
+
+    Raises
+    ------
+    InputError
+        Missing file, folder, empty file, unknown extension, malformed content, unusable mesh;
+        the message starts with the file name.
+    """
+    src = str(path)
+    up_vec = parse_up(up)
+    if isinstance(scale, bool) or not isinstance(scale, int | float | np.floating | np.integer):
+        raise InputError(f"scale: expected a number, got {scale!r}")
+    if not (np.isfinite(scale) and scale > 0):
+        raise InputError(f"scale: expected a finite factor > 0, got {scale!r}")
+    p = _input_file(path)
+    ext = p.suffix.lower()
+    notes = []
+    if ext in VOLUME_EXTENSIONS:
+        V, T = read_volume(path)
+        if target_tets is not None:
+            notes.append(f"target_tets={target_tets} ignored: {p.name} is already a volume mesh")
+        V = V * scale
+    elif ext in SURFACE_EXTENSIONS:
+        Vs, Fs = read_surface(path)
+        V, T = tetrahedralize(Vs * scale, Fs, target_tets=target_tets, source=src)
+        notes.append(
+            f"tetrahedralised {len(Fs)} surface triangles into {len(T)} tets (TetGen"
+            + (f", target {target_tets})" if target_tets else ")")
+        )
+    else:
+        raise InputError(
+            f"unknown extension {ext or '(none)'!r}; expected a volume mesh "
+            f"({' '.join(VOLUME_EXTENSIONS)}) or a closed surface ({' '.join(SURFACE_EXTENSIONS)})",
+            src,
+        )
+    V, T, findings = validate(V, T, source=src)
+    mesh = TetMesh(V=V, T=T, up=up_vec, scale=float(scale), source=p.name)
+    mesh._cache["findings"] = tuple(notes + findings)
+    return mesh
+
+
+# ----------------------------------------------------------------------------------------------
+# Writing
+
+
+def _check_arrays(V, F, k: int, fname: str, src: str) -> tuple[np.ndarray, np.ndarray]:
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise InputError(f"V: expected shape (n,3), got {V.shape}", src)
+    if F.size == 0:
+        F = F.reshape(0, k)
+    if F.ndim != 2 or F.shape[1] != k or F.dtype.kind not in "iu":
+        raise InputError(f"{fname}: expected integer shape (m,{k}), got {F.dtype} {F.shape}", src)
+    F = F.astype(np.int64)
+    if F.size and (F.min() < 0 or F.max() >= len(V)):
+        raise InputError(f"{fname}: indices outside 0..{len(V) - 1}", src)
+    return V, F
+
+
+def _check_data(data: dict | None, n: int, what: str, src: str) -> dict[str, np.ndarray]:
+    out = {}
+    for name, a in (data or {}).items():
+        a = np.asarray(a)
+        if a.dtype.kind == "b":
+            a = a.astype(np.uint8)
+        if a.dtype.kind not in "iuf" or a.ndim not in (1, 2) or len(a) != n:
+            raise InputError(
+                f"{what} {name!r}: expected {n} numbers or rows, got {a.dtype} {a.shape}", src
+            )
+        out[str(name)] = a
+    return out
+
+
+def write_tet(path, V, T) -> Path:
+    """Write ``V (n,3)``, ``T (m,4)`` as a ``.tet`` file (0-based, shortest exact decimals)."""
+    src = str(path)
+    V, T = _check_arrays(V, T, 4, "T", src)
+    parts = [f"{len(V)} vertices\n{len(T)} tets\n"]
+    parts.append("".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in V.tolist()))
+    parts.append("".join(f"4 {a} {b} {c} {d}\n" for a, b, c, d in T.tolist()))
+    return atomic_write(path, "".join(parts))
+
+
+def _meshio_write(path, mesh, fmt: str, **kw) -> Path:
+    import meshio
+
+    with _atomic_path(path) as tmp:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            meshio.write(tmp, mesh, file_format=fmt, **kw)
+    return Path(path)
+
+
+def write_surface(path, V, F, point_data: dict | None = None) -> Path:
+    """Write a triangle surface as ``.ply``, ``.obj``, ``.stl`` or ``.vtp`` (by extension).
+
+    ``point_data`` (name -> (n,) or (n,k) array) is kept in ``.vtp`` and ``.ply`` (there a
+    (n,k) array becomes columns ``name_0 .. name_{k-1}``); ``.obj`` and ``.stl`` store geometry
+    only.
+    """
+    import meshio
+
+    src = str(path)
+    ext = Path(path).suffix.lower()
+    if ext == ".vtp":
+        return write_polydata_vtp(path, V, F, point_data=point_data)
+    V, F = _check_arrays(V, F, 3, "F", src)
+    pdata = _check_data(point_data, len(V), "point_data", src)
+    if ext == ".ply":
+        flat = {}
+        for name, a in pdata.items():
+            if a.ndim == 1:
+                flat[name] = a
+            else:
+                flat.update({f"{name}_{i}": a[:, i] for i in range(a.shape[1])})
+        return _meshio_write(
+            path, meshio.Mesh(V, [("triangle", F)], point_data=flat), "ply", binary=True
+        )
+    if ext == ".stl":
+        return _meshio_write(path, meshio.Mesh(V, [("triangle", F)]), "stl", binary=True)
+    if ext == ".obj":
+        text = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in V.tolist())
+        text += "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F.tolist())
+        return atomic_write(path, text)
+    raise InputError(f"unknown surface extension {ext or '(none)'!r}; use .ply .obj .stl .vtp", src)
+
+
+def write_field_vtu(
+    path, V, T, point_data: dict | None = None, cell_data: dict | None = None
+) -> Path:
+    """Write a tet mesh with per-vertex and per-tet arrays as VTK ``.vtu`` (meshio, zlib).
+
+    Parameters
+    ----------
+    V : (n,3) float64, T : (m,4) int
+    point_data : dict name -> (n,) or (n,k) array, e.g. ``{"phi": phi}``
+    cell_data : dict name -> (m,) or (m,k) array, e.g. ``{"H": H}``
+    """
+    import meshio
+
+    src = str(path)
+    V, T = _check_arrays(V, T, 4, "T", src)
+    pdata = _check_data(point_data, len(V), "point_data", src)
+    cdata = {k: [v] for k, v in _check_data(cell_data, len(T), "cell_data", src).items()}
+    mesh = meshio.Mesh(V, [("tetra", T)], point_data=pdata, cell_data=cdata)
+    return _meshio_write(path, mesh, "vtu")
+
+
+_VTK_TYPES = {
+    "f8": "Float64",
+    "f4": "Float32",
+    "i8": "Int64",
+    "i4": "Int32",
+    "i2": "Int16",
+    "i1": "Int8",
+    "u8": "UInt64",
+    "u4": "UInt32",
+    "u2": "UInt16",
+    "u1": "UInt8",
+}
+
+
+def _data_array(name: str | None, a: np.ndarray, binary: bool, indent: str) -> str:
+    a = np.ascontiguousarray(a)
+    if a.dtype.kind == "f" and a.dtype.itemsize not in (4, 8):
+        a = a.astype(np.float64)
+    a = a.astype(a.dtype.newbyteorder("<"), copy=False)
+    vtype = _VTK_TYPES[f"{a.dtype.kind}{a.dtype.itemsize}"]
+    ncomp = 1 if a.ndim == 1 else a.shape[1]
+    attrs = f'type="{vtype}"'
+    if name is not None:
+        attrs += f" Name={quoteattr(name)}"
+    attrs += f' NumberOfComponents="{ncomp}"'
+    if binary:
+        raw = a.tobytes()
+        body = base64.b64encode(np.uint64(len(raw)).tobytes() + raw).decode("ascii")
+        return f'{indent}<DataArray {attrs} format="binary">{body}</DataArray>\n'
+    if a.dtype.kind == "f":
+        body = " ".join(repr(float(x)) for x in a.ravel().tolist())
+    else:
+        body = " ".join(str(int(x)) for x in a.ravel().tolist())
+    return f'{indent}<DataArray {attrs} format="ascii">{body}</DataArray>\n'
+
+
+def write_polydata_vtp(
+    path,
+    V,
+    F,
+    point_data: dict | None = None,
+    cell_data: dict | None = None,
+    *,
+    binary: bool = True,
+) -> Path:
+    """Write a triangle surface as VTK XML PolyData (``.vtp``), readable by ParaView and VTK.
+
+    Parameters
+    ----------
+    V : (n,3) float64, mm; F : (k,3) int (k may be 0)
+    point_data : dict name -> (n,) or (n,c) array (e.g. normals, thickness)
+    cell_data : dict name -> (k,) or (k,c) array (e.g. face_tet)
+    binary : bool
+        Inline base64 with a UInt64 size header (default) or plain ascii.
+    """
+    src = str(path)
+    V, F = _check_arrays(V, F, 3, "F", src)
+    pdata = _check_data(point_data, len(V), "point_data", src)
+    cdata = _check_data(cell_data, len(F), "cell_data", src)
+    ind = "      "
+    out = [
+        '<?xml version="1.0"?>\n',
+        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n',
+        "  <PolyData>\n",
+        f'    <Piece NumberOfPoints="{len(V)}" NumberOfVerts="0" NumberOfLines="0" '
+        f'NumberOfStrips="0" NumberOfPolys="{len(F)}">\n',
+        "      <Points>\n",
+        _data_array("Points", V, binary, ind + "  "),
+        "      </Points>\n",
+        "      <Polys>\n",
+        _data_array("connectivity", F.reshape(-1), binary, ind + "  "),
+        _data_array("offsets", np.arange(3, 3 * len(F) + 1, 3, dtype=np.int64), binary, ind + "  "),
+        "      </Polys>\n",
+    ]
+    for tag, data in (("PointData", pdata), ("CellData", cdata)):
+        if data:
+            out.append(f"      <{tag}>\n")
+            out.extend(_data_array(k, v, binary, ind + "  ") for k, v in data.items())
+            out.append(f"      </{tag}>\n")
+    out += ["    </Piece>\n", "  </PolyData>\n", "</VTKFile>\n"]
+    return atomic_write(path, "".join(out))
+
+
+def write_vtm(path, block_files: Sequence, names: Sequence[str] | None = None) -> Path:
+    """Write a VTK multiblock file (``.vtm``) that references per-layer files by relative path.
+
+    Parameters
+    ----------
+    path : the ``.vtm`` file
+    block_files : list of paths (``.vtp`` etc.), relative to the ``.vtm``'s folder or absolute
+        (then made relative to it)
+    names : optional block names (default: the file stems)
+    """
+    src = str(path)
+    base = Path(path).parent
+    files = []
+    for f in block_files:
+        f = Path(f)
+        rel = Path(os.path.relpath(f, base)) if f.is_absolute() else f
+        files.append(rel.as_posix())
+    if names is None:
+        names = [Path(f).stem for f in files]
+    if len(names) != len(files):
+        raise InputError(f"names: {len(names)} names for {len(files)} blocks", src)
+    out = [
+        '<?xml version="1.0"?>\n',
+        '<VTKFile type="vtkMultiBlockDataSet" version="1.0" byte_order="LittleEndian" '
+        'header_type="UInt64">\n',
+        "  <vtkMultiBlockDataSet>\n",
+    ]
+    out += [
+        f'    <DataSet index="{i}" name={quoteattr(str(nm))} file={quoteattr(f)}/>\n'
+        for i, (nm, f) in enumerate(zip(names, files, strict=True))
+    ]
+    out += ["  </vtkMultiBlockDataSet>\n", "</VTKFile>\n"]
+    return atomic_write(path, "".join(out))

@@ -13,7 +13,7 @@ from curvelab.tetmesh import TetMesh
 
 def _edge_use(F):
     he = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    _, cnt = np.unique(he, axis=0, return_counts=True)
+    _, cnt = np.unique(he[:, 0] * (F.max() + 1) + he[:, 1], return_counts=True)
     return cnt
 
 
@@ -112,15 +112,13 @@ def test_kitten_geodesic_layers_cover_the_part_and_end_on_its_surface(kitten):
     layers = slice_field(kitten, f.phi, layer_values(f.phi, h), grad=f.grad)
     assert abs(len(layers) - f.phi.max() / h) <= 1
     surf = kitten.boundary_faces
-    worst = 0.0
     for layer in layers:
         assert np.all(np.isfinite(layer.V)) and np.all(np.isfinite(layer.thickness))
         assert np.all(np.isfinite(layer.normals))
-        b = layer.boundary_vertices
-        if len(b):
-            d2, _, _ = igl.point_mesh_squared_distance(layer.V[b], kitten.V, surf)
-            worst = max(worst, float(np.sqrt(d2.max())))
         assert _edge_use(layer.F).max() <= 2
+    B = np.concatenate([layer.V[layer.boundary_vertices] for layer in layers])
+    d2, _, _ = igl.point_mesh_squared_distance(B, kitten.V, surf)
+    worst = float(np.sqrt(d2.max()))
     # boundary points are interpolated on boundary faces: on the surface up to round-off
     assert worst < 1e-9 * kitten.bbox_diagonal()
     inner = np.concatenate([layer.thickness for layer in layers[1:]])
