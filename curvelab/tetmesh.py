@@ -337,11 +337,11 @@ def tetrahedralize(
     Vs : (n,3) array_like, surface vertices (any length unit; the output has the same unit)
     Fs : (k,3) array_like of int, surface triangles
     target_tets : int, optional
-        Approximate number of tets wanted. First ``max_volume`` = enclosed volume / target;
-        when the count is off by more than 20 %, the bound is corrected once from a run without
-        it, and the run closest to the target is returned. TetGen keeps every surface triangle,
-        so a fine surface cannot give fewer tets than its unbounded run (``kitten_nf20k.off``:
-        ~97k).
+        Approximate number of tets wanted (within ~20 % when reachable). TetGen keeps every
+        surface triangle, so a fine surface cannot give fewer tets than a run without a volume
+        bound (``kitten_nf20k.off``: ~97k); that run comes first, and when it is short of the
+        target a volume bound is chosen from its tet volumes and corrected once (up to three
+        TetGen runs; the closest is returned). Overrides ``max_volume``.
     max_volume : float, optional
         Upper bound on a tet's volume (unit^3); ignored when ``target_tets`` is given.
     quality : bool
@@ -372,22 +372,37 @@ def tetrahedralize(
         Vt, Tt = _tetgen(V, Fi, max_volume, quality, src)
     else:
         # Tets near the surface are as small as its triangles whatever the volume bound, so
-        # vol / target gives too many on a fine surface. Model the count as
-        # m(a) = m0 + c / a (m0: no volume bound) and correct the bound once.
+        # enclosed volume / target gives far too many on a fine surface. Run without a bound
+        # first (the fewest tets TetGen makes here); if that is short of the target, pick the
+        # bound a at which splitting its tets would reach the target (sum max(1, v/a)), then
+        # correct once with the model m(a) = m0 + c / a.
         tol = 0.2
-        mv1 = _enclosed_volume(V, F) / target_tets
-        runs = [_tetgen(V, Fi, mv1, quality, src)]
-        m1 = len(runs[0][1])
-        if abs(m1 / target_tets - 1) > tol:
-            runs.append(_tetgen(V, Fi, None, quality, src))
-            m0 = len(runs[-1][1])
-            if m0 < target_tets * (1 - tol) and m1 > target_tets:
-                runs.append(_tetgen(V, Fi, mv1 * (m1 - m0) / (target_tets - m0), quality, src))
+        runs = [_tetgen(V, Fi, None, quality, src)]
+        m0 = len(runs[0][1])
+        if m0 < target_tets * (1 - tol):
+            v = np.abs(tet_volumes(*runs[0]))
+            a1 = _split_bound(v, target_tets)
+            runs.append(_tetgen(V, Fi, a1, quality, src))
+            m1 = len(runs[-1][1])
+            if abs(m1 / target_tets - 1) > tol and m1 > m0:
+                runs.append(_tetgen(V, Fi, a1 * (m1 - m0) / (target_tets - m0), quality, src))
         Vt, Tt = min(runs, key=lambda r: abs(len(r[1]) - target_tets))
     neg = tet_volumes(Vt, Tt) < 0
     if neg.any():
         Tt[neg] = Tt[neg][:, [0, 1, 3, 2]]
     return Vt, Tt
+
+
+def _split_bound(v: np.ndarray, target: int) -> float:
+    """Volume bound a with sum(max(1, v / a)) == target (bisection in log a)."""
+    lo, hi = float(v.min()) * 1e-3, float(v.sum())
+    for _ in range(60):
+        a = np.sqrt(lo * hi)
+        if np.maximum(1.0, v / a).sum() > target:
+            lo = a
+        else:
+            hi = a
+    return float(np.sqrt(lo * hi))
 
 
 def _tetgen(V, F, max_volume, quality, src):
