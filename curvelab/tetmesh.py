@@ -491,13 +491,13 @@ def validate(V, T, *, source: str = "", return_map: bool = False):
     """
     src = source or None
     Va = np.asarray(V)
+    if Va.dtype.kind == "c":
+        raise InputError("V: expected real coordinates, got complex", src)
     if Va.dtype.kind not in "iuf":
         try:
             Va = Va.astype(np.float64)
         except (TypeError, ValueError):
             raise InputError(f"V: expected real coordinates, got dtype {Va.dtype}", src) from None
-        if Va.dtype.kind == "c":
-            raise InputError("V: expected real coordinates, got complex", src)
     V = np.array(Va, dtype=np.float64)
     T = _as_index_array(T, "T", src)
     if V.ndim != 2 or V.shape[1] != 3:
