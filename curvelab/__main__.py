@@ -1,0 +1,5 @@
+import sys
+
+from curvelab.cli import main
+
+sys.exit(main())

@@ -1,0 +1,65 @@
+"""The ``curvelab`` command line: the same pipeline as the notebooks, headless.
+
+Each stage registers its subcommands from its own module (``curvelab.cli.<stage>``) through
+``register(subparsers)``; a handler is ``func(args) -> int``. Bad input raises
+:class:`~curvelab.errors.InputError`; :func:`main` prints it on one line and exits with 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from curvelab import __version__
+from curvelab.errors import CurvelabError
+
+__all__ = ["main", "build_parser"]
+
+STAGES = ("slice", "metrics", "optimize", "toolpath", "robot")
+EXIT_BAD_INPUT = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="curvelab",
+        description="Support-free multi-axis 3D printing with RBF-weighted curved layers.",
+    )
+    parser.add_argument("--version", action="version", version=f"curvelab {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for stage in STAGES:
+        try:
+            module = importlib.import_module(f"curvelab.cli.{stage}")
+        except ModuleNotFoundError as exc:  # a stage not built yet
+            if exc.name != f"curvelab.cli.{stage}":
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        return int(args.func(args) or 0)
+    except CurvelabError as exc:
+        print(f"curvelab: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (FileNotFoundError, IsADirectoryError, PermissionError, NotADirectoryError) as exc:
+        name = exc.filename or ""
+        print(f"curvelab: error: {name}: {exc.strerror}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("curvelab: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
