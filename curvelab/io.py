@@ -624,6 +624,8 @@ def _check_arrays(V, F, k: int, fname: str, src: str) -> tuple[np.ndarray, np.nd
 def _check_data(data: dict | None, n: int, what: str, src: str) -> dict[str, np.ndarray]:
     out = {}
     for name, a in (data or {}).items():
+        if a is None:  # an optional array that is absent
+            continue
         a = np.asarray(a)
         if a.dtype.kind == "b":
             a = a.astype(np.uint8)
@@ -786,7 +788,10 @@ def write_polydata_vtp(
     ]
     for tag, data in (("PointData", pdata), ("CellData", cdata)):
         if data:
-            out.append(f"      <{tag}>\n")
+            # Mark a 3-component "Normals" array as the normals attribute (ParaView shading).
+            normals = data.get("Normals")
+            attr = ' Normals="Normals"' if normals is not None and normals.ndim == 2 else ""
+            out.append(f"      <{tag}{attr}>\n")
             out.extend(_data_array(k, v, binary, ind + "  ") for k, v in data.items())
             out.append(f"      </{tag}>\n")
     out += ["    </Piece>\n", "  </PolyData>\n", "</VTKFile>\n"]
