@@ -1,0 +1,152 @@
+"""The command line: run folders, one-line errors with exit status 2, nothing partial left."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import box_mesh, shared
+
+from curvelab.cli import main
+from curvelab.cli.common import load_run
+from curvelab.io import write_tet
+
+
+@pytest.fixture
+def slab(tmp_path):
+    V, T = box_mesh(3, 3, 8, size=(6.0, 6.0, 4.0))
+    path = tmp_path / "slab.tet"
+    write_tet(path, V, T)
+    return path
+
+
+def test_slice_planar_slab_writes_a_complete_run(slab, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["slice", str(slab), "--method", "planar", "--layer-height", "0.5", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["layers"]["count"] == 8
+    assert summary["thickness"]["min_mm"] == pytest.approx(0.5)
+    assert summary["thickness"]["max_mm"] == pytest.approx(0.5)
+    assert len(list((out / "layers").glob("layer_*.vtp"))) == 8
+    for name in ("field.vtu", "layers.vtp", "layers.vtm", "model.tet"):
+        assert (out / name).stat().st_size > 0
+    mesh, field, _ = load_run(out)
+    np.testing.assert_allclose(field.phi, mesh.V[:, 2], atol=1e-9)
+    assert "8 layers" in capsys.readouterr().out
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_slice_replaces_an_existing_run_and_info_prints_stats(slab, tmp_path, capsys):
+    out = tmp_path / "run"
+    for h in ("1.0", "0.5"):
+        assert main(["slice", str(slab), "--layer-height", h, "--out", str(out), "--layer-format", "ply"]) == 0
+    assert len(list((out / "layers").glob("*.ply"))) == json.loads((out / "summary.json").read_text())["layers"]["count"]
+    capsys.readouterr()
+    assert main(["info", str(slab), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    # 16 vertices on the bottom face plus the 12 surface vertices of the grid level at 0.5 mm
+    assert info["tets"] == 6 * 72 and info["base_vertices"] == 28
+    assert main(["info", str(slab)]) == 0
+    text = capsys.readouterr().out
+    assert "tets" in text and "base_vertices" in text
+
+
+def test_render_draws_a_png(slab, tmp_path):
+    out = tmp_path / "run"
+    png = tmp_path / "stack.png"
+    assert main(["slice", str(slab), "--out", str(out), "--png", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+
+
+def _bad_files(tmp_path):
+    def write(name, text):
+        p = tmp_path / name
+        p.write_text(text)
+        return str(p)
+
+    V, T = box_mesh(1, 1, 1)
+    good = "\n".join([f"{len(V)} vertices", f"{len(T)} tets"] + [" ".join(map(str, v)) for v in V] + ["4 " + " ".join(map(str, t)) for t in T])
+    lines = good.splitlines()
+    nan = lines.copy()
+    nan[3] = "nan 0 0"
+    oor = lines.copy()
+    oor[-1] = "4 0 1 2 99"
+    flat = ["4 vertices", "1 tets", "0 0 0", "1 0 0", "2 0 0", "3 0 0", "4 0 1 2 3"]
+    open_box = "OFF\n4 3 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n"
+    (tmp_path / "folder.tet").mkdir()
+    return {
+        "empty file": (write("empty.tet", ""), "empty"),
+        "unknown extension": (write("model.xyz", "1 2 3"), "extension"),
+        "truncated .tet": (write("trunc.tet", "\n".join(lines[:-3])), "trunc.tet"),
+        "NaN coordinate": (write("nan.tet", "\n".join(nan)), "finite"),
+        "index out of range": (write("oor.tet", "\n".join(oor)), "outside"),
+        "all-degenerate tets": (write("flat.tet", "\n".join(flat)), "zero volume"),
+        "open surface": (write("open.off", open_box), "open"),
+        "missing file": (str(tmp_path / "nope.tet"), "nope.tet"),
+        "folder as model": (str(tmp_path / "folder.tet"), "folder.tet"),
+        "garbage .mesh": (write("bad.mesh", "this is not a mesh\n"), "bad.mesh"),
+    }
+
+
+@pytest.mark.parametrize(
+    "kind",
+    ["empty file", "unknown extension", "truncated .tet", "NaN coordinate", "index out of range",
+     "all-degenerate tets", "open surface", "missing file", "folder as model", "garbage .mesh"],
+)
+def test_bad_model_files_exit_2_with_one_line_and_no_output(kind, tmp_path, capsys):
+    path, needle = _bad_files(tmp_path)[kind]
+    out = tmp_path / "out" / "run"
+    assert main(["slice", path, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("curvelab: error:"), err
+    assert needle.lower() in err.lower(), err
+    assert not out.exists() and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--layer-height", "0"], "layer-height"),
+        (["--layer-height", "nan"], "layer-height"),
+        (["--base-tol", "-1"], "base"),
+        (["--up", "sideways"], "up"),
+        (["--scale", "-2"], "scale"),
+        (["--t-factor", "0"], "t-factor"),
+    ],
+)
+def test_bad_options_exit_2(slab, tmp_path, capsys, args, needle):
+    out = tmp_path / "run"
+    assert main(["slice", str(slab), "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("curvelab: error:") and needle in err, err
+    assert not out.exists()
+
+
+def test_unwritable_output_folder(slab, tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert main(["slice", str(slab), "--out", str(blocker / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "file" in err and err.startswith("curvelab: error:")
+
+
+def test_a_failure_while_writing_leaves_no_partial_folder(slab, tmp_path, monkeypatch, capsys):
+    import curvelab.cli.slice as cli_slice
+    from curvelab.errors import InputError
+
+    def boom(*a, **k):
+        raise InputError("disk full (simulated)")
+
+    monkeypatch.setattr(cli_slice, "write_run", boom)
+    out = tmp_path / "run"
+    assert main(["slice", str(slab), "--out", str(out)]) == 2
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [slab]
+
+
+@pytest.mark.slow
+def test_kitten_geodesic_run(tmp_path):
+    out = tmp_path / "kitten"
+    assert main(["slice", str(shared("kitten_tet.mesh")), "--up", "+y", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert abs(s["layers"]["count"] - s["field"]["max"] / 0.5) <= 1
+    assert s["model"]["tets"] == 54660
