@@ -303,6 +303,23 @@ def read_tet(path) -> tuple[np.ndarray, np.ndarray]:
         if t:
             toks.append(t)
             nos.append(no)
+    vt, vn = toks[:n], nos[:n]
+    tt, tn = toks[n : n + m], nos[n : n + m]
+    lens = np.fromiter(map(len, vt), dtype=np.int64, count=len(vt))
+    if np.any(lens != 3):
+        i = int(np.flatnonzero(lens != 3)[0])
+        hint = " (is the vertices count on line 1 right?)" if lens[i] == 5 else ""
+        raise InputError(f"line {vn[i]}: expected 3 coordinates 'x y z', got {lens[i]}{hint}", src)
+    lens = np.fromiter(map(len, tt), dtype=np.int64, count=len(tt))
+    bad = lens != 5
+    if not bad.any():
+        bad = np.fromiter((t[0] != "4" for t in tt), dtype=bool, count=len(tt))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        hint = " (is the vertices count on line 1 right?)" if lens[i] == 3 else ""
+        raise InputError(
+            f"line {tn[i]}: expected a tet '4 i j k l', got {' '.join(tt[i])[:40]!r}{hint}", src
+        )
     if len(toks) < n + m:
         got_v = min(len(toks), n)
         raise InputError(
@@ -315,23 +332,6 @@ def read_tet(path) -> tuple[np.ndarray, np.ndarray]:
             f"line {nos[n + m]}: unexpected data after the {m} tets the header promises "
             "(is the tets count on line 2 too small?)",
             src,
-        )
-    vt, vn = toks[:n], nos[:n]
-    tt, tn = toks[n:], nos[n:]
-    lens = np.fromiter(map(len, vt), dtype=np.int64, count=n)
-    if np.any(lens != 3):
-        i = int(np.flatnonzero(lens != 3)[0])
-        hint = " (is the vertices count on line 1 right?)" if lens[i] == 5 else ""
-        raise InputError(f"line {vn[i]}: expected 3 coordinates 'x y z', got {lens[i]}{hint}", src)
-    lens = np.fromiter(map(len, tt), dtype=np.int64, count=m)
-    bad = lens != 5
-    if not bad.any():
-        bad = np.fromiter((t[0] != "4" for t in tt), dtype=bool, count=m)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        hint = " (is the vertices count on line 1 right?)" if lens[i] == 3 else ""
-        raise InputError(
-            f"line {tn[i]}: expected a tet '4 i j k l', got {' '.join(tt[i])[:40]!r}{hint}", src
         )
     try:
         V = np.array([x for t in vt for x in t], dtype=np.float64).reshape(n, 3)
@@ -347,15 +347,25 @@ def read_tet(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _meshio_read(p: Path, src: str):
+    """Read with meshio's reader for the extension; its messages become one InputError line."""
+    import io as _io
+
     import meshio
 
     fmt = _MESHIO_FORMATS[p.suffix.lower()]
+    # The format's own reader raises ReadError; meshio.read would print it and sys.exit(1).
+    reader = getattr(meshio, fmt).read
+    noise = _io.StringIO()
     try:
-        with warnings.catch_warnings():
+        with (
+            warnings.catch_warnings(),
+            contextlib.redirect_stdout(noise),
+            contextlib.redirect_stderr(noise),
+        ):
             warnings.simplefilter("ignore")
-            return meshio.read(p, file_format=fmt)
-    except Exception as exc:  # meshio raises many kinds (ReadError, ValueError, IndexError...)
-        detail = str(exc).strip().splitlines()
+            return reader(str(p))
+    except (Exception, SystemExit) as exc:  # ReadError, ValueError, IndexError, struct.error...
+        detail = str(exc).strip().splitlines() or noise.getvalue().strip().splitlines()
         detail = detail[0][:120] if detail else type(exc).__name__
         raise InputError(f"cannot read as a {fmt} file ({detail})", src) from None
 
@@ -495,6 +505,23 @@ def _read_obj(p: Path, src: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array(verts, dtype=np.float64), _polygons_to_triangles(polys)
 
 
+def _check_stl(p: Path, src: str) -> None:
+    """Binary STL: 80-byte header, uint32 count, 50 bytes per triangle; else it must be ASCII."""
+    size = p.stat().st_size
+    with open(p, "rb") as f:
+        head = f.read(84)
+    if len(head) == 84 and 84 + 50 * int(np.frombuffer(head[80:84], "<u4")[0]) == size:
+        return
+    if head.lstrip()[:5].lower() == b"solid":
+        return
+    n = int(np.frombuffer(head[80:84], "<u4")[0]) if len(head) == 84 else 0
+    raise InputError(
+        f"not an STL file: not ASCII ('solid ...') and not binary ({size} bytes, but a binary "
+        f"STL with the {n} triangles its header counts has {84 + 50 * n})",
+        src,
+    )
+
+
 def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle surface from ``.stl``, ``.obj``, ``.off`` or ``.ply``.
 
@@ -513,6 +540,8 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     elif ext == ".obj":
         V, F = _read_obj(p, src)
     elif ext in (".stl", ".ply"):
+        if ext == ".stl":
+            _check_stl(p, src)
         mesh = _meshio_read(p, src)
         V = np.asarray(mesh.points, dtype=np.float64)
         blocks = []
