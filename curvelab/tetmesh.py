@@ -316,11 +316,6 @@ def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def _enclosed_volume(V: np.ndarray, F: np.ndarray) -> float:
-    """Volume enclosed by a closed triangle surface (divergence theorem), absolute value."""
-    return abs(float(np.einsum("ij,ij->", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]]))) / 6.0)
-
-
 def tetrahedralize(
     Vs,
     Fs,
