@@ -362,6 +362,11 @@ def tetrahedralize(
         target_tets = int(target_tets)
     elif max_volume is not None and not (np.isfinite(max_volume) and max_volume > 0):
         raise InputError(f"max_volume: expected a finite volume > 0, got {max_volume!r}")
+    used = np.unique(F)
+    if len(used) < len(V):  # stray points would become TetGen vertices: drop them
+        remap = np.full(len(V), -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        V, F = V[used], remap[F]
     Fi = F.astype(np.int32)
     if target_tets is None:
         Vt, Tt = _tetgen(V, Fi, max_volume, quality, src)

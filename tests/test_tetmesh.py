@@ -67,9 +67,11 @@ def test_tetrahedralize_target_and_max_volume_refine():
 
 
 def test_tetrahedralize_unused_surface_vertices_dropped():
-    V = np.vstack([CUBE_V, [[5.0, 5.0, 5.0]]])  # a stray point outside the cube
-    Vt, T = tetrahedralize(V, CUBE_F, target_tets=100)
+    # Stray points outside and inside the cube; neither may become a tet vertex.
+    V = np.vstack([[[5.0, 5.0, 5.0]], CUBE_V, [[0.3, 0.4, 0.5]]])
+    Vt, T = tetrahedralize(V, CUBE_F + 1)
     assert np.all(Vt.max(0) <= 1.0)
+    assert not np.any(np.all(np.isclose(Vt, [0.3, 0.4, 0.5]), axis=1))
     assert tet_volumes(Vt, T).sum() == pytest.approx(1.0)
 
 
