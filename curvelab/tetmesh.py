@@ -7,6 +7,9 @@ The build direction ``up`` is a unit vector; the platform is the lowest point al
 
 from __future__ import annotations
 
+import os
+import tempfile
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,6 +20,7 @@ from curvelab.errors import InputError
 # _REL_TOL * d^2 and a tet when |volume| <= _REL_TOL * d^3, d the bounding-box diagonal.  Far
 # above double-precision round-off (~1e-16 d^k), far below any printable element.
 _REL_TOL = 1e-12
+_TETGEN_LOCK = threading.Lock()  # tetrahedralize changes the working folder around TetGen
 
 __all__ = [
     "TetMesh",
@@ -415,7 +419,15 @@ def _tetgen(V, F, max_volume, quality, src):
         opts["maxvolume"] = float(max_volume)
         opts["fixedvolume"] = True  # TetGen's -a switch; without it maxvolume is ignored
     try:
-        out = tetgen.TetGen(V, F).tetrahedralize(**opts)
+        # On a self-intersecting surface TetGen writes _skipped.node/.face into the working
+        # folder; run it in a scratch folder so that compute code leaves no files behind.
+        with _TETGEN_LOCK, tempfile.TemporaryDirectory(prefix="curvelab-tetgen-") as scratch:
+            cwd = os.getcwd()
+            os.chdir(scratch)
+            try:
+                out = tetgen.TetGen(V, F).tetrahedralize(**opts)
+            finally:
+                os.chdir(cwd)
     except Exception as exc:  # TetGen reports self-intersections etc. as RuntimeError
         msg = str(exc).strip().splitlines()
         raise InputError(
