@@ -271,10 +271,16 @@ def test_non_manifold_surface(tmp_path):
 
 
 def test_self_intersecting_surface(tmp_path):
-    p = _off(
-        tmp_path / "overlap.off", np.vstack([CUBE_V, CUBE_V + 0.5]), np.vstack([CUBE_F, CUBE_F + 8])
-    )
-    _fails(p, "TetGen could not tetrahedralise", "self-intersections")
+    V = np.vstack([CUBE_V, CUBE_V + 0.5])  # two closed cubes that cut through each other
+    p = _off(tmp_path / "overlap.off", V, np.vstack([CUBE_F, CUBE_F + 8]))
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        _fails(p.name, "TetGen could not tetrahedralise", "self-intersections")
+        assert os.getcwd() == str(tmp_path)
+    finally:
+        os.chdir(cwd)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["overlap.off"]  # no _skipped.*
 
 
 def test_zero_area_surface_triangle(tmp_path):
