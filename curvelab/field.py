@@ -106,10 +106,15 @@ class FieldSolver:
     mesh : TetMesh
     base : (b,) int array of base vertex ids (heat sources and ``phi = 0``)
     t_factor : float
-        Heat time step ``t = (t_factor * h)^2`` with h the mean edge length. The plain
-        ``t = h^2`` (t_factor 1) fails the "distance >= height" test on real, non-Delaunay tet
-        meshes (its heat solution goes negative); the default 2 passes on the shared models
-        (see tests/test_field.py).
+        Heat time step ``t = (max(t_factor * h, diag / decay_span))^2`` with h the mean edge
+        length and diag the bounding-box diagonal. The plain ``t = h^2`` (t_factor 1) fails the
+        "distance >= height" test on real, non-Delaunay tet meshes (15 % of the kitten's
+        vertices lie below their height): its heat solution goes negative and, far from the
+        base, falls to ~exp(-D / sqrt(t)) ~ 1e-19, below round-off, so its gradient there is
+        noise. t_factor 2 passes on the shared models (see tests/test_field.py).
+    decay_span : float
+        Lower bound ``sqrt(t) >= diag / decay_span`` so that the heat at the far end of the
+        part (~exp(-decay_span)) stays well above double round-off on finely meshed parts.
 
     Examples
     --------
@@ -117,7 +122,9 @@ class FieldSolver:
     >>> phi = solver.poisson(solver.heat_direction())  # geodesic distance, mm  # doctest: +SKIP
     """
 
-    def __init__(self, mesh: TetMesh, base: np.ndarray, *, t_factor: float = 2.0):
+    def __init__(
+        self, mesh: TetMesh, base: np.ndarray, *, t_factor: float = 2.0, decay_span: float = 30.0
+    ):
         base = np.unique(np.asarray(base, dtype=np.int64))
         n = mesh.n_vertices
         if len(base) == 0:
@@ -126,6 +133,9 @@ class FieldSolver:
             raise InputError(f"base: vertex ids must lie in [0, {n}), got {base.min()}..{base.max()}")
         if not (np.isfinite(t_factor) and t_factor > 0):
             raise InputError(f"t_factor: must be > 0, got {t_factor}")
+        if not (np.isfinite(decay_span) and decay_span > 0):
+            raise InputError(f"decay_span: must be > 0, got {decay_span}")
+        self.decay_span = float(decay_span)
         self.mesh = mesh
         self.base = base
         self.t_factor = float(t_factor)
@@ -142,7 +152,8 @@ class FieldSolver:
     # -- heat step ---------------------------------------------------------------------------
     @property
     def t(self) -> float:
-        return (self.t_factor * self.mesh.mean_edge_length) ** 2
+        h = self.mesh.mean_edge_length
+        return max(self.t_factor * h, self.mesh.bbox_diagonal() / self.decay_span) ** 2
 
     def heat(self) -> np.ndarray:
         """Heat after one implicit step from the base, ``(M + t L) u = delta_base``; ``(n,)``."""

@@ -74,11 +74,28 @@ def test_uniform_weight_scales_the_field():
 
 
 @pytest.mark.slow
-def test_kitten_geodesic_never_below_height(kitten):
-    # DESIGN.md's invariant: a distance from the base is never shorter than the height above it.
-    f = geodesic_field(kitten)
-    tol = 2 * kitten.mean_edge_length
-    below = f.phi < kitten.height - tol
+@pytest.mark.parametrize(
+    "name, up",
+    [("kitten_tet.mesh", "+y"), ("YogaNew_genus2.tet", "+y"), ("ring_genus1.tet", "+y")],
+)
+def test_real_geodesic_never_below_height(name, up):
+    # DESIGN.md's invariant: a distance from the base is never shorter than the height above it,
+    # up to the heat method's smoothing (two mean edge lengths). t = h^2 fails it on the kitten.
+    from conftest import shared
+
+    from curvelab.io import load_model
+
+    mesh = load_model(shared(name), up=up)
+    f = geodesic_field(mesh)
+    tol = 2 * mesh.mean_edge_length
+    below = f.phi < mesh.height - tol
     assert np.all(np.isfinite(f.phi))
-    assert below.mean() == 0.0, f"{below.mean():.1%} of vertices below their height"
-    assert f.phi.max() >= kitten.height.max() - tol
+    assert below.sum() == 0, f"{below.mean():.2%} of vertices below their height"
+    assert f.phi.max() >= mesh.height.max() - tol
+
+
+def test_plain_t_equal_h_squared_fails_the_invariant_on_the_kitten(kitten):
+    # the reason for the default: with t = h^2 the heat far from the base is round-off noise
+    solver = FieldSolver(kitten, find_base(kitten), t_factor=1.0, decay_span=1e9)
+    phi = solver.field().phi
+    assert np.mean(phi < kitten.height - 2 * kitten.mean_edge_length) > 0.05
