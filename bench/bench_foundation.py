@@ -51,9 +51,15 @@ def bench(name, mesh, repeats):
     f = solver.field()
     values = layer_values(f.phi, 0.5)
     slice_field(mesh, f.phi, values[:2], grad=f.grad, thickness=False)  # warm the edge cache
-    layers, t_layers = timed(lambda: slice_field(mesh, f.phi, values, grad=f.grad, thickness=False), repeats)
-    _, t_thick = timed(lambda: slice_field(mesh, f.phi, values, grad=f.grad, thickness=True), repeats)
-    print(f"\n{name}: {mesh.n_vertices} vertices, {mesh.n_tets} tets, {len(layers)} layers at 0.5 mm")
+    layers, t_layers = timed(
+        lambda: slice_field(mesh, f.phi, values, grad=f.grad, thickness=False), repeats
+    )
+    _, t_thick = timed(
+        lambda: slice_field(mesh, f.phi, values, grad=f.grad, thickness=True), repeats
+    )
+    print(
+        f"\n{name}: {mesh.n_vertices} vertices, {mesh.n_tets} tets, {len(layers)} layers at 0.5 mm"
+    )
     rows = [
         ("gradient operator assembly", t_grad),
         ("solver set-up (L, div, Poisson factorisation)", t_setup),
@@ -65,8 +71,8 @@ def bench(name, mesh, repeats):
     ]
     for label, t in rows:
         print(f"  {label:48s} {t * 1e3:9.1f} ms")
-    print(f"  ratio field solve / floor                        {t_field / t_floor:9.2f}  (target <= 2)")
-    print(f"  layers extracted                                 {t_layers:9.2f} s  (target < 2 s at 100k tets)")
+    print(f"  {'ratio field solve / floor':48s} {t_field / t_floor:9.2f}  (target <= 2)")
+    print(f"  {'layers extracted':48s} {t_layers:9.2f} s  (target < 2 s at 100k tets)")
     return t_field / t_floor, t_layers
 
 

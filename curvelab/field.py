@@ -130,7 +130,9 @@ class FieldSolver:
         if len(base) == 0:
             raise InputError("base: no base vertices given", mesh.source)
         if base.min() < 0 or base.max() >= n:
-            raise InputError(f"base: vertex ids must lie in [0, {n}), got {base.min()}..{base.max()}")
+            raise InputError(
+                f"base: vertex ids must lie in [0, {n}), got {base.min()}..{base.max()}"
+            )
         if not (np.isfinite(t_factor) and t_factor > 0):
             raise InputError(f"t_factor: must be > 0, got {t_factor}")
         if not (np.isfinite(decay_span) and decay_span > 0):

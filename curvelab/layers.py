@@ -144,8 +144,7 @@ def _march(V, T, phi, values, TE=None, grad=None):
     # endpoints of each crossed edge, ordered (below, above)
     ea = T[ft[:, None], _EDGES[le, 0]]
     eb = T[ft[:, None], _EDGES[le, 1]]
-    pa, pb = phi[ea], phi[eb]
-    swap = pa >= Ff[:, None]
+    swap = phi[ea] >= Ff[:, None]
     lo_v = np.where(swap, eb, ea)
     hi_v = np.where(swap, ea, eb)
     plo, phi_hi = phi[lo_v], phi[hi_v]

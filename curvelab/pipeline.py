@@ -72,7 +72,9 @@ def field_for(mesh: TetMesh, params: SliceParams, base: np.ndarray | None = None
     return FieldSolver(mesh, base, t_factor=params.t_factor).field()
 
 
-def slice_model(mesh: TetMesh, params: SliceParams = SliceParams(), *, progress=None) -> SliceResult:
+def slice_model(
+    mesh: TetMesh, params: SliceParams = SliceParams(), *, progress=None
+) -> SliceResult:
     """Field and curved layers of ``mesh``; ``timings`` holds seconds per step."""
     timings = {}
     t0 = time.perf_counter()
@@ -80,7 +82,9 @@ def slice_model(mesh: TetMesh, params: SliceParams = SliceParams(), *, progress=
     f = field_for(mesh, params, base)
     timings["field_s"] = time.perf_counter() - t0
     if not np.all(np.isfinite(f.phi)):
-        raise InputError(f"field: {int((~np.isfinite(f.phi)).sum())} values are not finite", mesh.source)
+        raise InputError(
+            f"field: {int((~np.isfinite(f.phi)).sum())} values are not finite", mesh.source
+        )
     t0 = time.perf_counter()
     values = layer_values(f.phi, params.layer_height)
     layers = slice_field(mesh, f.phi, values, grad=f.grad, progress=progress)

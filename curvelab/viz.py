@@ -36,7 +36,9 @@ def layers_polydata(layers):
     F = np.concatenate([layer.F + o for layer, o in zip(layers, offs, strict=False)])
     faces = np.hstack([np.full((len(F), 1), 3), F]).ravel()
     poly = pv.PolyData(V, faces)
-    poly.point_data["layer"] = np.concatenate([np.full(layer.n_vertices, layer.index) for layer in layers])
+    poly.point_data["layer"] = np.concatenate(
+        [np.full(layer.n_vertices, layer.index) for layer in layers]
+    )
     poly.point_data["thickness"] = np.concatenate([layer.thickness for layer in layers])
     return poly
 
@@ -55,16 +57,31 @@ def _camera_for(plotter, up):
     plotter.reset_camera()
 
 
-def plot_layers(poly, *, up=(0, 0, 1), color="layer", every=1, plotter=None, window_size=(1000, 900),
-                title=None, cmap="viridis"):
+def plot_layers(
+    poly,
+    *,
+    up=(0, 0, 1),
+    color="layer",
+    every=1,
+    plotter=None,
+    window_size=(1000, 900),
+    title=None,
+    cmap="viridis",
+):
     """A plotter showing the layer stack coloured by ``color`` (a point array of ``poly``)."""
     pv = _pv()
     p = plotter or pv.Plotter(off_screen=True, window_size=window_size)
     if every > 1 and "layer" in poly.point_data:
         keep = (poly.point_data["layer"] % every) == 0
         poly = poly.extract_points(keep, adjacent_cells=False)
-    p.add_mesh(poly, scalars=color, cmap=cmap, smooth_shading=True, show_scalar_bar=True,
-               scalar_bar_args={"title": color})
+    p.add_mesh(
+        poly,
+        scalars=color,
+        cmap=cmap,
+        smooth_shading=True,
+        show_scalar_bar=True,
+        scalar_bar_args={"title": color},
+    )
     if title:
         p.add_text(title, font_size=10)
     _camera_for(p, up)
@@ -157,16 +174,22 @@ def show_mesh(mesh, base=None, *, plotter=None, show_edges=True):
     pv = _pv()
     p = plotter or pv.Plotter()
     sv = mesh.boundary_faces
-    p.add_mesh(surface_polydata(mesh.V, sv), color="lightsteelblue", show_edges=show_edges,
-               edge_color="gray", opacity=1.0)
+    p.add_mesh(
+        surface_polydata(mesh.V, sv),
+        color="lightsteelblue",
+        show_edges=show_edges,
+        edge_color="gray",
+        opacity=1.0,
+    )
     if base is not None and len(base):
         p.add_points(mesh.V[base], color="red", point_size=8, render_points_as_spheres=True)
     _camera_for(p, mesh.up)
     return p
 
 
-def show_field(mesh, field, *, scalars="phi", arrows=True, n_arrows=1500, clip=True, plotter=None,
-               seed=0):
+def show_field(
+    mesh, field, *, scalars="phi", arrows=True, n_arrows=1500, clip=True, plotter=None, seed=0
+):
     """The field on a clipped view of the part, with the unit direction field as arrows.
 
     ``scalars`` is ``"phi"`` (per vertex), ``"weight"`` (the RBF weight R per tet) or
@@ -174,14 +197,20 @@ def show_field(mesh, field, *, scalars="phi", arrows=True, n_arrows=1500, clip=T
     """
     pv = _pv()
     p = plotter or pv.Plotter()
-    grid = tet_grid(mesh, {"phi": field.phi, "height": mesh.height},
-                    {"weight": field.weight, "H": field.H})
+    grid = tet_grid(
+        mesh, {"phi": field.phi, "height": mesh.height}, {"weight": field.weight, "H": field.H}
+    )
     shown = grid
     if clip:
         side = np.cross(mesh.up, [0, 0, 1.0]) if abs(mesh.up[2]) < 0.9 else np.array([1.0, 0, 0])
         shown = grid.clip(normal=side / np.linalg.norm(side), origin=mesh.V.mean(0), crinkle=True)
-    p.add_mesh(shown, scalars=scalars, cmap="turbo", show_scalar_bar=True,
-               scalar_bar_args={"title": scalars})
+    p.add_mesh(
+        shown,
+        scalars=scalars,
+        cmap="turbo",
+        show_scalar_bar=True,
+        scalar_bar_args={"title": scalars},
+    )
     if arrows:
         rng = np.random.default_rng(seed)
         pick = rng.choice(mesh.n_tets, size=min(n_arrows, mesh.n_tets), replace=False)
@@ -193,8 +222,15 @@ def show_field(mesh, field, *, scalars="phi", arrows=True, n_arrows=1500, clip=T
     return p
 
 
-def layer_browser(layers, *, scalars="thickness", data: dict | None = None, marks: dict | None = None,
-                  clim=None, context=None):
+def layer_browser(
+    layers,
+    *,
+    scalars="thickness",
+    data: dict | None = None,
+    marks: dict | None = None,
+    clim=None,
+    context=None,
+):
     """An ipywidgets slider scrolling through the layers, coloured by ``scalars``.
 
     ``data`` maps a scalar name to a list of per-layer per-vertex arrays (e.g. ``"S_V"``);
@@ -224,16 +260,28 @@ def layer_browser(layers, *, scalars="thickness", data: dict | None = None, mark
         for name in ("layer", "marks"):
             if name in state:
                 p.remove_actor(state.pop(name))
-        state["layer"] = p.add_mesh(poly, scalars=scalars, cmap="coolwarm", clim=clim,
-                                    show_scalar_bar=True, scalar_bar_args={"title": scalars})
+        state["layer"] = p.add_mesh(
+            poly,
+            scalars=scalars,
+            cmap="coolwarm",
+            clim=clim,
+            show_scalar_bar=True,
+            scalar_bar_args={"title": scalars},
+        )
         ids = (marks or {}).get(k)
         if ids is not None and len(ids):
-            state["marks"] = p.add_points(layer.V[ids], color="black", point_size=9,
-                                          render_points_as_spheres=True)
+            state["marks"] = p.add_points(
+                layer.V[ids], color="black", point_size=9, render_points_as_spheres=True
+            )
         p.add_text(f"layer {layer.index}  (phi = {layer.value:.2f})", name="title", font_size=10)
 
-    slider = widgets.IntSlider(value=len(layers) // 2, min=0, max=max(len(layers) - 1, 0),
-                               description="layer", continuous_update=False)
+    slider = widgets.IntSlider(
+        value=len(layers) // 2,
+        min=0,
+        max=max(len(layers) - 1, 0),
+        description="layer",
+        continuous_update=False,
+    )
     if layers:
         draw(slider.value)
         up = layers[slider.value].normals.mean(0)
@@ -312,15 +360,25 @@ def base_slider(mesh, base_tol=0.5, *, max_tol=None):
         if "pts" in state:
             p.remove_actor(state.pop("pts"))
         base = find_base(mesh, tol)
-        state["pts"] = p.add_points(mesh.V[base], color="red", point_size=8, render_points_as_spheres=True)
+        state["pts"] = p.add_points(
+            mesh.V[base], color="red", point_size=8, render_points_as_spheres=True
+        )
         label.value = f"{len(base)} base vertices within {tol:.2f} mm"
 
     max_tol = max_tol or max(5 * base_tol, 0.05 * float(mesh.height.max()))
-    slider = widgets.FloatSlider(value=base_tol, min=0.0, max=max_tol, step=max_tol / 100,
-                                 description="base tol", continuous_update=False)
+    slider = widgets.FloatSlider(
+        value=base_tol,
+        min=0.0,
+        max=max_tol,
+        step=max_tol / 100,
+        description="base tol",
+        continuous_update=False,
+    )
     draw(base_tol)
     slider.observe(lambda ch: (draw(ch["new"]), p.render()), names="value")
-    return widgets.VBox([slider, label, p.show(return_viewer=True) if _live() else widgets.Label("")])
+    return widgets.VBox(
+        [slider, label, p.show(return_viewer=True) if _live() else widgets.Label("")]
+    )
 
 
 def _live() -> bool:

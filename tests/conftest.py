@@ -12,8 +12,12 @@ from curvelab.tetmesh import TetMesh, tet_volumes
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 # Kuhn subdivision of the unit cube into 6 positively oriented tets along the 0-7 diagonal.
-_CUBE = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]])
-_KUHN = np.array([[0, 1, 3, 7], [0, 3, 2, 7], [0, 2, 6, 7], [0, 6, 4, 7], [0, 4, 5, 7], [0, 5, 1, 7]])
+_CUBE = np.array(
+    [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]]
+)
+_KUHN = np.array(
+    [[0, 1, 3, 7], [0, 3, 2, 7], [0, 2, 6, 7], [0, 6, 4, 7], [0, 4, 5, 7], [0, 5, 1, 7]]
+)
 
 
 def box_mesh(nx: int, ny: int, nz: int, size=(1.0, 1.0, 1.0), jitter: float = 0.0, seed: int = 0):

@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
-from conftest import box_mesh, shared
 
+from conftest import box_mesh, shared
 from curvelab.cli import main
 from curvelab.cli.common import load_run
 from curvelab.io import write_tet
@@ -21,7 +21,10 @@ def slab(tmp_path):
 
 def test_slice_planar_slab_writes_a_complete_run(slab, tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["slice", str(slab), "--method", "planar", "--layer-height", "0.5", "--out", str(out)]) == 0
+    assert (
+        main(["slice", str(slab), "--method", "planar", "--layer-height", "0.5", "--out", str(out)])
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["layers"]["count"] == 8
     assert summary["thickness"]["min_mm"] == pytest.approx(0.5)
@@ -38,8 +41,25 @@ def test_slice_planar_slab_writes_a_complete_run(slab, tmp_path, capsys):
 def test_slice_replaces_an_existing_run_and_info_prints_stats(slab, tmp_path, capsys):
     out = tmp_path / "run"
     for h in ("1.0", "0.5"):
-        assert main(["slice", str(slab), "--layer-height", h, "--out", str(out), "--layer-format", "ply"]) == 0
-    assert len(list((out / "layers").glob("*.ply"))) == json.loads((out / "summary.json").read_text())["layers"]["count"]
+        assert (
+            main(
+                [
+                    "slice",
+                    str(slab),
+                    "--layer-height",
+                    h,
+                    "--out",
+                    str(out),
+                    "--layer-format",
+                    "ply",
+                ]
+            )
+            == 0
+        )
+    assert (
+        len(list((out / "layers").glob("*.ply")))
+        == json.loads((out / "summary.json").read_text())["layers"]["count"]
+    )
     capsys.readouterr()
     assert main(["info", str(slab), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
@@ -64,7 +84,11 @@ def _bad_files(tmp_path):
         return str(p)
 
     V, T = box_mesh(1, 1, 1)
-    good = "\n".join([f"{len(V)} vertices", f"{len(T)} tets"] + [" ".join(map(str, v)) for v in V] + ["4 " + " ".join(map(str, t)) for t in T])
+    good = "\n".join(
+        [f"{len(V)} vertices", f"{len(T)} tets"]
+        + [" ".join(map(str, v)) for v in V]
+        + ["4 " + " ".join(map(str, t)) for t in T]
+    )
     lines = good.splitlines()
     nan = lines.copy()
     nan[3] = "nan 0 0"
@@ -89,8 +113,18 @@ def _bad_files(tmp_path):
 
 @pytest.mark.parametrize(
     "kind",
-    ["empty file", "unknown extension", "truncated .tet", "NaN coordinate", "index out of range",
-     "all-degenerate tets", "open surface", "missing file", "folder as model", "garbage .mesh"],
+    [
+        "empty file",
+        "unknown extension",
+        "truncated .tet",
+        "NaN coordinate",
+        "index out of range",
+        "all-degenerate tets",
+        "open surface",
+        "missing file",
+        "folder as model",
+        "garbage .mesh",
+    ],
 )
 def test_bad_model_files_exit_2_with_one_line_and_no_output(kind, tmp_path, capsys):
     path, needle = _bad_files(tmp_path)[kind]

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from conftest import box_mesh
 
+from conftest import box_mesh
 from curvelab.errors import InputError
 from curvelab.field import FieldSolver, geodesic_field, gradient_operator, planar_field
 from curvelab.tetmesh import TetMesh, find_base
@@ -82,7 +82,6 @@ def test_real_geodesic_never_below_height(name, up):
     # DESIGN.md's invariant: a distance from the base is never shorter than the height above it,
     # up to the heat method's smoothing (two mean edge lengths). t = h^2 fails it on the kitten.
     from conftest import shared
-
     from curvelab.io import load_model
 
     mesh = load_model(shared(name), up=up)

@@ -3,8 +3,8 @@
 import igl
 import numpy as np
 import pytest
-from conftest import box_mesh
 
+from conftest import box_mesh
 from curvelab.errors import InputError
 from curvelab.field import geodesic_field, planar_field
 from curvelab.layers import boundary_loops, extract_isosurface, layer_values, slice_field
@@ -54,7 +54,9 @@ def test_slab_planar_gives_height_over_h_layers_at_the_right_heights():
         np.testing.assert_allclose(layer.V[:, 2], 0.5 * (k + 1), atol=1e-12)
         assert layer.area == pytest.approx(36.0, rel=1e-12)
         np.testing.assert_allclose(layer.thickness, 0.5, atol=1e-12)
-        np.testing.assert_allclose(layer.normals, np.tile([0, 0, 1], (layer.n_vertices, 1)), atol=1e-12)
+        np.testing.assert_allclose(
+            layer.normals, np.tile([0, 0, 1], (layer.n_vertices, 1)), atol=1e-12
+        )
 
 
 def test_iso_value_through_vertices_has_no_holes_or_duplicates():
@@ -66,9 +68,20 @@ def test_iso_value_through_vertices_has_no_holes_or_duplicates():
         assert len(np.unique(np.round(P, 12), axis=0)) == len(P), "duplicated points"
         assert _edge_use(F).max() <= 2, "non-manifold edge"
         assert _components(F, len(P)) == 1
-        chi = len(P) - len(np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)) + len(F)
+        chi = (
+            len(P)
+            - len(
+                np.unique(
+                    np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1),
+                    axis=0,
+                )
+            )
+            + len(F)
+        )
         assert chi == 1, "a layer across the box is a disk"
-        assert 0.5 * np.linalg.norm(np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]), axis=1).sum() == pytest.approx(16.0)
+        assert 0.5 * np.linalg.norm(
+            np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]), axis=1
+        ).sum() == pytest.approx(16.0)
     # a diagonal field through vertices: phi = x + y + z at integer values
     phi = V.sum(axis=1)
     P, F = extract_isosurface(V, T, phi, 6.0)

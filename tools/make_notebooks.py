@@ -76,8 +76,14 @@ def main():
     HERE.mkdir(exist_ok=True)
     for name, (title, cells) in NOTEBOOKS.items():
         nb = nbformat.v4.new_notebook()
-        nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-        nb.cells = [nbformat.v4.new_markdown_cell(title)] + [nbformat.v4.new_code_cell(c) for c in cells]
+        nb.metadata["kernelspec"] = {
+            "name": "python3",
+            "display_name": "Python 3",
+            "language": "python",
+        }
+        nb.cells = [nbformat.v4.new_markdown_cell(title)] + [
+            nbformat.v4.new_code_cell(c) for c in cells
+        ]
         for i, c in enumerate(nb.cells):
             c["id"] = f"{name[:2]}-{i:02d}"
         nbformat.write(nb, HERE / f"{name}.ipynb")

@@ -20,10 +20,23 @@ RUN_FIELD = "field.vtu"
 
 def add_model_args(p) -> None:
     """``MODEL`` plus ``--up``, ``--scale``, ``--target-tets``."""
-    p.add_argument("model", metavar="MODEL", help="tet mesh (.tet .mesh .msh .vtu .vtk) or closed surface (.stl .obj .off .ply)")
-    p.add_argument("--up", default="+z", help="build direction: +x -y +z ... or 'x,y,z' (default +z)")
-    p.add_argument("--scale", type=float, default=1.0, help="factor applied to the coordinates (result in mm)")
-    p.add_argument("--target-tets", type=int, default=None, help="approximate tet count when tetrahedralising a surface")
+    p.add_argument(
+        "model",
+        metavar="MODEL",
+        help="tet mesh (.tet .mesh .msh .vtu .vtk) or closed surface (.stl .obj .off .ply)",
+    )
+    p.add_argument(
+        "--up", default="+z", help="build direction: +x -y +z ... or 'x,y,z' (default +z)"
+    )
+    p.add_argument(
+        "--scale", type=float, default=1.0, help="factor applied to the coordinates (result in mm)"
+    )
+    p.add_argument(
+        "--target-tets",
+        type=int,
+        default=None,
+        help="approximate tet count when tetrahedralising a surface",
+    )
 
 
 def load_model_from_args(args) -> TetMesh:
@@ -44,18 +57,25 @@ def load_run(run_dir) -> tuple[TetMesh, Field, dict]:
 
     run = Path(run_dir)
     if not run.is_dir():
-        raise InputError("not a run folder (expected a folder written by 'curvelab slice')", str(run))
+        raise InputError(
+            "not a run folder (expected a folder written by 'curvelab slice')", str(run)
+        )
     for name in (RUN_SUMMARY, RUN_MODEL, RUN_FIELD):
         if not (run / name).is_file():
             raise InputError(f"run folder lacks {name}", str(run))
     try:
         summary = json.loads((run / RUN_SUMMARY).read_text())
     except json.JSONDecodeError as exc:
-        raise InputError(f"unreadable JSON ({exc.msg} at line {exc.lineno})", str(run / RUN_SUMMARY)) from None
+        raise InputError(
+            f"unreadable JSON ({exc.msg} at line {exc.lineno})", str(run / RUN_SUMMARY)
+        ) from None
     V, T = read_tet(run / RUN_MODEL)
     model = summary.get("model", {})
     mesh = TetMesh(
-        V=V, T=T, up=parse_up(model.get("up", "+z")), scale=float(model.get("scale", 1.0)),
+        V=V,
+        T=T,
+        up=parse_up(model.get("up", "+z")),
+        scale=float(model.get("scale", 1.0)),
         source=model.get("source", RUN_MODEL),
     )
     import meshio
@@ -67,11 +87,20 @@ def load_run(run_dir) -> tuple[TetMesh, Field, dict]:
     weight = np.ones(mesh.n_tets)
     if "weight" in fm.cell_data:
         weight = np.asarray(fm.cell_data["weight"][0], dtype=float)
-    H = np.asarray(fm.cell_data["H"][0], dtype=float) if "H" in fm.cell_data else np.zeros((mesh.n_tets, 3))
+    H = (
+        np.asarray(fm.cell_data["H"][0], dtype=float)
+        if "H" in fm.cell_data
+        else np.zeros((mesh.n_tets, 3))
+    )
     G, _ = gradient_operator(mesh.V, mesh.T)
     field = Field(
-        phi=phi, H=H, grad=(G @ phi).reshape(-1, 3), method=summary.get("method", "geodesic"),
-        base=np.flatnonzero(np.asarray(fm.point_data.get("base", np.zeros(len(phi))))).astype(np.int64),
+        phi=phi,
+        H=H,
+        grad=(G @ phi).reshape(-1, 3),
+        method=summary.get("method", "geodesic"),
+        base=np.flatnonzero(np.asarray(fm.point_data.get("base", np.zeros(len(phi))))).astype(
+            np.int64
+        ),
         weight=weight,
     )
     return mesh, field, summary

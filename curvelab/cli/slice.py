@@ -10,7 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from curvelab import __version__
-from curvelab.cli.common import RUN_FIELD, RUN_MODEL, RUN_SUMMARY, add_model_args, load_model_from_args
+from curvelab.cli.common import (
+    RUN_FIELD,
+    RUN_MODEL,
+    RUN_SUMMARY,
+    add_model_args,
+    load_model_from_args,
+)
 from curvelab.errors import InputError
 from curvelab.progress import progress
 
@@ -23,10 +29,21 @@ def register(sub) -> None:
     p = sub.add_parser("slice", help="compute the fabrication field and cut it into curved layers")
     add_model_args(p)
     p.add_argument("--method", choices=("planar", "geodesic"), default="geodesic")
-    p.add_argument("--layer-height", type=float, default=0.5, help="nominal layer height dF, mm (default 0.5)")
-    p.add_argument("--base-tol", type=float, default=0.5, help="base: surface vertices within this of the platform, mm")
-    p.add_argument("--t-factor", type=float, default=2.0, help="heat step t = (t_factor * mean edge)^2")
-    p.add_argument("--layer-format", choices=LAYER_FORMATS, default="vtp", help="per-layer file format")
+    p.add_argument(
+        "--layer-height", type=float, default=0.5, help="nominal layer height dF, mm (default 0.5)"
+    )
+    p.add_argument(
+        "--base-tol",
+        type=float,
+        default=0.5,
+        help="base: surface vertices within this of the platform, mm",
+    )
+    p.add_argument(
+        "--t-factor", type=float, default=2.0, help="heat step t = (t_factor * mean edge)^2"
+    )
+    p.add_argument(
+        "--layer-format", choices=LAYER_FORMATS, default="vtp", help="per-layer file format"
+    )
     p.add_argument("--out", required=True, help="output folder (written atomically)")
     p.add_argument("--png", default=None, help="also draw the layer stack to this PNG")
     p.set_defaults(func=cmd_slice)
@@ -75,7 +92,10 @@ def cmd_slice(args) -> int:
     from curvelab.pipeline import SliceParams, slice_model
 
     params = SliceParams(
-        method=args.method, layer_height=args.layer_height, base_tol=args.base_tol, t_factor=args.t_factor
+        method=args.method,
+        layer_height=args.layer_height,
+        base_tol=args.base_tol,
+        t_factor=args.t_factor,
     )
     out = Path(args.out)
     if args.png and Path(args.png).resolve().parent == out.resolve():
@@ -91,7 +111,8 @@ def cmd_slice(args) -> int:
     th = result.thickness_stats()
     print(
         f"{mesh.source}: {args.method} field, {n} layers at {args.layer_height} mm "
-        f"(phi max {result.field.phi.max():.2f} mm), thickness median {th.get('median_mm', float('nan')):.3f} mm "
+        f"(phi max {result.field.phi.max():.2f} mm), "
+        f"thickness median {th.get('median_mm', float('nan')):.3f} mm "
         f"-> {out}"
     )
     if args.png:
@@ -102,9 +123,18 @@ def cmd_slice(args) -> int:
     return 0
 
 
-def write_run(folder: Path, result, *, model_path: str, layer_format: str = "vtp", extra: dict | None = None):
+def write_run(
+    folder: Path, result, *, model_path: str, layer_format: str = "vtp", extra: dict | None = None
+):
     """Write a slicing result into ``folder`` (the CLI hands in a temporary folder)."""
-    from curvelab.io import atomic_write, write_field_vtu, write_polydata_vtp, write_surface, write_tet, write_vtm
+    from curvelab.io import (
+        atomic_write,
+        write_field_vtu,
+        write_polydata_vtp,
+        write_surface,
+        write_tet,
+        write_vtm,
+    )
 
     t0 = time.perf_counter()
     mesh, f, layers = result.mesh, result.field, result.layers
@@ -113,7 +143,9 @@ def write_run(folder: Path, result, *, model_path: str, layer_format: str = "vtp
     base = np.zeros(mesh.n_vertices)
     base[f.base] = 1.0
     write_field_vtu(
-        folder / RUN_FIELD, mesh.V, mesh.T,
+        folder / RUN_FIELD,
+        mesh.V,
+        mesh.T,
         point_data={"phi": f.phi, "height": mesh.height, "base": base},
         cell_data={"H": f.H, "grad": f.grad, "weight": f.weight},
     )
@@ -133,7 +165,9 @@ def write_run(folder: Path, result, *, model_path: str, layer_format: str = "vtp
         F = np.concatenate([layer.F + o for layer, o in zip(layers, offs, strict=False)])
         idx = np.concatenate([np.full(layer.n_vertices, layer.index, float) for layer in layers])
         write_polydata_vtp(
-            folder / "layers.vtp", V, F,
+            folder / "layers.vtp",
+            V,
+            F,
             point_data={
                 "layer": idx,
                 "thickness": np.concatenate([layer.thickness for layer in layers]),
@@ -146,7 +180,11 @@ def write_run(folder: Path, result, *, model_path: str, layer_format: str = "vtp
         "python": platform.python_version(),
         "method": f.method,
         "params": {k: getattr(result.params, k) for k in result.params.__dataclass_fields__},
-        "model": {**mesh.stats(), "path": str(Path(model_path).resolve()), "findings": list(mesh.findings)},
+        "model": {
+            **mesh.stats(),
+            "path": str(Path(model_path).resolve()),
+            "findings": list(mesh.findings),
+        },
         "base_vertex_count": int(len(f.base)),
         "field": {"min": float(f.phi.min()), "max": float(f.phi.max())},
         "layers": {
@@ -160,7 +198,12 @@ def write_run(folder: Path, result, *, model_path: str, layer_format: str = "vtp
         },
         "thickness": result.thickness_stats(),
         "timings_s": {k: round(v, 4) for k, v in result.timings.items()},
-        "files": {"model": RUN_MODEL, "field": RUN_FIELD, "layers": "layers/", "combined": "layers.vtp"},
+        "files": {
+            "model": RUN_MODEL,
+            "field": RUN_FIELD,
+            "layers": "layers/",
+            "combined": "layers.vtp",
+        },
     }
     if extra:
         summary.update(extra)
