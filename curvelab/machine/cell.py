@@ -72,7 +72,7 @@ class PlanOptions:
     margin_soft: float = 0.25
     singularity_weight: float = 1.0
     psi_weight: float = 0.01
-    max_slowdown_passes: int = 10
+    max_slowdown_passes: int = 30
 
     def __post_init__(self):
         if not (self.psi_max >= self.psi_min):

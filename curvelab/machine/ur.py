@@ -337,6 +337,7 @@ def constraint_errors(q, points, directions, cell: Cell):
 
 # --------------------------------------------------------------------------- planning
 
+MAX_SLOWDOWN = 50.0  # a segment is never slowed below 1/50 of its feed rate (then reported)
 _UNREACHABLE = 1e12  # DP state cost of a pose with no IK solution on that branch
 _INFEASIBLE = 1e6  # DP state cost of a state below a hard margin or outside the joint limits
 
@@ -752,20 +753,32 @@ def plan_robot(toolpath: Toolpath, cell: Cell, *, progress=None) -> Plan:
         dts = np.where(dts > 0, dts, 1.0 / rate)
         qd = np.diff(q_t, axis=0) / dts[:, None]
         qdd = np.diff(qd, axis=0) / dts[1:, None] if len(qd) > 1 else np.zeros((0, 6))
-        rv = np.nanmax(np.abs(qd) / cell.qd_max, axis=1) if len(qd) else np.zeros(0)
-        ra = np.nanmax(np.abs(qdd) / cell.qdd_max, axis=1) if len(qdd) else np.zeros(0)
+        rv = np.fmax.reduce(np.abs(qd) / cell.qd_max, axis=1) if len(qd) else np.zeros(0)
+        ra = np.fmax.reduce(np.abs(qdd) / cell.qdd_max, axis=1) if len(qdd) else np.zeros(0)
         # time-scale offending segments (and their neighbours, so the change is gradual) by
         # k = max(speed ratio, sqrt(accel ratio)): speed cap / k, path acceleration / k^2
         fac = np.ones(n - 1)
         if len(rv):
             np.maximum.at(fac, seg[:-1], np.nan_to_num(rv, nan=1.0))
         if len(ra):
-            np.maximum.at(fac, seg[1:-1], np.sqrt(np.nan_to_num(ra, nan=1.0)))
+            # accel ~ 1/k^2 for a smooth path, ~ 1/k at a polyline vertex (a velocity jump in
+            # one servo step): the first passes assume the former, later ones the latter
+            expo = 0.5 if passes < 3 else 1.0
+            np.maximum.at(fac, seg[1:-1], np.nan_to_num(ra, nan=1.0) ** expo)
         over = fac > 1.0 + 1e-9
         if not over.any() or passes >= o.max_slowdown_passes:
             break
-        fac = maximum_filter1d(np.where(over, fac * 1.02, 1.0), size=5, mode="nearest")
-        slow = slow * fac
+        # segments through a hard singularity or out of reach are reported, not slowed
+        hard = np.array([o.wrist_min, o.elbow_min, o.shoulder_min])
+        bad_t = ~ok_t | np.any(singularity_margins(q_t, robot) < hard, axis=1)
+        bad_seg = np.zeros(n - 1, dtype=bool)
+        bad_seg[seg[bad_t]] = True
+        over &= ~bad_seg
+        if not over.any():
+            break
+        fac = np.clip(np.where(over, fac * 1.02, 1.0), 1.0, 4.0)
+        fac = maximum_filter1d(fac, size=5, mode="nearest")
+        slow = np.minimum(slow * fac, MAX_SLOWDOWN)
         passes += 1
 
     # 3. joint-limit offsets (2*pi per joint) for the whole trajectory
@@ -778,7 +791,7 @@ def plan_robot(toolpath: Toolpath, cell: Cell, *, progress=None) -> Plan:
     de = np.diff(e_t)
     on = np.zeros(len(times), dtype=bool)
     rate_e = np.zeros(len(times))
-    on[:-1] = extruding[seg[:-1]] & (de > 0)
+    on[:-1] = de > 1e-12  # the step pushes filament (a step may straddle a travel/print switch)
     rate_e[:-1] = np.where(on[:-1], de / dts, 0.0)
     level_raw = rate_e / cell.extruder_full_scale
     step_l = cell.extruder_rate_step
@@ -826,7 +839,21 @@ def plan_robot(toolpath: Toolpath, cell: Cell, *, progress=None) -> Plan:
     }
     report, problems = _evaluate(plan_kw, stats, cell)
     report["planning_time_s"] = round(time.perf_counter() - t_start, 3)
+    report = _json_safe(report)
     return Plan(valid=not problems, problems=tuple(problems), report=report, **plan_kw)
+
+
+def _json_safe(x):
+    """NaN and infinities as None, numpy scalars as Python numbers (strict JSON)."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
 
 
 def _unwrap_nan(q):
@@ -845,7 +872,7 @@ def _fit_limits(q, lo, hi):
         col = q[:, j]
         if not np.isfinite(col).any():
             continue
-        a, b = np.nanmin(col), np.nanmax(col)
+        a, b = np.fmin.reduce(col), np.fmax.reduce(col)
         ks = np.arange(-3, 4)
         viol = np.maximum(0, lo[j] - (a + 2 * np.pi * ks)) + np.maximum(
             0, (b + 2 * np.pi * ks) - hi[j]
@@ -893,8 +920,8 @@ def _evaluate(kw, stats, cell: Cell):
                     f"(waypoint {int(kw['segment'][i])}, {int(np.sum(col < hard[j]))} samples)"
                 )
     qd, qdd = stats["qd"], stats["qdd"]
-    mqd = np.nanmax(np.abs(qd), axis=0) if len(qd) else np.zeros(6)
-    mqdd = np.nanmax(np.abs(qdd), axis=0) if len(qdd) else np.zeros(6)
+    mqd = np.fmax.reduce(np.abs(qd), axis=0) if len(qd) else np.zeros(6)
+    mqdd = np.fmax.reduce(np.abs(qdd), axis=0) if len(qdd) else np.zeros(6)
     if np.any(mqd > cell.qd_max * (1 + 1e-6)):
         j = int(np.argmax(mqd / cell.qd_max))
         problems.append(
@@ -909,7 +936,7 @@ def _evaluate(kw, stats, cell: Cell):
         )
     for j in stats["limit_bad"]:
         problems.append(
-            f"joint {j + 1} range {np.degrees(np.nanmin(q_t[:, j])):.1f}..{np.degrees(np.nanmax(q_t[:, j])):.1f} deg "
+            f"joint {j + 1} range {np.degrees(np.fmin.reduce(q_t[:, j])):.1f}..{np.degrees(np.fmax.reduce(q_t[:, j])):.1f} deg "
             f"does not fit its limits {np.degrees(cell.q_min[j]):.1f}..{np.degrees(cell.q_max[j]):.1f}"
         )
     sat = int(np.sum(stats["level_raw"] > 1.0 + 0.5 * cell.extruder_rate_step))
@@ -950,12 +977,12 @@ def _evaluate(kw, stats, cell: Cell):
         "joint_accel_limit_deg_s2": np.round(np.degrees(cell.qdd_max), 3).tolist(),
         "max_joint_accel_ratio": float(np.max(mqdd / cell.qdd_max)),
         "max_joint_step_deg": np.round(
-            np.degrees(np.nanmax(np.abs(np.diff(q_t, axis=0)), axis=0)), 5
+            np.degrees(np.fmax.reduce(np.abs(np.diff(q_t, axis=0)), axis=0)), 5
         ).tolist()
         if len(q_t) > 1
         else [0.0] * 6,
         "joint_range_deg": [
-            [float(np.degrees(np.nanmin(q_t[:, j]))), float(np.degrees(np.nanmax(q_t[:, j])))]
+            [float(np.degrees(np.fmin.reduce(q_t[:, j]))), float(np.degrees(np.fmax.reduce(q_t[:, j])))]
             for j in range(6)
         ],
         "slowdown_passes": stats["slowdown_passes"],
