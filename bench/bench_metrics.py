@@ -1,0 +1,77 @@
+"""Metrics benchmark: all manufacturability metrics of all layers of a ~100k-tet model.
+
+Tetrahedralises ``kitten_nf20k.off`` (x46, +y up, ~100k tets), slices it at 0.5 mm (not timed
+as part of the metrics) and prints the split of :func:`curvelab.metrics.evaluate_layers`:
+remeshing, curvature, volumetric error, overhang, total (wall and CPU seconds). Target: total
+under 10 s on the 2-core development machine.
+
+Run: ``.venv/bin/python bench/bench_metrics.py [--method geodesic] [--workers N] [--repeats N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from pathlib import Path
+
+from curvelab.io import load_model
+from curvelab.metrics import MetricParams, evaluate_layers
+from curvelab.pipeline import SliceParams, slice_model
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", default=str(SHARED / "kitten_nf20k.off"))
+    ap.add_argument("--scale", type=float, default=46.0)
+    ap.add_argument("--up", default="+y")
+    ap.add_argument("--target-tets", type=int, default=100_000)
+    ap.add_argument("--method", default="geodesic", choices=("planar", "geodesic"))
+    ap.add_argument("--layer-height", type=float, default=0.5)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--iterations", type=int, default=MetricParams().remesh_iterations)
+    ap.add_argument("--repeats", type=int, default=1)
+    args = ap.parse_args()
+
+    t0 = time.perf_counter()
+    mesh = load_model(args.model, up=args.up, scale=args.scale, target_tets=args.target_tets)
+    t_load = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = slice_model(mesh, SliceParams(method=args.method, layer_height=args.layer_height))
+    t_slice = time.perf_counter() - t0
+    n_raw = sum(len(lay.V) for lay in res.layers)
+    print(
+        f"{Path(args.model).name} x{args.scale:g}: {mesh.n_tets} tets, {len(res.layers)} "
+        f"{args.method} layers at {args.layer_height} mm, {n_raw} raw layer vertices "
+        f"(load {t_load:.1f} s, slice {t_slice:.1f} s; not part of the metrics)"
+    )
+    params = MetricParams(remesh_iterations=args.iterations)
+    runs = []
+    for _ in range(args.repeats):
+        c0 = time.process_time()
+        m = evaluate_layers(mesh, res.field, res.layers, params, workers=args.workers)
+        cpu = time.process_time() - c0
+        runs.append((m.timings, cpu))
+    keys = ("remesh", "curvature", "volume", "overhang", "total")
+    med = {k: statistics.median(t[k] for t, _ in runs) for k in keys}
+    cpu = statistics.median(c for _, c in runs)
+    tot = m.totals()
+    print(
+        f"metrics ({args.workers} workers, {args.iterations} remesh iterations, median of "
+        f"{args.repeats}): "
+        + ", ".join(f"{k} {med[k]:.2f} s" for k in keys)
+        + f"; main-process CPU {cpu:.2f} s"
+    )
+    print(
+        f"remeshed vertices {tot['n_vertices']}, V_O {tot['V_O']}, V_U {tot['V_U']}, "
+        f"VE {tot['VE_mm3']:.1f} mm^3, S_E {tot['S_E']}, degenerate {tot['n_degenerate']}"
+    )
+    status = "OK" if med["total"] < 10.0 else "over"
+    print(f"target: total < 10 s -> {med['total']:.2f} s ({status})")
+
+
+if __name__ == "__main__":
+    main()

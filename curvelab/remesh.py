@@ -1,0 +1,438 @@
+"""Isotropic remeshing of curved layers (DESIGN.md "Remeshing"; before paper §2.5 and §3.2).
+
+Takes a :class:`curvelab.layers.Layer` (a marching-tetrahedra triangle mesh: slivers, uneven
+density) and gives a :class:`Layer` of near-equilateral triangles at a target edge length
+(default 1 mm, the nozzle diameter), so that per-vertex counts such as H_K compare between
+methods. The remeshed layer keeps:
+
+- its boundary: boundary vertices are put back onto the original boundary polyline
+  (:func:`remesh_layer` checks the result against ``boundary_tol``);
+- its orientation: faces are flipped, per connected component, to agree with the original
+  normals (the printing direction);
+- its data: ``thickness`` (mm) is interpolated barycentrically at the closest point of the
+  original layer, ``face_tet`` is taken from the original face closest to each new centroid.
+
+Backend: pymeshlab's ``meshing_isotropic_explicit_remeshing`` (Botsch & Kobbelt 2004 through
+VCG). Layers too small to remesh (fewer than :data:`MIN_FACES` triangles, or less area than a few
+target triangles) and layers the backend rejects are returned unchanged and reported as
+degenerate by :func:`remesh_layers`; nothing here raises on a bad layer.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+
+import numpy as np
+
+from curvelab.errors import InputError
+from curvelab.layers import Layer
+
+__all__ = [
+    "MIN_FACES",
+    "remesh_layer",
+    "remesh_layers",
+    "remesh_status",
+    "canonical_layer",
+    "boundary_loops",
+    "boundary_edges",
+    "vertex_normals",
+    "face_normals",
+    "boundary_deviation",
+]
+
+log = logging.getLogger(__name__)
+
+#: Layers with fewer triangles than this are not remeshed (returned as they are, degenerate).
+MIN_FACES = 8
+
+# A layer whose area is below this many ideal triangles of the target edge is left alone: the
+# remesher would collapse it to nothing.
+_MIN_TRIANGLES_OF_AREA = 2.0
+_EQUILATERAL = np.sqrt(3.0) / 4.0
+
+
+def face_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals and face areas.
+
+    Parameters
+    ----------
+    V : (k,3) float64 vertices, mm
+    F : (f,3) int64 triangles
+
+    Returns
+    -------
+    N : (f,3) unit normals (zero rows for zero-area faces)
+    A : (f,) areas, mm^2
+    """
+    if len(F) == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    d = np.linalg.norm(c, axis=1)
+    N = np.divide(c, d[:, None], out=np.zeros_like(c), where=d[:, None] > 0)
+    return N, 0.5 * d
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals ``(k,3)``; vertices with no area get ``(0,0,0)``."""
+    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]) if len(F) else np.zeros((0, 3))
+    N = np.zeros((len(V), 3))
+    for i in range(3):
+        np.add.at(N, F[:, i], c)
+    d = np.linalg.norm(N, axis=1)
+    return np.divide(N, d[:, None], out=np.zeros_like(N), where=d[:, None] > 0)
+
+
+def boundary_loops(F: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Closed boundary loops of a triangle mesh, robust to non-manifold and badly oriented input.
+
+    Boundary edges are the undirected edges used by exactly one triangle. They are chained by an
+    undirected walk, so a pinch vertex (two loops touching) or an inconsistently oriented face
+    never stalls it; a chain that cannot close (only on non-manifold input) is returned as it is.
+    Each loop runs the way its edges run in their triangles (counter-clockwise seen from the
+    normal side) by majority, starts at its smallest vertex id, and loops are sorted by that id,
+    so the result does not depend on face order.
+
+    Parameters
+    ----------
+    F : (f,3) int64 triangles
+
+    Returns
+    -------
+    tuple of (l,) int64 arrays of vertex ids, first != last.
+    """
+    B = boundary_edges(F)
+    if len(B) == 0:
+        return ()
+    out_deg = np.bincount(B[:, 0])
+    in_deg = np.bincount(B[:, 1])
+    if out_deg.max() == 1 and in_deg.max() == 1:
+        # Consistently oriented, no pinch vertex: the boundary is a permutation of its vertices.
+        nxt = dict(zip(B[:, 0].tolist(), B[:, 1].tolist(), strict=True))
+        seen = set()
+        loops = []
+        for v0 in sorted(nxt):
+            if v0 in seen:
+                continue
+            loop = [v0]
+            seen.add(v0)
+            v = nxt[v0]
+            while v != v0 and v in nxt and v not in seen:
+                loop.append(v)
+                seen.add(v)
+                v = nxt[v]
+            loops.append(np.asarray(loop, dtype=np.int64))
+        return tuple(loops)
+    directed = {(int(u), int(v)) for u, v in B}
+    adj: dict[int, list[int]] = {}
+    for e, (u, v) in enumerate(B):
+        adj.setdefault(int(u), []).append(e)
+        adj.setdefault(int(v), []).append(e)
+    used = np.zeros(len(B), dtype=bool)
+    loops = []
+    # Start walks at the smallest unused vertex, so loops are reproducible.
+    order = np.argsort(np.minimum(B[:, 0], B[:, 1]), kind="stable")
+    for e0 in order:
+        if used[e0]:
+            continue
+        u0, v0 = int(B[e0, 0]), int(B[e0, 1])
+        start = min(u0, v0)
+        loop = [start]
+        used[e0] = True
+        cur = v0 if start == u0 else u0
+        while cur != start:
+            loop.append(cur)
+            nxt = None
+            for e in adj[cur]:
+                if not used[e]:
+                    nxt = e
+                    break
+            if nxt is None:
+                break  # open chain (non-manifold input)
+            used[nxt] = True
+            a, b = int(B[nxt, 0]), int(B[nxt, 1])
+            cur = b if a == cur else a
+        lp = np.asarray(loop, dtype=np.int64)
+        if len(lp) >= 2:
+            fwd = sum(
+                (int(a), int(b)) in directed for a, b in zip(lp, np.roll(lp, -1), strict=True)
+            )
+            if fwd < len(lp) - fwd:
+                lp = np.concatenate([lp[:1], lp[1:][::-1]])
+        loops.append(lp)
+    loops.sort(key=lambda lp: int(lp[0]))
+    return tuple(loops)
+
+
+def boundary_edges(F: np.ndarray) -> np.ndarray:
+    """Directed boundary half-edges ``(b,2)``: edges used by exactly one triangle, as they run in
+    that triangle (degenerate edges with equal ends are ignored)."""
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    if len(F) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    H = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    H = H[H[:, 0] != H[:, 1]]
+    n = int(F.max()) + 1
+    key = np.minimum(H[:, 0], H[:, 1]) * n + np.maximum(H[:, 0], H[:, 1])
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    return H[cnt[inv] == 1]
+
+
+def boundary_deviation(original: Layer, remeshed: Layer) -> float:
+    """Largest distance (mm) from a boundary vertex of ``remeshed`` to the boundary polyline of
+    ``original`` (0 when ``remeshed`` has no boundary; inf when only ``remeshed`` has one)."""
+    import igl
+
+    B2 = boundary_edges(remeshed.F)
+    if len(B2) == 0:
+        return 0.0
+    B1 = boundary_edges(original.F)
+    if len(B1) == 0:
+        return float("inf")
+    d2, _, _ = igl.point_mesh_squared_distance(
+        np.asarray(remeshed.V, float)[np.unique(B2)], np.asarray(original.V, float), B1
+    )
+    return float(np.sqrt(d2.max()))
+
+
+def canonical_layer(layer: Layer) -> Layer:
+    """The same layer with vertices sorted by coordinates (x, then y, then z) and faces sorted,
+    each face rotated to start at its smallest id (orientation kept).
+
+    Remeshing and the metrics are run on this form, so that they do not depend on how the input
+    happened to be numbered. ``face_tet`` and ``thickness`` follow their faces and vertices;
+    ``boundary_loops`` are recomputed.
+    """
+    V = np.asarray(layer.V, dtype=np.float64)
+    F = np.asarray(layer.F, dtype=np.int64).reshape(-1, 3)
+    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0])) if len(V) else np.zeros(0, np.int64)
+    new_id = np.empty(len(V), dtype=np.int64)
+    new_id[order] = np.arange(len(V))
+    F2 = new_id[F]
+    r = np.argmin(F2, axis=1) if len(F2) else np.zeros(0, np.int64)
+    F2 = np.take_along_axis(F2, (r[:, None] + np.arange(3)[None]) % 3, axis=1)
+    fo = np.lexsort((F2[:, 2], F2[:, 1], F2[:, 0])) if len(F2) else np.zeros(0, np.int64)
+    F2 = F2[fo]
+    face_tet = np.asarray(layer.face_tet, dtype=np.int64)
+    face_tet = face_tet[fo] if len(face_tet) == len(F) else np.full(len(F2), -1, dtype=np.int64)
+    thickness = np.asarray(layer.thickness, dtype=np.float64)
+    thickness = thickness[order] if len(thickness) == len(V) else np.full(len(V), np.nan)
+    normals = np.asarray(layer.normals, dtype=np.float64)
+    normals = normals[order] if normals.shape == V.shape else vertex_normals(V[order], F2)
+    return replace(
+        layer,
+        V=V[order],
+        F=F2,
+        normals=normals,
+        face_tet=face_tet,
+        boundary_loops=boundary_loops(F2),
+        thickness=thickness,
+    )
+
+
+def remesh_status(layer: Layer, target_edge: float = 1.0) -> str | None:
+    """Why ``layer`` would be left unchanged by :func:`remesh_layer` (a short reason), or None."""
+    if len(layer.F) < MIN_FACES:
+        return f"{len(layer.F)} triangles (< {MIN_FACES})"
+    if not np.all(np.isfinite(layer.V)):
+        return "non-finite vertex coordinates"
+    area = layer.area
+    if not area > _MIN_TRIANGLES_OF_AREA * _EQUILATERAL * target_edge**2:
+        return f"area {area:.3g} mm^2 below {_MIN_TRIANGLES_OF_AREA:g} target triangles"
+    return None
+
+
+def _check_args(target_edge, iterations, feature_deg):
+    if not (np.isfinite(target_edge) and target_edge > 0):
+        raise InputError(f"target_edge: must be a finite length > 0 mm, got {target_edge}")
+    if int(iterations) != iterations or iterations < 1:
+        raise InputError(f"iterations: must be an integer >= 1, got {iterations}")
+    if not (0.0 <= feature_deg <= 180.0):
+        raise InputError(f"feature_deg: must be in [0, 180] degrees, got {feature_deg}")
+
+
+def _pymeshlab_remesh(V, F, target_edge, iterations, feature_deg):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F))
+    ms.meshing_remove_duplicate_vertices()
+    ms.meshing_remove_null_faces()
+    ms.meshing_remove_unreferenced_vertices()
+    opts = dict(
+        iterations=int(iterations),
+        targetlen=pymeshlab.PureValue(float(target_edge)),
+        featuredeg=float(feature_deg),
+        checksurfdist=False,  # 2x slower; reprojection already keeps vertices on the surface
+        reprojectflag=True,
+    )
+    try:
+        ms.meshing_isotropic_explicit_remeshing(**opts)
+    except pymeshlab.PyMeshLabException:
+        # Non-manifold input (pinched iso-surfaces): repair and try once more.
+        ms.meshing_repair_non_manifold_edges()
+        ms.meshing_repair_non_manifold_vertices()
+        ms.meshing_remove_unreferenced_vertices()
+        ms.meshing_isotropic_explicit_remeshing(**opts)
+    ms.meshing_remove_unreferenced_vertices()
+    m = ms.current_mesh()
+    return np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64)
+
+
+def _orient_like(V2, F2, N_orig_at_face):
+    """Flip whole connected components of (V2,F2) whose area-weighted normals disagree with the
+    original normals sampled at their faces."""
+    import igl
+
+    F2, _ = igl.bfs_orient(F2)
+    _, comp = igl.facet_components(F2)
+    c = np.cross(V2[F2[:, 1]] - V2[F2[:, 0]], V2[F2[:, 2]] - V2[F2[:, 0]])
+    vote = np.bincount(comp, weights=np.einsum("ij,ij->i", c, N_orig_at_face))
+    flip = vote[comp] < 0
+    F2 = F2.copy()
+    F2[flip] = F2[flip][:, [0, 2, 1]]
+    return F2
+
+
+def _remesh(layer: Layer, target_edge: float, iterations: int, feature_deg: float, boundary_tol):
+    """Returns (layer, reason): reason is None on success, else why the input came back as is."""
+    import igl
+
+    layer = canonical_layer(layer)
+    reason = remesh_status(layer, target_edge)
+    if reason is not None:
+        return layer, reason
+    V = np.ascontiguousarray(layer.V, dtype=np.float64)
+    F = np.ascontiguousarray(layer.F, dtype=np.int64)
+    try:
+        V2, F2 = _pymeshlab_remesh(V, F, target_edge, iterations, feature_deg)
+    except Exception as exc:  # the backend rejects some broken inputs; report, never crash
+        return layer, f"remesher failed: {exc}".splitlines()[0]
+    if len(F2) < MIN_FACES:
+        return layer, f"remeshing left {len(F2)} triangles"
+
+    # Boundary back onto the original polyline (VCG smooths boundary vertices along the border
+    # and reprojects them onto the surface, which can pull them inside by a sagitta).
+    B2 = boundary_edges(F2)
+    B1 = boundary_edges(F)
+    if len(B2) and len(B1):
+        Bv = np.unique(B2)
+        d2, _, Q = igl.point_mesh_squared_distance(V2[Bv], V, B1)
+        near = d2 <= (0.5 * target_edge) ** 2
+        V2[Bv[near]] = Q[near]
+
+    # Closest original point of every new vertex (data) and centroid (orientation), one query.
+    cen = V2[F2].mean(axis=1)
+    _, fi_all, C_all = igl.point_mesh_squared_distance(np.concatenate([V2, cen]), V, F)
+    vi, fi = fi_all[: len(V2)], fi_all[len(V2) :]
+    C = C_all[: len(V2)]
+    N_orig, _ = face_normals(V, F)
+    F2 = _orient_like(V2, F2, N_orig[fi])
+
+    tri = F[vi]
+    W = igl.barycentric_coordinates(C, V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]])
+    W = np.where(np.isfinite(W), W, 1.0 / 3.0)
+    W = np.clip(W, 0.0, 1.0)
+    W /= np.maximum(W.sum(axis=1, keepdims=True), 1e-300)
+    th_tri = np.asarray(layer.thickness, dtype=np.float64)[tri]
+    thickness = np.einsum("ij,ij->i", W, th_tri)
+    bad = ~np.isfinite(thickness)
+    if bad.any():  # a non-finite corner value: take the nearest corner instead of mixing
+        thickness[bad] = th_tri[bad, np.argmax(W[bad], axis=1)]
+
+    face_tet = np.asarray(layer.face_tet, dtype=np.int64)
+    face_tet = face_tet[fi] if len(face_tet) == len(F) else np.full(len(F2), -1, dtype=np.int64)
+    out = replace(
+        layer,
+        V=V2,
+        F=F2,
+        normals=vertex_normals(V2, F2),
+        face_tet=face_tet,
+        boundary_loops=boundary_loops(F2),
+        thickness=thickness,
+    )
+    if boundary_tol is not None:
+        dev = boundary_deviation(layer, out)
+        if dev > boundary_tol:
+            return layer, f"boundary moved {dev:.3g} mm (> {boundary_tol:g})"
+    return out, None
+
+
+def remesh_layer(
+    layer: Layer,
+    target_edge: float = 1.0,
+    *,
+    iterations: int = 5,
+    feature_deg: float = 60.0,
+    boundary_tol: float | None = None,
+) -> Layer:
+    """Isotropically remesh one layer at ``target_edge``, keeping its boundary and orientation.
+
+    Parameters
+    ----------
+    layer : Layer
+        The layer as sliced (any triangle quality). Not modified.
+    target_edge : float
+        Target edge length, mm (DESIGN: the nozzle diameter, 1 mm).
+    iterations : int
+        Split / collapse / flip / smooth rounds of the remesher.
+    feature_deg : float
+        Interior edges with a dihedral angle above this (degrees) are kept as creases.
+    boundary_tol : float, optional
+        When given, a result whose boundary vertices lie farther than this (mm) from the
+        original boundary polyline is rejected and the input comes back unchanged. Boundary
+        vertices within ``target_edge / 2`` of it are snapped onto it, so the distance of those
+        is at round-off level.
+
+    Returns
+    -------
+    Layer
+        Same ``index`` and ``value``; new ``V``, ``F`` (normals along the original ones), vertex
+        ``normals``, ``face_tet``, ``boundary_loops``, and ``thickness`` interpolated from the
+        original layer (mm). Layers too small to remesh, or that the remesher rejects, come back
+        unchanged (use :func:`remesh_layers` or :func:`remesh_status` to know which).
+    """
+    _check_args(target_edge, iterations, feature_deg)
+    out, reason = _remesh(
+        layer, float(target_edge), int(iterations), float(feature_deg), boundary_tol
+    )
+    if reason is not None:
+        log.debug("layer %s not remeshed: %s", layer.index, reason)
+    return out
+
+
+def remesh_layers(
+    layers,
+    target_edge: float = 1.0,
+    *,
+    iterations: int = 5,
+    feature_deg: float = 60.0,
+    boundary_tol: float | None = None,
+    progress=None,
+) -> tuple[list[Layer], list[str | None]]:
+    """Remesh every layer; see :func:`remesh_layer`.
+
+    Parameters
+    ----------
+    layers : sequence of Layer
+    progress : bool, optional
+        Show a progress bar (None: only on a terminal).
+
+    Returns
+    -------
+    remeshed : list of Layer, same length and order
+    reasons : list of (str or None): why each layer was left unchanged (degenerate), or None
+    """
+    from curvelab.progress import progress as bar
+
+    _check_args(target_edge, iterations, feature_deg)
+    out, reasons = [], []
+    for layer in bar(layers, total=len(layers), desc="remesh", enabled=progress):
+        lay, why = _remesh(
+            layer, float(target_edge), int(iterations), float(feature_deg), boundary_tol
+        )
+        if why is not None:
+            log.debug("layer %s not remeshed: %s", layer.index, why)
+        out.append(lay)
+        reasons.append(why)
+    return out, reasons
