@@ -1,0 +1,183 @@
+"""Benchmarks of the RBF optimisation stage (curvelab.optimize).
+
+    python bench/bench_optimize.py eval      # per-evaluation time at ~100k tets
+    python bench/bench_optimize.py run       # a small full run, 1 vs 2 workers side by side
+    python bench/bench_optimize.py rank      # estimate vs full metric: Spearman over designs
+
+Each mode prints one JSON object per measurement on stdout (and nothing else), so results can be
+pasted into notes. Models are read from ../shared/data (never copied into the repository).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+
+
+def _emit(d: dict) -> None:
+    print(json.dumps(d), flush=True)
+
+
+def _kitten_100k():
+    from curvelab.io import load_model
+
+    return load_model(SHARED / "kitten_nf20k.off", up="+y", scale=46, target_tets=100000)
+
+
+def bench_eval(n: int = 20) -> None:
+    """Evaluator build time and per-evaluation time (median of n random designs), one core."""
+    from curvelab.optimize import Evaluator, OptimizeParams
+
+    t = time.perf_counter()
+    mesh = _kitten_100k()
+    t_load = time.perf_counter() - t
+    t = time.perf_counter()
+    ev = Evaluator(mesh, OptimizeParams())
+    t_build = time.perf_counter() - t
+    rng = np.random.default_rng(0)
+    X = rng.uniform(ev.xl, ev.xu, size=(n, ev.n_var))
+    times, parts = [], {"weight": [], "poisson": [], "estimate": []}
+    for x in X:
+        t0 = time.perf_counter()
+        ev.evaluate(x)
+        times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        R = ev.weight(x)
+        t1 = time.perf_counter()
+        fld = ev.solver.field(R)
+        t2 = time.perf_counter()
+        ev.score(fld)
+        t3 = time.perf_counter()
+        parts["weight"].append(t1 - t0)
+        parts["poisson"].append(t2 - t1)
+        parts["estimate"].append(t3 - t2)
+    _emit(
+        {
+            "bench": "eval",
+            "model": "kitten_nf20k.off x46 (+y)",
+            "tets": mesh.n_tets,
+            "vertices": mesh.n_vertices,
+            "load_s": round(t_load, 3),
+            "evaluator_build_s": round(t_build, 3),
+            "eval_median_s": round(float(np.median(times)), 4),
+            "eval_max_s": round(float(np.max(times)), 4),
+            **{f"{k}_median_s": round(float(np.median(v)), 4) for k, v in parts.items()},
+            "n": n,
+            "cpus": os.cpu_count(),
+        }
+    )
+
+
+def bench_run(pop: int = 16, gens: int = 4) -> None:
+    """A small full run on kitten_tet.mesh: 1 worker and 2 workers, same seed, side by side."""
+    from curvelab.io import load_model
+    from curvelab.optimize import Evaluator, OptimizeParams, optimize
+
+    mesh = load_model(SHARED / "kitten_tet.mesh", up="+y")
+    params = OptimizeParams(nb=(8, 8), pop_size=pop, n_gen=gens, seed=0)
+    t = time.perf_counter()
+    ev = Evaluator(mesh, params)
+    t_build = time.perf_counter() - t
+    res = {}
+    for workers in (1, 2):
+        t = time.perf_counter()
+        r = optimize(ev, workers=workers, progress=False)
+        res[workers] = (time.perf_counter() - t, r)
+    t1, r1 = res[1]
+    t2, r2 = res[2]
+    _emit(
+        {
+            "bench": "run",
+            "model": "kitten_tet.mesh (+y)",
+            "tets": mesh.n_tets,
+            "pop": pop,
+            "gens": gens,
+            "evals": r1.n_evals,
+            "evaluator_build_s": round(t_build, 2),
+            "run_1_worker_s": round(t1, 2),
+            "run_2_workers_s": round(t2, 2),
+            "speedup_2_workers": round(t1 / t2, 2),
+            "same_pareto_set": bool(np.array_equal(r1.X, r2.X)),
+            "note": "2-worker time includes spawning the workers and building their evaluators",
+        }
+    )
+
+
+def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -> dict:
+    """Spearman rank correlation between the in-loop estimate and the full metric.
+
+    ``n`` random designs (N_B = 8, centres uniform in the part, values log-uniform in
+    [0.6, 1.7], i.e. nominal thickness 0.3–0.8 mm) plus the geodesic field.
+    """
+    from scipy.stats import spearmanr
+
+    from curvelab.metrics import MetricParams
+    from curvelab.optimize import EstimateParams, Evaluator, OptimizeParams, full_scores
+    from curvelab.tables import MODELS, load_table_model
+
+    spec = MODELS[model]
+    mesh = load_table_model(spec, quick=False)
+    mp = MetricParams()
+    params = OptimizeParams(estimate=EstimateParams.from_metric_params(mp))
+    ev = Evaluator(mesh, params, metric_params=mp)
+    rng = np.random.default_rng(seed)
+    X = [ev.geodesic_x(rng)]
+    for _ in range(n):
+        x = rng.uniform(ev.xl, ev.xu)
+        x[3::4] = rng.uniform(np.log(0.6), np.log(1.7), size=len(x[3::4]))
+        X.append(x)
+    rows = []
+    for i, x in enumerate(X):
+        fld = ev.field_of(x)
+        t = time.perf_counter()
+        est = ev.score(fld)
+        t_est = time.perf_counter() - t
+        t = time.perf_counter()
+        full = full_scores(ev, fld)
+        t_full = time.perf_counter() - t
+        rows.append({"i": i, "est": est.as_dict(), "full": full.as_dict(),
+                     "t_est": t_est, "t_full": t_full})  # fmt: skip
+        print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    out_d = {"bench": "rank", "model": model, "tets": mesh.n_tets, "n": len(rows)}
+    for k in ("VE", "VU", "VO", "SE"):
+        a = [r["est"][k] for r in rows]
+        b = [r["full"][k] for r in rows]
+        rho = spearmanr(a, b).statistic
+        out_d[f"spearman_{k}"] = None if not np.isfinite(rho) else round(float(rho), 3)
+    out_d["t_est_median_s"] = float(np.median([r["t_est"] for r in rows]))
+    out_d["t_full_median_s"] = float(np.median([r["t_full"] for r in rows]))
+    out_d["rows"] = rows
+    if out:
+        Path(out).write_text(json.dumps(out_d, indent=1))
+    return out_d
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("mode", choices=["eval", "run", "rank"])
+    ap.add_argument("--model", default="kitten", help="rank: kitten, genus2 or genus3")
+    ap.add_argument("-n", type=int, default=20)
+    ap.add_argument("--out", default=None, help="rank: write all rows as JSON here")
+    args = ap.parse_args(argv)
+    if args.mode == "eval":
+        bench_eval(args.n)
+    elif args.mode == "run":
+        bench_run()
+    else:
+        d = rank_study(args.model, args.n, out=args.out)
+        d.pop("rows")
+        _emit(d)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,348 @@
+"""RBF weight field over a tet mesh (paper §2.2–2.3, Eq. 1–3).
+
+Stage contract: takes a :class:`~curvelab.tetmesh.TetMesh` and an :class:`RBFDesign` (centres
+``C (k,3)`` mm inside the part, values ``f (k,)``, shape parameter ``eps``); gives the per-tet
+weight ``R (m,)`` that multiplies the heat direction, ``H_W = R * H`` (Eq. 3), before the Poisson
+solve of :meth:`curvelab.field.FieldSolver.field`.
+
+Choices where the paper leaves room (DESIGN.md, "RBF weight field"):
+
+* **Kernel.** Multiquadric ``Phi(r) = sqrt(1 + (eps r)^2)`` (Eq. 2) with the Euclidean ``r``
+  (Eq. 1 says L1, Eq. 2 Euclidean) measured on coordinates divided by the model's bounding-box
+  diagonal ``D``, so ``eps = 1`` (the paper's value) means the same on a 1 mm and a 1 m model.
+* **Interpolation.** The design variables are values ``f_k`` at the centres; the weights
+  ``W_k`` of Eq. 1 and a constant ``c`` solve the augmented system
+  ``[[A, 1], [1^T, 0]] [W; c] = [f; 0]`` with ``A_ij = Phi(|C_i - C_j| / D)``. The multiquadric
+  is conditionally positive definite of order 1, so the system is uniquely solvable for
+  distinct centres, and equal values ``f_k = v`` give ``W = 0, c = v``: a uniform weight. With
+  ``v = 1`` the weighted field is exactly the geodesic field, so the geodesic baseline is one
+  point of the design space. Centres that coincide are merged (their values averaged).
+* **Clamping.** ``phi`` is the least-squares integral of ``R * H`` with ``|H| = 1``, so
+  ``|grad phi| ~ R`` and iso-values spaced ``dF`` apart lie ``dF / |grad phi| ~ dF / R`` apart:
+  a weight ``R`` divides the local layer thickness by ``R``. Keeping the thickness in
+  ``[h_min, h_max]`` (§3.1.3) therefore asks for ``R in [dF / h_max, dF / h_min]``; the
+  interpolant is clamped to that range (it can overshoot the centre values between centres).
+  ``dF`` must lie in ``[h_min, h_max]`` so that ``R = 1`` (the geodesic field) is allowed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from curvelab.errors import InputError
+from curvelab.tetmesh import TetMesh
+
+__all__ = [
+    "RBFParams",
+    "RBFDesign",
+    "multiquadric",
+    "rbf_coefficients",
+    "rbf_evaluate",
+    "weight_field",
+    "check_centres_inside",
+    "uniform_design",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RBFParams:
+    """Parameters of the RBF weight field.
+
+    Attributes
+    ----------
+    layer_height : float
+        Iso-value spacing ``dF`` of the sequence field, mm (DESIGN: the nominal layer height).
+    h_min, h_max : float
+        Allowed local layer thickness, mm (§3.1.3: 0.1 and 0.9).
+    nb_min, nb_max : int
+        Allowed number of RBF centres N_B (§3.1.3: at most 10).
+    eps : float
+        Default multiquadric shape parameter on diagonal-scaled coordinates (§2.3: 1).
+    """
+
+    layer_height: float = 0.5  # dF, mm (DESIGN "Iso-values and thickness")
+    h_min: float = 0.1  # mm, §3.1.3
+    h_max: float = 0.9  # mm, §3.1.3
+    nb_min: int = 1  # §3.1.3
+    nb_max: int = 10  # §3.1.3
+    eps: float = 1.0  # §2.3, on coordinates / bbox diagonal
+
+    def __post_init__(self):
+        for name in ("layer_height", "h_min", "h_max", "eps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
+                raise InputError(f"{name}: expected a number, got {v!r}")
+            if not (np.isfinite(v) and v > 0):
+                raise InputError(f"{name}: must be finite and > 0, got {v!r}")
+        if not self.h_min < self.h_max:
+            raise InputError(
+                f"thickness bounds: need h_min < h_max, got [{self.h_min}, {self.h_max}] mm"
+            )
+        if not self.h_min <= self.layer_height <= self.h_max:
+            raise InputError(
+                f"layer_height: {self.layer_height} mm lies outside the thickness bounds "
+                f"[{self.h_min}, {self.h_max}] mm"
+            )
+        for name in ("nb_min", "nb_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise InputError(f"{name}: expected an integer >= 1, got {v!r}")
+        if self.nb_min > self.nb_max:
+            raise InputError(
+                f"N_B bounds: need nb_min <= nb_max, got {self.nb_min} > {self.nb_max}"
+            )
+
+    @property
+    def r_min(self) -> float:
+        """Smallest weight, ``dF / h_max`` (thickest allowed layer)."""
+        return self.layer_height / self.h_max
+
+    @property
+    def r_max(self) -> float:
+        """Largest weight, ``dF / h_min`` (thinnest allowed layer)."""
+        return self.layer_height / self.h_min
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RBFDesign:
+    """One RBF weight-field design.
+
+    Attributes
+    ----------
+    centres : (k,3) float64 centre positions, mm (tet centroids inside the part)
+    values : (k,) float64 weight value at each centre (dimensionless, > 0)
+    eps : float, multiquadric shape parameter on coordinates / bbox diagonal
+    """
+
+    centres: np.ndarray
+    values: np.ndarray
+    eps: float = 1.0
+    kernel: str = field(default="multiquadric")
+
+    def __post_init__(self):
+        C = np.array(self.centres, dtype=np.float64, copy=True)
+        f = np.array(self.values, dtype=np.float64, copy=True).reshape(-1)
+        if C.ndim != 2 or C.shape[1] != 3:
+            raise InputError(f"centres: expected shape (k,3), got {C.shape}")
+        if len(C) == 0:
+            raise InputError("centres: a design needs at least one centre, got 0")
+        if f.shape != (len(C),):
+            raise InputError(f"values: expected {len(C)} values (one per centre), got {f.size}")
+        if not np.all(np.isfinite(C)):
+            raise InputError(f"centres: {int((~np.isfinite(C)).any(axis=1).sum())} are not finite")
+        bad = ~(np.isfinite(f) & (f > 0))
+        if bad.any():
+            raise InputError(
+                f"values: {int(bad.sum())} of {len(f)} are not finite and > 0 "
+                f"(first: {int(np.argmax(bad))})"
+            )
+        if not (np.isfinite(self.eps) and self.eps > 0):
+            raise InputError(f"eps: must be finite and > 0, got {self.eps!r}")
+        if self.kernel != "multiquadric":
+            raise InputError(f"kernel: only 'multiquadric' is implemented, got {self.kernel!r}")
+        C.setflags(write=False)
+        f.setflags(write=False)
+        object.__setattr__(self, "centres", C)
+        object.__setattr__(self, "values", f)
+        object.__setattr__(self, "eps", float(self.eps))
+
+    @property
+    def n_centres(self) -> int:
+        return len(self.centres)
+
+    def to_dict(self) -> dict:
+        return {
+            "kernel": self.kernel,
+            "kernel_formula": "Phi(r) = sqrt(1 + (eps * r / D)^2), D = bbox diagonal",
+            "eps": self.eps,
+            "centres_mm": self.centres.tolist(),
+            "values": self.values.tolist(),
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RBFDesign:
+        try:
+            return cls(
+                centres=np.asarray(d["centres_mm"], dtype=float),
+                values=np.asarray(d["values"], dtype=float),
+                eps=float(d.get("eps", 1.0)),
+                kernel=d.get("kernel", "multiquadric"),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(
+                f"design: malformed RBF design ({type(exc).__name__}: {exc})"
+            ) from None
+
+    @classmethod
+    def from_json(cls, text: str) -> RBFDesign:
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"design: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        if not isinstance(d, dict):
+            raise InputError(f"design: expected a JSON object, got {type(d).__name__}")
+        return cls.from_dict(d)
+
+
+def uniform_design(mesh: TetMesh, n_centres: int = 1, value: float = 1.0, eps: float = 1.0):
+    """A design with all values equal (``value = 1``: the geodesic field), centres spread
+    over the part (tet centroids picked at equal steps in tet order)."""
+    m = mesh.n_tets
+    idx = np.linspace(0, m - 1, n_centres).round().astype(np.int64)
+    return RBFDesign(centres=mesh.centroids[idx], values=np.full(n_centres, float(value)), eps=eps)
+
+
+def multiquadric(r: np.ndarray, eps: float) -> np.ndarray:
+    """``sqrt(1 + (eps r)^2)`` (Eq. 2), ``r`` dimensionless (already divided by D)."""
+    return np.sqrt(1.0 + (eps * r) ** 2)
+
+
+def _merge_duplicates(Cs: np.ndarray, f: np.ndarray, tol: float = 1e-9):
+    """Merge centres closer than ``tol`` (scaled units), averaging their values."""
+    if len(Cs) < 2:
+        return Cs, f
+    key = np.round(Cs / tol).astype(np.int64)
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    if len(first) == len(Cs):
+        return Cs, f
+    inv = inv.ravel()
+    fm = np.bincount(inv, f) / np.bincount(inv)
+    return Cs[first], fm
+
+
+def rbf_coefficients(Cs: np.ndarray, f: np.ndarray, eps: float) -> tuple[np.ndarray, float]:
+    """Weights ``W (k,)`` and constant ``c`` of the interpolant ``sum W_k Phi(|x - C_k|) + c``.
+
+    Parameters
+    ----------
+    Cs : (k,3) distinct centres, scaled coordinates (mm / D)
+    f : (k,) values to interpolate
+    eps : float, shape parameter
+
+    The augmented system ``[[A, 1], [1^T, 0]]`` is solved directly; ``sum W = 0`` makes equal
+    values give ``W = 0`` exactly (the solve is then exact up to round-off).
+    """
+    k = len(Cs)
+    r = np.linalg.norm(Cs[:, None, :] - Cs[None, :, :], axis=2)
+    A = np.zeros((k + 1, k + 1))
+    A[:k, :k] = multiquadric(r, eps)
+    A[:k, k] = 1.0
+    A[k, :k] = 1.0
+    rhs = np.concatenate([f, [0.0]])
+    # Subtract the mean first so that equal values give W = 0 to round-off, c = mean exactly.
+    mean = float(f.mean())
+    rhs[:k] -= mean
+    try:
+        sol = np.linalg.solve(A, rhs)
+    except np.linalg.LinAlgError:
+        sol = np.linalg.lstsq(A, rhs, rcond=None)[0]
+    return sol[:k], float(sol[k] + mean)
+
+
+def rbf_evaluate(P: np.ndarray, Cs: np.ndarray, W: np.ndarray, c: float, eps: float) -> np.ndarray:
+    """Interpolant ``sum_k W_k Phi(|P - C_k|) + c`` at points ``P (p,3)`` (scaled coords)."""
+    P = np.asarray(P, dtype=float)
+    keep = W != 0.0
+    if not keep.any():
+        return np.full(len(P), float(c))
+    Cs, W = Cs[keep], W[keep]
+    # |P - C|^2 by one matrix product (m x k); round-off can make it slightly negative
+    d2 = (P * P).sum(axis=1)[:, None] - 2.0 * (P @ Cs.T) + (Cs * Cs).sum(axis=1)[None, :]
+    np.maximum(d2, 0.0, out=d2)
+    d2 *= eps * eps
+    d2 += 1.0
+    np.sqrt(d2, out=d2)
+    return d2 @ W + c
+
+
+def check_centres_inside(mesh: TetMesh, centres: np.ndarray) -> np.ndarray:
+    """Boolean ``(k,)``: which centres lie inside the part (generalised winding number > 1/2).
+
+    Raises :class:`InputError` when none does (a design for another model, or a unit mismatch).
+    """
+    import igl
+
+    C = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    F = mesh.boundary_faces
+    w = igl.winding_number(mesh.V, F.astype(np.int64), C)
+    inside = np.asarray(w).reshape(-1) > 0.5
+    if not inside.any():
+        lo, hi = mesh.V.min(0), mesh.V.max(0)
+        raise InputError(
+            f"design: none of its {len(C)} centres lies inside the part "
+            f"(bbox {np.round(lo, 2).tolist()}..{np.round(hi, 2).tolist()} mm)",
+            mesh.source or None,
+        )
+    return inside
+
+
+def _scale(mesh: TetMesh) -> tuple[np.ndarray, float]:
+    lo = mesh.V.min(axis=0)
+    D = mesh.bbox_diagonal()
+    if not D > 0:
+        raise InputError("mesh: bounding-box diagonal is zero", mesh.source or None)
+    return lo, D
+
+
+def weight_field(
+    mesh: TetMesh,
+    design: RBFDesign,
+    params: RBFParams | None = None,
+    *,
+    check_inside: bool = True,
+    raw: bool = False,
+) -> np.ndarray:
+    """Per-tet RBF weight ``R (m,)`` at the tet centroids, clamped to ``[r_min, r_max]``.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    design : RBFDesign, ``N_B`` centres within ``[params.nb_min, params.nb_max]``
+    params : RBFParams (defaults when None): thickness bounds give the clamp range
+    check_inside : bool
+        Check that every centre lies inside the part (winding number). The optimiser skips it:
+        its centres are tet centroids by construction.
+    raw : bool
+        Return the unclamped interpolant (for tests and plots).
+
+    Returns
+    -------
+    R : (m,) float64, dimensionless; uniform ``v`` when all values equal ``v``.
+
+    Raises
+    ------
+    InputError
+        N_B out of range; a centre outside the part (none inside, or how many are outside).
+    """
+    params = params or RBFParams()
+    k = design.n_centres
+    if not params.nb_min <= k <= params.nb_max:
+        raise InputError(
+            f"N_B: the design has {k} centres, allowed {params.nb_min}..{params.nb_max}"
+        )
+    if check_inside:
+        inside = check_centres_inside(mesh, design.centres)
+        if not inside.all():
+            bad = np.flatnonzero(~inside)
+            raise InputError(
+                f"design: {len(bad)} of {k} centres lie outside the part (first: centre "
+                f"{int(bad[0])} at {np.round(design.centres[bad[0]], 3).tolist()} mm)",
+                mesh.source or None,
+            )
+    lo, D = _scale(mesh)
+    Cs = (design.centres - lo) / D
+    Cs, f = _merge_duplicates(Cs, design.values)
+    W, c = rbf_coefficients(Cs, f, design.eps)
+    P = (mesh.centroids - lo) / D
+    R = rbf_evaluate(P, Cs, W, c, design.eps)
+    if raw:
+        return R
+    return np.clip(R, params.r_min, params.r_max)

@@ -1,0 +1,308 @@
+"""Reruns of the paper's Table 1 (Planar / Geodesic / RBF) and Table 2 (N_B ranges).
+
+Stage contract: takes the shared models (``../shared/data``) and a mode; gives plain rows (dicts
+of numbers) for Table 1 (``V_O``, ``V_U``, ``VE`` per method) and Table 2 (the same for RBF runs
+with ``N_B`` in 2–3, 4–6, 8–10), and renders them as Markdown and CSV. Every number in the rows
+comes from the full metric (``curvelab.metrics.evaluate_layers`` on the sliced layers), never from
+the in-loop estimate.
+
+Models (``MODELS``): the kitten (``kitten_tet.mesh``, +y), the genus-2 yoga figure
+(``YogaNew_genus2.tet``, +y) and the genus-3 plate (``3holes_genus3.off`` x 100, tetrahedralised,
+up +y: it stands upright on its long edge, so its three holes run horizontally and their ceilings
+are overhangs that the curved layers must get round; lying flat (+z) its holes are vertical and
+the planar slicing has nothing to fix).
+
+Modes:
+
+* ``quick`` (tests): each model scaled by 1/2, its surface decimated and re-tetrahedralised
+  (a few thousand tets), layers measured as sliced (no remeshing), a GA of 8 x 3, no
+  re-ranking. It exercises the whole path in about a minute; its numbers are not results.
+* ``full`` (the real run): the models as stored (3holes at ~60k tets), remeshed layers,
+  NSGA-II 40 x 25 per N_B range, the 3 best Pareto designs re-scored by the full metric.
+
+Table 2 runs the N_B ranges in increasing order and seeds each larger range with the best design
+of the smaller one, padded with extra centres whose values are the smaller design's weight at
+those points (nearly the same field), so a larger N_B starts from what a smaller one found.
+Table 1's RBF column is the 8–10 run.
+"""
+
+from __future__ import annotations
+
+import csv
+import io as _io
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from curvelab.errors import InputError
+from curvelab.tetmesh import TetMesh
+
+__all__ = [
+    "ModelSpec",
+    "MODELS",
+    "NB_RANGES",
+    "TableConfig",
+    "table_config",
+    "load_table_model",
+    "coarsen",
+    "pad_design",
+    "run_model",
+    "run_tables",
+    "to_markdown",
+    "to_csv",
+]
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+NB_RANGES = ((2, 3), (4, 6), (8, 10))  # paper Table 2
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelSpec:
+    """One table model: file, build direction, scale, tet target (surfaces only)."""
+
+    name: str
+    file: str
+    up: str
+    scale: float = 1.0
+    target_tets: int | None = None
+    label: str = ""
+
+
+MODELS = {
+    "kitten": ModelSpec(name="kitten", file="kitten_tet.mesh", up="+y", label="Kitten"),
+    "genus2": ModelSpec(name="genus2", file="YogaNew_genus2.tet", up="+y", label="2-genus"),
+    "genus3": ModelSpec(
+        name="genus3",
+        file="3holes_genus3.off",
+        up="+y",
+        scale=100.0,
+        target_tets=60000,
+        label="3-genus",
+    ),  # fmt: skip
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class TableConfig:
+    """Settings of one table run (see the module notes for the two modes)."""
+
+    quick: bool
+    pop_size: int
+    n_gen: int
+    rerank: int
+    layer_height: float = 0.5  # mm
+    quick_scale: float = 0.5
+    quick_faces: int = 1500
+    quick_tets: int = 5000
+    workers: int = 1
+    seed: int = 0
+
+
+def table_config(quick: bool, **kw) -> TableConfig:
+    if quick:
+        base = TableConfig(quick=True, pop_size=8, n_gen=3, rerank=0)
+    else:
+        base = TableConfig(quick=False, pop_size=40, n_gen=25, rerank=3)
+    return replace(base, **kw)
+
+
+def coarsen(mesh: TetMesh, *, scale: float, faces: int, tets: int) -> TetMesh:
+    """A coarse copy of ``mesh``: its surface scaled, decimated (quadric edge collapse, genus
+    kept) to about ``faces`` triangles and re-tetrahedralised to about ``tets`` tets."""
+    import pymeshlab
+
+    from curvelab.tetmesh import tetrahedralize, validate
+
+    F = mesh.boundary_faces
+    used = np.unique(F)
+    remap = np.full(mesh.n_vertices, -1)
+    remap[used] = np.arange(len(used))
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(mesh.V[used] * scale, remap[F]))
+    if len(F) > faces:
+        ms.meshing_decimation_quadric_edge_collapse(
+            targetfacenum=int(faces), preservetopology=True, preservenormal=True, qualitythr=0.5
+        )
+    m = ms.current_mesh()
+    V, T = tetrahedralize(m.vertex_matrix(), m.face_matrix(), target_tets=tets, source=mesh.source)
+    V, T, _ = validate(V, T, source=mesh.source)
+    return TetMesh(V=V, T=T, up=mesh.up, scale=mesh.scale * scale, source=mesh.source)
+
+
+def load_table_model(spec: ModelSpec, *, quick: bool, cfg: TableConfig | None = None) -> TetMesh:
+    """The mesh a table row is computed on (coarse in quick mode)."""
+    from curvelab.io import load_model
+
+    path = SHARED / spec.file
+    if not path.is_file():
+        raise InputError(f"table model missing: {path} (the shared data sit beside the repo)")
+    mesh = load_model(path, up=spec.up, scale=spec.scale, target_tets=spec.target_tets)
+    if quick:
+        cfg = cfg or table_config(True)
+        mesh = coarsen(mesh, scale=cfg.quick_scale, faces=cfg.quick_faces, tets=cfg.quick_tets)
+    return mesh
+
+
+def pad_design(ev, design, k: int, rng: np.random.Generator):
+    """``design`` with ``k - N_B`` extra centres at random tet centroids whose values are the
+    design's own weight there, so the field barely changes (seeding larger N_B runs)."""
+    from curvelab.rbf import RBFDesign, weight_field
+
+    extra = k - design.n_centres
+    if extra <= 0:
+        return design
+    R = weight_field(ev.mesh, design, replace(ev.params.rbf, nb_max=max(k, 10)), check_inside=False)
+    tets = rng.choice(ev.mesh.n_tets, size=extra, replace=False)
+    return RBFDesign(
+        centres=np.vstack([design.centres, ev.mesh.centroids[tets]]),
+        values=np.concatenate([design.values, R[tets]]),
+        eps=design.eps,
+    )
+
+
+def _metric_params(cfg: TableConfig):
+    from curvelab.metrics import MetricParams
+
+    return MetricParams(remesh=not cfg.quick)
+
+
+def _row(model: str, method: str, s, extra: dict | None = None) -> dict:
+    d = {
+        "model": model,
+        "method": method,
+        "V_O": int(s.VO),
+        "V_U": int(s.VU),
+        "VE": float(s.VE),
+        "S_E": int(s.SE),
+        "layers": int(s.n_layers),
+    }
+    d.update(extra or {})
+    return d
+
+
+def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None) -> dict:
+    """Table 1 and Table 2 rows of one model (full-metric numbers)."""
+    from curvelab.field import planar_field
+    from curvelab.optimize import (
+        EstimateParams,
+        Evaluator,
+        OptimizeParams,
+        choose_by_full_metric,
+        full_metrics,
+        optimize,
+    )
+    from curvelab.rbf import RBFParams
+
+    t0 = time.perf_counter()
+    mesh = load_table_model(spec, quick=cfg.quick, cfg=cfg)
+    mp = _metric_params(cfg)
+    rows1, rows2 = [], []
+    base_params = OptimizeParams(
+        rbf=RBFParams(layer_height=cfg.layer_height, h_min=mp.h_min, h_max=mp.h_max),
+        nb=NB_RANGES[0],
+        pop_size=cfg.pop_size,
+        n_gen=cfg.n_gen,
+        seed=cfg.seed,
+        estimate=EstimateParams.from_metric_params(mp),
+    )
+    ev0 = Evaluator(mesh, base_params, metric_params=mp)
+    planar = planar_field(mesh, ev0.base)
+    s_pl = full_metrics(ev0, planar, workers=cfg.workers)[0]
+    s_geo = full_metrics(ev0, ev0.geodesic, workers=cfg.workers)[0]
+    rows1.append(_row(spec.label, "planar", s_pl))
+    rows1.append(_row(spec.label, "geodesic", s_geo))
+    rng = np.random.default_rng(cfg.seed)
+    prev = None
+    best_rbf = None
+    for lo, hi in NB_RANGES:
+        params = replace(base_params, nb=(lo, hi))
+        ev = Evaluator(mesh, params, base=ev0.base, metric_params=mp)
+        seeds = [pad_design(ev, prev, lo, rng)] if prev is not None else None
+        t = time.perf_counter()
+        res = optimize(ev, workers=cfg.workers, seeds=seeds, progress=progress)
+        if cfg.rerank > 0:
+            ch = choose_by_full_metric(ev, res, cfg.rerank, workers=cfg.workers, baseline=s_geo)
+            i, s = ch.index, ch.scores[ch.index]
+        else:
+            i = res.best
+            s = full_metrics(ev, ev.field_of(res.X[i]), workers=cfg.workers)[0]
+        prev = res.designs[i]
+        rows2.append(
+            _row(spec.label, f"rbf N_B {lo}-{hi}", s,
+                 {"N_B": prev.n_centres, "evals": res.n_evals,
+                  "run_s": round(time.perf_counter() - t, 1)})
+        )  # fmt: skip
+        best_rbf = (s, prev, res)
+    s, design, res = best_rbf
+    rows1.append(_row(spec.label, "rbf", s, {"N_B": design.n_centres}))
+    return {
+        "model": spec.label,
+        "tets": mesh.n_tets,
+        "vertices": mesh.n_vertices,
+        "table1": rows1,
+        "table2": rows2,
+        "design": design.to_dict(),
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+
+
+def run_tables(models=None, *, quick: bool = True, progress=None, **kw) -> dict:
+    """Both tables on the given model names (default: all three)."""
+    cfg = table_config(quick, **kw)
+    names = list(models or MODELS)
+    for n in names:
+        if n not in MODELS:
+            raise InputError(f"model: expected one of {sorted(MODELS)}, got {n!r}")
+    out = {"mode": "quick" if quick else "full", "models": []}
+    for n in names:
+        out["models"].append(run_model(MODELS[n], cfg, progress=progress))
+    return out
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.1f}"
+    return str(v)
+
+
+def to_markdown(result: dict) -> str:
+    """Table 1 and Table 2 as Markdown (full-metric numbers)."""
+    lines = [f"## Table 1 ({result['mode']} mode): V_O, V_U, VE (mm^3) by method", ""]
+    lines.append(
+        "| model | tets | planar V_O | planar VE | geodesic V_O | geodesic V_U | geodesic VE "
+        "| RBF V_O | RBF V_U | RBF VE | RBF N_B |"
+    )
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
+    for m in result["models"]:
+        r = {row["method"]: row for row in m["table1"]}
+        pl, ge, rb = r["planar"], r["geodesic"], r["rbf"]
+        lines.append(
+            f"| {m['model']} | {m['tets']} | {pl['V_O']} | {_fmt(pl['VE'])} | {ge['V_O']} | "
+            f"{ge['V_U']} | {_fmt(ge['VE'])} | {rb['V_O']} | {rb['V_U']} | {_fmt(rb['VE'])} | "
+            f"{rb.get('N_B', '')} |"
+        )
+    lines += ["", f"## Table 2 ({result['mode']} mode): RBF by number of centres N_B", ""]
+    head = "| model |" + "".join(f" N_B {lo}-{hi} V_O | V_U | VE |" for lo, hi in NB_RANGES)
+    lines.append(head)
+    lines.append("|---|" + "---|---|---|" * len(NB_RANGES))
+    for m in result["models"]:
+        cells = "".join(
+            f" {row['V_O']} | {row['V_U']} | {_fmt(row['VE'])} |" for row in m["table2"]
+        )
+        lines.append(f"| {m['model']} |{cells}")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(result: dict) -> str:
+    """All rows of both tables, one CSV (column ``table`` says which)."""
+    cols = ["table", "model", "method", "N_B", "V_O", "V_U", "VE", "S_E", "layers", "evals"]
+    buf = _io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for m in result["models"]:
+        for t in ("table1", "table2"):
+            for row in m[t]:
+                w.writerow({"table": t[-1], **row})
+    return buf.getvalue()

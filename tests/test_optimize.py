@@ -1,0 +1,349 @@
+"""RBF field optimisation (curvelab.optimize): estimates against analytic truth, the GA's
+reproducibility, checkpoint and resume, parallel back-ends, rejected candidates, the CLI."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from conftest import box_mesh
+from curvelab.errors import InputError
+from curvelab.field import gradient_operator, planar_field
+from curvelab.optimize import (
+    EstimateParams,
+    Evaluator,
+    OptimizeParams,
+    estimate_scores,
+    level_set_curvatures,
+    load_checkpoint,
+    optimize,
+    pareto_front_data,
+)
+from curvelab.optimize import _vertex_average as vertex_average
+from curvelab.rbf import RBFDesign, RBFParams
+from curvelab.tetmesh import TetMesh
+
+SMALL = dict(nb=(2, 4), pop_size=8, n_gen=4, seed=3)
+
+
+def sheared_box(shear: float, n=(6, 6, 6), size=(12.0, 12.0, 12.0), jitter=0.0) -> TetMesh:
+    V, T = box_mesh(*n, size=size, jitter=jitter)
+    V = V.copy()
+    V[:, 0] += shear * V[:, 2]
+    return TetMesh(V=V, T=T, source=f"sheared box {shear}")
+
+
+@pytest.fixture(scope="module")
+def part():
+    return sheared_box(0.8, jitter=0.2)
+
+
+@pytest.fixture(scope="module")
+def ev(part):
+    return Evaluator(part, OptimizeParams(**SMALL))
+
+
+# -- the estimate against analytic truth -------------------------------------------------------
+
+
+def _curvatures(V, T, phi, smoothing=1):
+    G, vol = gradient_operator(V, T)
+    A = vertex_average(T, vol, len(V))
+    return level_set_curvatures(G, A, T, (G @ phi).reshape(-1, 3), smoothing)
+
+
+def test_level_set_curvature_of_spheres_on_irregular_tets():
+    """phi = |x - c|: level sets are spheres, k1 = k2 = +1/r (convex seen from outside)."""
+    V, T = box_mesh(16, 16, 16, size=(10.0, 10.0, 10.0), jitter=0.2)
+    c = np.array([5.0, 5.0, -20.0])
+    phi = np.linalg.norm(V - c, axis=1)
+    cen = V[T].mean(1)
+    r = np.linalg.norm(cen - c, axis=1)
+    inner = np.all((cen > 2.5) & (cen < 7.5), axis=1)  # one ring of tets off the boundary
+    k1, k2 = _curvatures(V, T, phi, smoothing=1)
+    # one smoothing pass: ~2.5 % median error on a 20 % jittered grid (measured 2.4 %, 2.8 %)
+    assert np.median(np.abs(k1 * r - 1)[inner]) < 0.05
+    assert np.median(np.abs(k2 * r - 1)[inner]) < 0.05
+    raw1, _ = _curvatures(V, T, phi, smoothing=0)
+    assert np.median(np.abs(raw1 * r - 1)[inner]) > 0.1  # why the smoothing is there
+
+
+def test_level_set_curvature_sign_of_a_bowl():
+    """phi = z - rho^2 / (2R): the level sets are bowls, concave seen from above, k ~ -1/R."""
+    V, T = box_mesh(12, 12, 12, size=(10.0, 10.0, 10.0))
+    R = 20.0
+    phi = V[:, 2] - ((V[:, 0] - 5) ** 2 + (V[:, 1] - 5) ** 2) / (2 * R)
+    k1, k2 = _curvatures(V, T, phi)
+    cen = V[T].mean(1)
+    mid = np.all((cen > 3) & (cen < 7), axis=1) & (np.linalg.norm(cen[:, :2] - 5, axis=1) < 1)
+    assert np.all(k2[mid] < 0)
+    np.testing.assert_allclose(np.median(k1[mid]) * R, -1.0, atol=0.05)
+    np.testing.assert_allclose(np.median(k2[mid]) * R, -1.0, atol=0.05)
+
+
+@pytest.mark.parametrize("shear", [0.0, 0.5, 1.5])
+def test_staircase_estimate_on_a_sheared_box(shear):
+    """Planar field: VE = dF/2 * (top area + |shear| * 2 * wall area projected), exactly."""
+    mesh = sheared_box(shear)
+    e = Evaluator(mesh, OptimizeParams(**SMALL))
+    s = estimate_scores(e, planar_field(mesh, e.base))
+    dF, L = e.params.rbf.layer_height, 12.0
+    # top face: |n.nu| = 1; each x-wall: area L*L*sqrt(1+s^2), |n.nu| = s / sqrt(1+s^2)
+    expected = dF / 2 * (L * L + 2 * shear * L * L)
+    assert s.VE == pytest.approx(expected, rel=1e-9)
+
+
+def test_overhang_count_matches_the_metric_exactly():
+    from curvelab.metrics import overhang
+
+    mesh = sheared_box(1.5)  # the +x wall leans 56 deg past vertical: beyond 135 deg
+    e = Evaluator(mesh, OptimizeParams(**SMALL))
+    f = planar_field(mesh, e.base)
+    s = estimate_scores(e, f)
+    wall = np.isclose(mesh.V[:, 0] - 1.5 * mesh.V[:, 2], 12.0)
+    z = mesh.V[:, 2]
+    y = mesh.V[:, 1]
+    inner = wall & (z > 1e-9) & (z < 12 - 1e-9) & (y > 1e-9) & (y < 12 - 1e-9)
+    assert s.VO >= inner.sum() > 0
+    assert s.VO <= wall.sum()
+    assert s.VO == overhang(mesh, f.grad, base=f.base).count
+
+
+def test_geodesic_is_the_baseline_and_a_point_of_the_design_space(ev):
+    rng = np.random.default_rng(0)
+    F, G, s = ev.evaluate(ev.geodesic_x(rng))
+    b = ev.baseline
+    assert (s.VE, s.VU, s.VO, s.SE) == (b.VE, b.VU, b.VO, b.SE)
+    assert F[0] == pytest.approx(1.0) and np.all(G <= 0)
+
+
+def test_encode_decode_round_trip(ev, part):
+    rng = np.random.default_rng(1)
+    x = rng.uniform(ev.xl, ev.xu)
+    d = ev.decode(x)
+    assert 2 <= d.n_centres <= 4
+    # every centre is a tet centroid of the part
+    cen = part.centroids
+    for c in d.centres:
+        assert np.min(np.linalg.norm(cen - c, axis=1)) == 0.0
+    d2 = ev.decode(ev.encode(d, rng))
+    np.testing.assert_array_equal(d2.centres, d.centres)
+    np.testing.assert_allclose(d2.values, d.values, rtol=1e-12)
+    np.testing.assert_allclose(ev.weight(x), ev.weight(ev.encode(d, rng)), rtol=1e-12)
+
+
+# -- rejected candidates -----------------------------------------------------------------------
+
+
+def test_nan_genes_are_rejected_not_raised(ev):
+    x = np.full(ev.n_var, np.nan)
+    F, G, s = ev.evaluate(x)
+    assert not s.finite and np.all(F >= 1e11) and np.all(G >= 1e11)
+
+
+def test_nan_field_is_rejected(ev, monkeypatch):
+    rng = np.random.default_rng(2)
+    x = rng.uniform(ev.xl, ev.xu)
+    orig = ev.solver.poisson
+    monkeypatch.setattr(ev.solver, "poisson", lambda X: orig(X) * np.nan)
+    F, G, s = ev.evaluate(x)
+    assert not s.finite and np.all(F >= 1e11)
+
+
+def test_run_survives_nan_candidates(part):
+    """An objective that returns NaN for a third of the candidates: the run goes on."""
+    calls = []
+
+    def flaky(e, fld):
+        calls.append(1)
+        s = estimate_scores(e, fld)
+        if len(calls) > 1 and len(calls) % 3 == 0:
+            from dataclasses import replace
+
+            return replace(s, VE=float("nan"))
+        return s
+
+    e = Evaluator(part, OptimizeParams(**SMALL), objective=flaky)
+    r = optimize(e, progress=False)
+    assert all(s.finite for s in r.scores)
+    assert sum(not s.finite for _, s in r.all_scores) > 0
+
+
+# -- the GA ------------------------------------------------------------------------------------
+
+
+def test_run_is_reproducible_and_never_worse_than_geodesic(ev):
+    r1 = optimize(ev, progress=False)
+    r2 = optimize(ev, progress=False)
+    np.testing.assert_array_equal(r1.X, r2.X)
+    np.testing.assert_array_equal(r1.F, r2.F)
+    assert r1.n_evals == len(r1.all_scores) and len(r1.history) == ev.params.n_gen
+    # the geodesic design is in the first population and NSGA-II is elitist
+    _, _, g = ev.evaluate(ev.geodesic_x(np.random.default_rng(0)))
+    Fg, _ = ev.objectives(g)
+    assert np.min(r1.F[r1.feasible].sum(axis=1)) <= Fg.sum() + 1e-12
+    other = optimize(ev, OptimizeParams(**{**SMALL, "seed": 4}), progress=False)
+    assert not np.array_equal(other.X, r1.X)
+    d = pareto_front_data(r1)
+    assert len(d["pareto_VE"]) == len(r1.X) and 0 <= d["chosen"] < len(r1.X)
+    assert d["baseline_VE"] == ev.baseline.VE
+
+
+def test_scalarised_run_has_one_objective(part):
+    e = Evaluator(part, OptimizeParams(**{**SMALL, "weights": (1.0, 0.5)}))
+    r = optimize(e, progress=False)
+    assert r.F.shape[1] == 1
+
+
+def test_resume_after_a_kill_gives_the_same_pareto_set(ev, tmp_path):
+    full = optimize(ev, checkpoint=tmp_path / "a.pkl", progress=False)
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_2(gen, row):
+        if gen == 2:
+            raise Killed
+
+    ck = tmp_path / "b.pkl"
+    with pytest.raises(Killed):
+        optimize(ev, checkpoint=ck, callback=kill_at_2, progress=False)
+    assert len(load_checkpoint(ck)["history"]) == 2
+    resumed = optimize(ev, checkpoint=ck, resume=True, progress=False)
+    np.testing.assert_array_equal(resumed.X, full.X)
+    np.testing.assert_array_equal(resumed.F, full.F)
+    assert [h["evals"] for h in resumed.history] == [h["evals"] for h in full.history]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pkl", "b.pkl"]  # no temp files
+
+
+def test_resume_checks_its_checkpoint(ev, part, tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        optimize(ev, checkpoint=tmp_path / "none.pkl", resume=True)
+    with pytest.raises(InputError, match="resume: needs a checkpoint path"):
+        optimize(ev, resume=True)
+    bad = tmp_path / "bad.pkl"
+    bad.write_bytes(b"not a pickle")
+    with pytest.raises(InputError, match="unreadable"):
+        optimize(ev, checkpoint=bad, resume=True)
+    ck = tmp_path / "c.pkl"
+    optimize(ev, OptimizeParams(**{**SMALL, "n_gen": 1}), checkpoint=ck, progress=False)
+    other = Evaluator(part, OptimizeParams(**{**SMALL, "seed": 9, "n_gen": 1}))
+    with pytest.raises(InputError, match="another model or other parameters"):
+        optimize(other, checkpoint=ck, resume=True)
+
+
+def test_two_worker_processes_give_the_serial_result(ev):
+    serial = optimize(ev, progress=False)
+    par = optimize(ev, workers=2, progress=False)
+    np.testing.assert_array_equal(par.X, serial.X)
+    np.testing.assert_array_equal(par.F, serial.F)
+
+
+def test_dask_local_cluster_gives_the_serial_result(ev):
+    from distributed import LocalCluster
+
+    serial = optimize(ev, progress=False)
+    with LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        r = optimize(ev, dask=cluster.scheduler_address, progress=False)
+    np.testing.assert_array_equal(r.X, serial.X)
+    np.testing.assert_array_equal(r.F, serial.F)
+
+
+def test_unreachable_dask_address_fails_fast_with_one_line(ev):
+    with socket.socket() as s:  # a loopback port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t = time.perf_counter()
+    with pytest.raises(
+        InputError, match=r"dask: no scheduler answers at 'tcp://127.0.0.1:\d+'"
+    ) as e:
+        optimize(ev, dask=f"tcp://127.0.0.1:{port}", dask_timeout=2.0, progress=False)
+    assert time.perf_counter() - t < 6.0
+    assert "\n" not in str(e.value)
+
+
+# -- parameters --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        ({"nb": (0, 3)}, "N_B: range 0..3 is outside the allowed 1..10"),
+        ({"nb": (5, 11)}, "outside the allowed 1..10"),
+        ({"nb": (6, 4)}, "or lo > hi"),
+        ({"nb": "x"}, "nb: expected an integer or"),
+        ({"pop_size": 2}, "pop_size: expected an integer >= 4"),
+        ({"n_gen": 0}, "n_gen: expected an integer >= 1"),
+        ({"seed": -1}, "seed: expected an integer >= 0"),
+        ({"weights": (0, 0)}, "weights: expected"),
+        ({"thickness_tol": 1.5}, "thickness_tol"),
+        ({"rbf": RBFParams(nb_max=4), "nb": (2, 6)}, "outside the allowed 1..4"),
+    ],
+)
+def test_bad_parameters_raise(kw, msg):
+    with pytest.raises(InputError, match=msg):
+        OptimizeParams(**kw)
+
+
+def test_bad_estimate_parameters_raise():
+    with pytest.raises(InputError, match="cv_length"):
+        EstimateParams(cv_length=0)
+    with pytest.raises(InputError, match="overhang_deg"):
+        EstimateParams(overhang_deg=45)
+
+
+def test_bad_run_arguments_raise(ev):
+    with pytest.raises(InputError, match="workers: expected an integer >= 1"):
+        optimize(ev, workers=0)
+    with pytest.raises(InputError, match="x: expected"):
+        ev.evaluate(np.zeros(3))
+    with pytest.raises(InputError, match="N_B: the design has 1 centres, this run searches 2..4"):
+        ev.encode(RBFDesign(centres=ev.mesh.centroids[:1], values=[1.0]))
+
+
+# -- command line ------------------------------------------------------------------------------
+
+
+def test_cli_optimize_writes_a_run_and_resumes(tmp_path, part):
+    from curvelab.cli import main
+    from curvelab.io import write_tet
+
+    model = tmp_path / "part.tet"
+    write_tet(model, part.V, part.T)
+    out = tmp_path / "run"
+    argv = [
+        "optimize", str(model), "--nb", "2-3", "--pop", "6", "--gens", "2", "--rerank", "1",
+        "--layer-height", "0.8", "--out", str(out),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    for name in ("design.json", "field.vtu", "layers.vtp", "metrics.csv", "pareto.csv",
+                 "history.csv", "summary.json", "checkpoint.pkl", "model.tet"):  # fmt: skip
+        assert (out / name).is_file(), name
+    d = RBFDesign.from_json((out / "design.json").read_text())
+    assert 2 <= d.n_centres <= 3
+    s = json.loads((out / "summary.json").read_text())
+    assert s["method"] == "rbf" and s["optimize"]["generations"] == 2
+    assert set(s["metrics_full"]) == {"rbf", "geodesic"}
+    # resume a finished run with more generations: it continues from generation 2
+    again = [a if a != "2" else "3" for a in argv[:8]] + argv[10:] + ["--rerank", "0", "--resume"]
+    assert again[7] == "3" and "--layer-height" in again
+    assert main(again) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["optimize"]["generations"] == 3 and s["optimize"]["resumed"]
+
+
+def test_cli_bad_input_exits_2(tmp_path, capsys):
+    from curvelab.cli import main
+
+    assert main(["optimize", str(tmp_path / "none.tet"), "--out", str(tmp_path / "o")]) == 2
+    assert main(["optimize", "x.tet", "--nb", "3-2-1", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "--nb: expected K or LO-HI" in err
+    assert main(["optimize", "x.tet", "--nb", "12", "--out", str(tmp_path / "o")]) == 2
+    assert "N_B: range 12..12" in capsys.readouterr().err
