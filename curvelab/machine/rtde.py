@@ -116,7 +116,7 @@ class RecordingControl:
         return True
 
     def servoJ(self, q, speed, acceleration, time_, lookahead_time, gain):
-        self.calls.append(("servoJ", tuple(q), time_, lookahead_time, gain))
+        self.calls.append(("servoJ", tuple(q), time_, lookahead_time, gain, time.monotonic()))
         return True
 
     def servoStop(self, a=10.0):
@@ -130,9 +130,13 @@ class RecordingControl:
         return time.perf_counter()
 
     def waitPeriod(self, t0):
-        rest = self.period - (time.perf_counter() - t0)
-        if rest > 0:
-            time.sleep(rest)
+        # like ur_rtde: sleep most of the rest of the period, spin the last millisecond
+        deadline = t0 + self.period
+        rest = deadline - time.perf_counter()
+        if rest > 0.0015:
+            time.sleep(rest - 0.001)
+        while time.perf_counter() < deadline:
+            pass
 
     def isConnected(self):
         return self.connected
@@ -174,6 +178,7 @@ class RtdeExecutor:
         self.control, self.receive, self.io = control, receive, io
         self.connect_timeout = connect_timeout
         self._extruder = None
+        self._period_start = None
 
     @classmethod
     def from_cell(cls, host: str, cell, **kw) -> RtdeExecutor:
@@ -235,15 +240,18 @@ class RtdeExecutor:
 
     def move_to(self, q, *, speed, accel):
         self._check()
+        self._period_start = None
         if not self.control.moveJ([float(x) for x in q], float(speed), float(accel)):
             raise CurvelabError(f"moveJ refused by the controller at {self.host}")
 
     def servo(self, q, *, dt, lookahead, gain):
-        t0 = self.control.initPeriod()
-        ok = self.control.servoJ(
-            [float(x) for x in q], 0.0, 0.0, float(dt), float(lookahead), float(gain)
-        )
-        self.control.waitPeriod(t0)
+        # one control period runs from one servo call to the next, so the caller's work between
+        # steps (logging, extruder commands) is inside the period and the stream does not drift
+        if self._period_start is not None:
+            self.control.waitPeriod(self._period_start)
+        self._period_start = self.control.initPeriod()
+        q = [float(x) for x in q]
+        ok = self.control.servoJ(q, 0.0, 0.0, float(dt), float(lookahead), float(gain))
         if not ok:
             raise CurvelabError(f"servoJ refused by the controller at {self.host}")
         self._check()
@@ -279,6 +287,7 @@ class RtdeExecutor:
                 self._extruder = (False, 0.0)
             except Exception as exc:  # noqa: BLE001 — stopping must try every channel
                 errors.append(f"extruder off: {exc}")
+        self._period_start = None
         if self.control is not None:
             try:
                 self.control.servoStop()
@@ -507,6 +516,10 @@ class RobotSession:
                 if self.on_step is not None:
                     self.on_step(self, k + 1, n)
             else:
+                if n in events and events[n] != state:  # the switch-off after the last step
+                    state = events[n]
+                    ex.set_extruder(*state)
+                    self.log.extruder.append((n, *state))
                 self.log.completed = True
             ex.stop()
         except BaseException as exc:
