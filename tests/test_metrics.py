@@ -632,3 +632,88 @@ def test_workers_give_the_same_result():
     a = evaluate_layers(mesh, mesh.height, layers, MetricParams(remesh=False))
     b = evaluate_layers(mesh, mesh.height, layers, MetricParams(remesh=False), workers=2)
     assert a.to_rows() == b.to_rows()
+
+
+# ------------------------------------------------------------------------------------------
+# Command line
+
+
+@pytest.fixture
+def mushroom_file(tmp_path):
+    from curvelab.io import write_tet
+
+    m = mushroom()
+    path = tmp_path / "mushroom.tet"
+    write_tet(path, m.V, m.T)
+    return path
+
+
+def test_cli_compare_writes_table(mushroom_file, tmp_path, capsys):
+    from curvelab.cli import main
+
+    out = tmp_path / "cmp"
+    args = ["compare", str(mushroom_file), "--methods", "planar,geodesic", "--out", str(out)]
+    assert main(args + ["--workers", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "| method |" in text and "| planar |" in text and "| geodesic |" in text
+    for name in (
+        "compare.md",
+        "compare.csv",
+        "compare.json",
+        "layers_planar.csv",
+        "layers_geodesic.csv",
+    ):
+        assert (out / name).stat().st_size > 0
+    doc = json.loads((out / "compare.json").read_text())
+    planar, geodesic = doc["totals"]["planar"], doc["totals"]["geodesic"]
+    # the cap's underside overhangs when printed flat; curved layers follow it round
+    assert planar["V_O"] >= 18 and geodesic["V_O"] < planar["V_O"]
+    assert planar["V_U"] == 0  # flat layers have no curvature
+    lines = (out / "compare.csv").read_text().splitlines()
+    assert lines[0].startswith("method,n_layers,V_O") and len(lines) == 3
+    rows = (out / "layers_planar.csv").read_text().splitlines()
+    assert rows[0].split(",") == row_fields() and len(rows) == planar["n_layers"] + 1
+
+
+def test_cli_metrics_on_a_run_folder(mushroom_file, tmp_path, capsys):
+    from curvelab.cli import main
+
+    run = tmp_path / "run"
+    assert main(["slice", str(mushroom_file), "--method", "planar", "--out", str(run)]) == 0
+    capsys.readouterr()
+    assert main(["metrics", str(run), "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "V_O" in out and "metrics.csv" in out
+    doc = json.loads((run / "metrics" / "metrics.json").read_text())
+    assert doc["method"] == "planar" and doc["layer_height_mm"] == 0.5
+    assert doc["totals"]["n_layers"] == len(doc["layers"]) == 12
+    # a model file sliced on the spot gives the same numbers
+    assert main(["metrics", str(mushroom_file), "--method", "planar", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["V_O"] == doc["totals"]["V_O"] and again["VE_mm3"] == pytest.approx(
+        doc["totals"]["VE_mm3"]
+    )
+
+
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["compare", "{m}", "--methods", "planar,rbf2"], "--methods: unknown method 'rbf2'"),
+        (["compare", "{m}", "--methods", ","], "--methods: give at least one"),
+        (["compare", "{m}", "--methods", "planar,planar"], "twice"),
+        (["metrics", "{m}", "--target-edge", "0"], "target_edge"),
+        (["metrics", "{m}", "--workers", "0"], "--workers"),
+        (["metrics", "{d}"], "run folder lacks summary.json"),
+        (["metrics", "{m}", "--layer-height", "-1"], "layer-height"),
+    ],
+)
+def test_cli_bad_options_exit_2(mushroom_file, tmp_path, capsys, argv, msg):
+    from curvelab.cli import main
+
+    empty = tmp_path / "empty_dir"
+    empty.mkdir()
+    argv = [a.format(m=mushroom_file, d=empty) for a in argv]
+    assert main(argv + ["--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("curvelab: error:") and msg in err[0]
+    assert not (tmp_path / "o").exists()
