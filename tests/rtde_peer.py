@@ -213,11 +213,20 @@ class Peer:
                 for rid, (names, types, freq) in list(outputs.items()):
                     vals = [self.value(n, t, k / freq) for n, t in zip(names, types, strict=True)]
                     try:
-                        send(message(U, bytes([rid]) + b"".join(pack(t, x) for t, x in zip(types, vals, strict=True))))
+                        send(
+                            message(
+                                U,
+                                bytes([rid])
+                                + b"".join(pack(t, x) for t, x in zip(types, vals, strict=True)),
+                            )
+                        )
                     except OSError:
                         return
                 k += 1
-                if self.drop_outputs_after is not None and time.monotonic() - t0 > self.drop_outputs_after:
+                if (
+                    self.drop_outputs_after is not None
+                    and time.monotonic() - t0 > self.drop_outputs_after
+                ):
                     self.record(kind="drop", conn=cid)
                     started.clear()
                     conn.shutdown(socket.SHUT_RDWR)
@@ -245,7 +254,14 @@ class Peer:
                     rid = len(outputs) + 1
                     if "NOT_FOUND" not in types:
                         outputs[rid] = (names, types, freq)
-                    self.record(kind="setup_outputs", conn=cid, recipe=rid, frequency=freq, names=names, types=types)
+                    self.record(
+                        kind="setup_outputs",
+                        conn=cid,
+                        recipe=rid,
+                        frequency=freq,
+                        names=names,
+                        types=types,
+                    )
                     send(message(O_, bytes([rid]) + ",".join(types).encode()))
                 elif typ == I_:
                     names = [n for n in body.decode().split(",") if n]
@@ -269,11 +285,19 @@ class Peer:
                     names, types = inputs.get(rid, ([], []))
                     values, used = unpack(types, body[1:]) if names else ([], 0)
                     rec = dict(zip(names, values, strict=True))
-                    self.record(kind="data", conn=cid, recipe=rid, values=rec, extra_bytes=len(body) - 1 - used)
+                    self.record(
+                        kind="data",
+                        conn=cid,
+                        recipe=rid,
+                        values=rec,
+                        extra_bytes=len(body) - 1 - used,
+                    )
                     self.decode_io(cid, rec)
                 elif typ == M:
                     n = body[0]
-                    self.record(kind="text", conn=cid, message=body[1 : 1 + n].decode(errors="replace"))
+                    self.record(
+                        kind="text", conn=cid, message=body[1 : 1 + n].decode(errors="replace")
+                    )
                 else:
                     self.record(kind="unknown", conn=cid, type=typ)
         except (EOFError, OSError):
@@ -344,9 +368,18 @@ def main(argv=None):
     ap.add_argument("--host", default="127.0.0.57")
     ap.add_argument("--port", type=int, default=30004)
     ap.add_argument("--log", default=None)
-    ap.add_argument("--q", default="0,-1.5708,1.5708,-1.5708,-1.5708,0", help="actual_q to report, rad")
-    ap.add_argument("--version", default="3.15.7.0", help="controller version major.minor.bugfix.build")
-    ap.add_argument("--drop-outputs-after", type=float, default=None, help="close a streaming connection after S s")
+    ap.add_argument(
+        "--q", default="0,-1.5708,1.5708,-1.5708,-1.5708,0", help="actual_q to report, rad"
+    )
+    ap.add_argument(
+        "--version", default="3.15.7.0", help="controller version major.minor.bugfix.build"
+    )
+    ap.add_argument(
+        "--drop-outputs-after",
+        type=float,
+        default=None,
+        help="close a streaming connection after S s",
+    )
     ap.add_argument("--lifetime", type=float, default=120.0)
     ap.add_argument("--stdin-lifeline", action="store_true", help="exit when stdin closes")
     a = ap.parse_args(argv)

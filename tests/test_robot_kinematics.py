@@ -23,7 +23,9 @@ from curvelab.machine.ur import (
 def test_fk_ur5_at_zero_matches_published():
     # DESIGN.md / UR: UR5 at q = 0 puts the flange at (-0.81725, -0.19145, -0.00549) m
     T = fk(np.zeros(6), "UR5")
-    np.testing.assert_allclose(T[:3, 3], [-817.25, -191.45, -5.49], atol=0.006)  # published to 0.01 mm
+    np.testing.assert_allclose(
+        T[:3, 3], [-817.25, -191.45, -5.49], atol=0.006
+    )  # published to 0.01 mm
     # exact from the table: (a2 + a3, -(d4 + d6), d1 - d5)
     np.testing.assert_allclose(T[:3, 3], [-817.25, -191.45, 89.159 - 94.65], atol=1e-12)
     # flange axis at q = 0 points along -y of the base
@@ -42,7 +44,9 @@ def test_fk_frames_last_is_flange_and_batches():
     assert F.shape == (4, 3, 6, 4, 4)
     np.testing.assert_allclose(F[..., 5, :, :], fk(q), atol=1e-12)
     R = fk(q)[..., :3, :3]
-    np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-13)
+    np.testing.assert_allclose(
+        R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-13
+    )
 
 
 def test_unknown_robot_is_an_input_error():
@@ -97,12 +101,20 @@ def test_jacobian_determinant_factorises_into_margins():
     q = rng.uniform(-np.pi, np.pi, (500, 6))
     d, a, _ = dh_table()
     q2, q3, q4, q5 = q[:, 1], q[:, 2], q[:, 3], q[:, 4]
-    expect = a[1] * a[2] * np.sin(q3) * np.sin(q5) * (a[1] * np.cos(q2) + a[2] * np.cos(q2 + q3) + d[4] * np.sin(q2 + q3 + q4))
+    expect = (
+        a[1]
+        * a[2]
+        * np.sin(q3)
+        * np.sin(q5)
+        * (a[1] * np.cos(q2) + a[2] * np.cos(q2 + q3) + d[4] * np.sin(q2 + q3 + q4))
+    )
     det = np.linalg.det(jacobian(q))
     np.testing.assert_allclose(det, expect, atol=1e-9 * np.abs(expect).max())
     m = singularity_margins(q)
     np.testing.assert_allclose(
-        np.abs(det), np.abs(a[1] * a[2]) * m[:, 0] * m[:, 1] * m[:, 2] * (abs(a[1]) + abs(a[2])), rtol=1e-9
+        np.abs(det),
+        np.abs(a[1] * a[2]) * m[:, 0] * m[:, 1] * m[:, 2] * (abs(a[1]) + abs(a[2])),
+        rtol=1e-9,
     )
 
 
@@ -143,7 +155,9 @@ def test_align_and_axis_rotation():
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     u = np.array([0.0, 0.0, 1.0])
     R = align_rotation(n, u)
-    np.testing.assert_allclose(np.einsum("kij,kj->ki", R, n), np.broadcast_to(u, n.shape), atol=1e-14)
+    np.testing.assert_allclose(
+        np.einsum("kij,kj->ki", R, n), np.broadcast_to(u, n.shape), atol=1e-14
+    )
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-13)
     # the smallest rotation: its axis is perpendicular to both
     Ra = align_rotation(np.array([-1e-17, 0.0, -1.0]), u)  # antiparallel

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from curvelab.errors import InputError
-from curvelab.machine.cell import Cell, PlanOptions, cell_from_dict, cell_to_toml, default_cell, load_cell
+from curvelab.machine.cell import (
+    Cell,
+    PlanOptions,
+    cell_from_dict,
+    cell_to_toml,
+    default_cell,
+    load_cell,
+)
 from curvelab.machine.ur import (
     Plan,
     constraint_errors,
@@ -37,7 +44,9 @@ def dome_spiral(radius=20.0, max_tilt_deg=50.0, turns=4, spacing=0.5, travel_in=
     d = np.stack([np.sin(pol) * np.cos(az), np.sin(pol) * np.sin(az), np.cos(pol)], 1)
     p = radius * d
     p[:, 2] -= radius * np.cos(tilt)
-    E = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1) * FILAMENT_PER_MM)])
+    E = np.concatenate(
+        [[0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1) * FILAMENT_PER_MM)]
+    )
     travel = np.zeros(n, bool)
     travel[0] = True
     if travel_in:
@@ -64,10 +73,20 @@ def two_squares(side=20.0, spacing=1.0, height=0.5):
     k = (t // side).astype(int)
     xy = np.select(
         [k[:, None] == 0, k[:, None] == 1, k[:, None] == 2, k[:, None] == 3],
-        [np.stack([u, 0 * u], 1), np.stack([side + 0 * u, u], 1), np.stack([side - u, side + 0 * u], 1), np.stack([0 * u, side - u], 1)],
+        [
+            np.stack([u, 0 * u], 1),
+            np.stack([side + 0 * u, u], 1),
+            np.stack([side - u, side + 0 * u], 1),
+            np.stack([0 * u, side - u], 1),
+        ],
     )
     xy = np.vstack([xy, xy[:1]]) - side / 2
-    pts = np.vstack([np.column_stack([xy, np.full(len(xy), height)]), np.column_stack([xy, np.full(len(xy), 2 * height)])])
+    pts = np.vstack(
+        [
+            np.column_stack([xy, np.full(len(xy), height)]),
+            np.column_stack([xy, np.full(len(xy), 2 * height)]),
+        ]
+    )
     n = len(xy)
     travel = np.zeros(2 * n, bool)
     travel[0] = travel[n] = True
@@ -112,7 +131,9 @@ def test_joint_steps_speeds_and_accels_under_limits(dome_plan):
     dt = np.diff(plan.times)
     assert np.all(dt > 0) and np.all(dt <= 1 / c.servo_rate + 1e-12)
     step = np.abs(np.diff(plan.q, axis=0))
-    assert np.all(step <= c.qd_max * dt[:, None] * (1 + 1e-9))  # per-step joint motion under the limit
+    assert np.all(
+        step <= c.qd_max * dt[:, None] * (1 + 1e-9)
+    )  # per-step joint motion under the limit
     qd = np.diff(plan.q, axis=0) / dt[:, None]
     qdd = np.diff(qd, axis=0) / dt[1:, None]
     assert np.all(np.abs(qdd) <= c.qdd_max * (1 + 1e-9))
@@ -146,10 +167,14 @@ def test_extruder_timeline_matches_extrusion(dome_plan):
     assert ev[0]["on"] and ev[-1]["on"] is False and ev[-1]["level"] == 0.0
     assert sum(1 for e in ev if e["on"]) >= 1
     lv = np.array([e["level"] for e in ev])
-    np.testing.assert_allclose(lv / c.extruder_rate_step, np.round(lv / c.extruder_rate_step), atol=1e-9)
+    np.testing.assert_allclose(
+        lv / c.extruder_rate_step, np.round(lv / c.extruder_rate_step), atol=1e-9
+    )
     # between events the quantised level is constant and equals the event's
     idx = plan.event_index
-    assert np.all(np.diff(idx) > 0) and plan.times[idx[0]] >= plan.waypoint_times[1] - 1 / c.servo_rate
+    assert (
+        np.all(np.diff(idx) > 0) and plan.times[idx[0]] >= plan.waypoint_times[1] - 1 / c.servo_rate
+    )
 
 
 def test_branch_and_psi_are_continuous(dome_plan):
@@ -249,7 +274,9 @@ def test_urscript_program(dome_plan):
     lines = text.splitlines()
     assert lines[0] == "def curvelab_print():" and lines[-1] == "curvelab_print()"
     assert sum(line.strip().startswith("servoj(") for line in lines) == len(dome_plan.points) - 1
-    first_on = next(i for i, line in enumerate(lines) if "set_standard_digital_out(0, True)" in line)
+    first_on = next(
+        i for i, line in enumerate(lines) if "set_standard_digital_out(0, True)" in line
+    )
     assert any("movej(" in line for line in lines[:first_on])
     assert "set_standard_digital_out(0, False)" in lines[-4]
     mj = urscript(dome_plan, mode="movej", sampling="dense")
@@ -282,7 +309,9 @@ def test_default_cell_file_matches_dataclass_defaults():
 
 
 def test_cell_toml_round_trip():
-    c = dataclasses.replace(default_cell(), robot="UR5e", servo_rate=500.0, plate_rpy=(0.1, -0.2, 0.3))
+    c = dataclasses.replace(
+        default_cell(), robot="UR5e", servo_rate=500.0, plate_rpy=(0.1, -0.2, 0.3)
+    )
     back = cell_from_dict(tomllib.loads(cell_to_toml(c)))
     for f in dataclasses.fields(Cell):
         a, b = getattr(c, f.name), getattr(back, f.name)

@@ -29,7 +29,9 @@ from curvelab.machine.cell import default_cell
 from curvelab.machine.rtde import RtdeExecutor, probe
 from curvelab.machine.ur import plan_robot
 
-pytest.importorskip("rtde_receive", reason="ur_rtde is part of the project's dependencies ('robot' extra)")
+pytest.importorskip(
+    "rtde_receive", reason="ur_rtde is part of the project's dependencies ('robot' extra)"
+)
 
 HERE = Path(__file__).resolve().parent
 PEER = HERE / "rtde_peer.py"
@@ -59,8 +61,20 @@ class Peer:
         for _ in range(5):
             self.host = _free_loopback()
             self.proc = subprocess.Popen(
-                [sys.executable, str(PEER), "--host", self.host, "--log", str(self.log), "--stdin-lifeline",
-                 "--lifetime", "90", "--q", ",".join(map(str, Q_PEER)), *extra],
+                [
+                    sys.executable,
+                    str(PEER),
+                    "--host",
+                    self.host,
+                    "--log",
+                    str(self.log),
+                    "--stdin-lifeline",
+                    "--lifetime",
+                    "90",
+                    "--q",
+                    ",".join(map(str, Q_PEER)),
+                    *extra,
+                ],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
@@ -77,7 +91,11 @@ class Peer:
         if not self.log.exists():
             return []
         recs = [json.loads(line) for line in self.log.read_text().splitlines() if line.strip()]
-        return [r for r in recs if kind is None or r["kind"] in ((kind,) if isinstance(kind, str) else kind)]
+        return [
+            r
+            for r in recs
+            if kind is None or r["kind"] in ((kind,) if isinstance(kind, str) else kind)
+        ]
 
     def close(self):
         if self.proc.poll() is None:
@@ -117,7 +135,9 @@ def run_client(code: str, tmp_path, *args) -> dict:
         cwd=HERE.parent,
     )
     if not out.exists():
-        raise AssertionError(f"client failed (rc {proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
+        raise AssertionError(
+            f"client failed (rc {proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
+        )
     return json.loads(out.read_text())
 
 
@@ -207,7 +227,8 @@ def test_planned_extruder_timeline_arrives_at_the_peer(peer_factory, tmp_path):
         names = [c[0] for c in control.calls]
         sent = [c[-1] for c in control.calls if c[0] == "servoJ"]
         json.dump(dict(summary=log.summary(), wall=wall, servo=names.count("servoJ"), sent=sent,
-                       movej=names.count("moveJ"), servostop=names.count("servoStop")), open(sys.argv[1], "w"))
+                       movej=names.count("moveJ"), servostop=names.count("servoStop")),
+                  open(sys.argv[1], "w"))
         """,
         tmp_path,
         peer.host,
@@ -225,9 +246,14 @@ def test_planned_extruder_timeline_arrives_at_the_peer(peer_factory, tmp_path):
     # sample k is sent just before the servoJ towards sample k + 1 (both paced one period apart)
     period = 1 / plan.cell.servo_rate
     sent = np.array(res["sent"])
-    lag = [got[i]["t"] - sent[min(k, len(sent) - 1)] for i, k in enumerate(planned_k) if k is not None]
-    print(f"extruder commands: {len(got)}, arrival - servo send: {min(lag) * 1e3:.2f} .. {max(lag) * 1e3:.2f} ms; "
-          f"stream {res['wall']:.2f} s for {plan.duration:.2f} s planned")
+    lag = [
+        got[i]["t"] - sent[min(k, len(sent) - 1)] for i, k in enumerate(planned_k) if k is not None
+    ]
+    print(
+        f"extruder commands: {len(got)}, arrival - servo send: "
+        f"{min(lag) * 1e3:.2f} .. {max(lag) * 1e3:.2f} ms; "
+        f"stream {res['wall']:.2f} s for {plan.duration:.2f} s planned"
+    )
     # typical lag within one period; a loaded machine may stall a process now and then
     lag = np.array(lag)
     assert -period - 0.003 < np.median(lag) < 0.003, np.median(lag)
@@ -259,7 +285,8 @@ def test_lost_connection_stops_the_run_and_the_extruder(peer_factory, tmp_path):
         except CurvelabError as exc:
             err = str(exc)
         names = [c[0] for c in control.calls]
-        json.dump(dict(error=err, step=session.step, n=len(plan.q) - 1, servostop=names.count("servoStop"),
+        json.dump(dict(error=err, step=session.step, n=len(plan.q) - 1,
+                       servostop=names.count("servoStop"),
                        last=names[-1]), open(sys.argv[1], "w"))
         ex.close()
         """,
@@ -271,12 +298,17 @@ def test_lost_connection_stops_the_run_and_the_extruder(peer_factory, tmp_path):
     assert res["step"] < res["n"] and res["servostop"] >= 1
     assert peer.records("drop")
     io = peer.records(("digital_out", "analog_out"))
-    assert [(r["kind"], r["value"]) for r in io[-2:]] == [("digital_out", False), ("analog_out", 0.0)]
+    assert [(r["kind"], r["value"]) for r in io[-2:]] == [
+        ("digital_out", False),
+        ("analog_out", 0.0),
+    ]
 
 
 def test_connection_refused_is_one_clear_line(tmp_path):
     host = _free_loopback()
-    with pytest.raises(InputError, match=rf"^cannot connect to the robot at {host}:30004: Connection refused$"):
+    with pytest.raises(
+        InputError, match=rf"^cannot connect to the robot at {host}:30004: Connection refused$"
+    ):
         probe(host)
     with pytest.raises(InputError, match=rf"cannot connect to the robot at {host}:30004"):
         RtdeExecutor(host).connect(control=False)
@@ -306,7 +338,10 @@ def test_connection_refused_is_one_clear_line(tmp_path):
     )
     for what, text in (("receive", "RTDE receive interface"), ("io", "RTDE IO interface")):
         msg = res[what]
-        assert msg.startswith(f"cannot connect to the robot at {host}:30004 ({text}): ") and "\n" not in msg, msg
+        assert (
+            msg.startswith(f"cannot connect to the robot at {host}:30004 ({text}): ")
+            and "\n" not in msg
+        ), msg
 
 
 def test_cli_dry_run_reads_the_robot_joints(peer_factory, tmp_path):
@@ -316,18 +351,35 @@ def test_cli_dry_run_reads_the_robot_joints(peer_factory, tmp_path):
     write_plan_dir(plan, tmp_path / "plan")
     peer = peer_factory()
     proc = subprocess.run(
-        [sys.executable, "-m", "curvelab", "robot", "run", str(tmp_path / "plan"), "--host", peer.host],
-        capture_output=True, text=True, timeout=CLIENT_TIMEOUT, cwd=HERE.parent,
+        [
+            sys.executable,
+            "-m",
+            "curvelab",
+            "robot",
+            "run",
+            str(tmp_path / "plan"),
+            "--host",
+            peer.host,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=CLIENT_TIMEOUT,
+        cwd=HERE.parent,
     )
     assert proc.returncode == 0, proc.stderr
     shown = ", ".join(f"{np.degrees(x):.2f}" for x in Q_PEER)
     assert f"joints [{shown}] deg" in proc.stdout
     assert "dry run: nothing sent" in proc.stdout
-    assert not peer.records(("digital_out", "analog_out", "setup_inputs"))  # read-only: no IO client
+    assert not peer.records(
+        ("digital_out", "analog_out", "setup_inputs")
+    )  # read-only: no IO client
 
 
 @pytest.mark.robot
-@pytest.mark.skipif(not os.environ.get("CURVELAB_ROBOT_HOST"), reason="needs a real UR controller: set CURVELAB_ROBOT_HOST")
+@pytest.mark.skipif(
+    not os.environ.get("CURVELAB_ROBOT_HOST"),
+    reason="needs a real UR controller: set CURVELAB_ROBOT_HOST",
+)
 def test_real_controller_read_only(tmp_path):
     host = os.environ["CURVELAB_ROBOT_HOST"]
     res = run_client(

@@ -10,7 +10,13 @@ from test_robot_plan import dome_spiral, two_squares
 
 from curvelab.errors import CurvelabError, InputError
 from curvelab.machine.cell import default_cell
-from curvelab.machine.rtde import Executor, RecordingExecutor, RobotSession, RtdeExecutor, extruder_level
+from curvelab.machine.rtde import (
+    Executor,
+    RecordingExecutor,
+    RobotSession,
+    RtdeExecutor,
+    extruder_level,
+)
 from curvelab.machine.ur import plan_robot
 
 
@@ -85,7 +91,10 @@ def test_extruder_commands_follow_the_timeline(plan):
             k += 1
         elif c[0] == "set_extruder":
             seq.append((k, c[1], c[2]))
-    expected = [(int(i), bool(o), float(lv)) for i, o, lv in zip(plan.event_index, plan.event_on, plan.event_level, strict=True)]
+    expected = [
+        (int(i), bool(o), float(lv))
+        for i, o, lv in zip(plan.event_index, plan.event_on, plan.event_level, strict=True)
+    ]
     assert seq[0] == (0, False, 0.0)
     assert seq[1:] == expected
     # the levels are the planned rates on the cell's analog scale
@@ -97,7 +106,10 @@ def test_lost_connection_stops_and_switches_the_extruder_off(plan):
     fail = int(plan.event_index[1]) + 5  # while extruding
     ex = RecordingExecutor(fail_at=fail)
     session = RobotSession(plan, ex, live=True)
-    with pytest.raises(CurvelabError, match=f"robot run stopped at step {fail} of {len(plan.q) - 1}: .*lost connection"):
+    with pytest.raises(
+        CurvelabError,
+        match=f"robot run stopped at step {fail} of {len(plan.q) - 1}: .*lost connection",
+    ):
         session.run()
     names = ex.names()
     assert names[-2:] == ["servo_failed", "stop"]

@@ -40,8 +40,12 @@ def register(sub) -> None:
     robot = sub.add_parser("robot", help="plan and run prints on a UR5/UR5e holding the workpiece")
     rs = robot.add_subparsers(dest="robot_command", metavar="ROBOT_COMMAND", required=True)
 
-    p = rs.add_parser("plan", help="plan a toolpath for a robot cell (dry run, writes a plan folder)")
-    p.add_argument("input", metavar="RUN_DIR_OR_TOOLPATH", help="toolpath .csv/.npz or a folder with one")
+    p = rs.add_parser(
+        "plan", help="plan a toolpath for a robot cell (dry run, writes a plan folder)"
+    )
+    p.add_argument(
+        "input", metavar="RUN_DIR_OR_TOOLPATH", help="toolpath .csv/.npz or a folder with one"
+    )
     p.add_argument("--cell", default=None, help="cell TOML (default: the packaged UR5 cell)")
     p.add_argument("--out", required=True, help="plan folder (written atomically)")
     p.add_argument("--script-mode", choices=("servoj", "movej"), default="servoj")
@@ -52,7 +56,9 @@ def register(sub) -> None:
     p = rs.add_parser("run", help="dry-run (default) or run a plan on the robot")
     p.add_argument("plan", metavar="PLAN", help="plan folder or plan.npz")
     p.add_argument("--host", default=None, help="robot controller address (RTDE port 30004)")
-    p.add_argument("--live", action="store_true", help="really move the robot (needs --host and a valid plan)")
+    p.add_argument(
+        "--live", action="store_true", help="really move the robot (needs --host and a valid plan)"
+    )
     p.add_argument("--log-every", type=int, default=1, help="log actual joints every N servo steps")
     p.add_argument("--log", default=None, help="run log .npz (default: PLAN/run_log.npz)")
     p.set_defaults(func=cmd_run)
@@ -74,7 +80,9 @@ def _find_toolpath(path: Path) -> Path:
         found = sorted(path.glob("*toolpath*.csv")) + sorted(path.glob("*toolpath*.npz"))
         if len(found) == 1:
             return found[0]
-        raise InputError(f"no toolpath.csv or toolpath.npz in the folder ({len(found)} candidates)", str(path))
+        raise InputError(
+            f"no toolpath.csv or toolpath.npz in the folder ({len(found)} candidates)", str(path)
+        )
     if not path.is_file():
         raise InputError("toolpath file not found", str(path))
     return path
@@ -92,13 +100,17 @@ def read_toolpath(path):
             names = ("points", "directions", "thickness", "extrusion", "layer", "island", "travel")
             missing = [k for k in names if k not in d]
             if missing:
-                raise InputError(f"{len(missing)} Toolpath arrays missing (first: {missing[0]})", src)
+                raise InputError(
+                    f"{len(missing)} Toolpath arrays missing (first: {missing[0]})", src
+                )
             arr = {k: np.asarray(d[k]) for k in names}
         return Toolpath(**arr)
     with open(path) as fh:
         header = fh.readline().strip().split(",")
     if tuple(h.strip() for h in header) != TOOLPATH_COLUMNS:
-        raise InputError(f"header must be {','.join(TOOLPATH_COLUMNS)}, got {','.join(header)[:80]}", src)
+        raise InputError(
+            f"header must be {','.join(TOOLPATH_COLUMNS)}, got {','.join(header)[:80]}", src
+        )
     try:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except ValueError as exc:
@@ -133,7 +145,14 @@ def _waypoints_csv(plan) -> str:
 
     m = singularity_margins(plan.q_waypoints, plan.cell.robot)
     cols = np.column_stack(
-        [np.arange(len(plan.points)), plan.waypoint_times, plan.q_waypoints, np.degrees(plan.psi), plan.branch, m]
+        [
+            np.arange(len(plan.points)),
+            plan.waypoint_times,
+            plan.q_waypoints,
+            np.degrees(plan.psi),
+            plan.branch,
+            m,
+        ]
     )
     head = "i,t,q1,q2,q3,q4,q5,q6,psi_deg,branch,wrist,elbow,shoulder\n"
     fmt = ["%d", "%.6f"] + ["%.8f"] * 6 + ["%.4f", "%d", "%.5f", "%.5f", "%.5f"]
@@ -148,7 +167,9 @@ def _savetxt(cols, fmt) -> str:
     return buf.getvalue()
 
 
-def write_plan_dir(plan, folder, *, script_mode="servoj", script_sampling="waypoints", png=False) -> Path:
+def write_plan_dir(
+    plan, folder, *, script_mode="servoj", script_sampling="waypoints", png=False
+) -> Path:
     """Write a plan folder (see the module docstring) atomically; returns its path."""
     from curvelab.io import atomic_dir
     from curvelab.machine.cell import cell_to_toml
@@ -162,7 +183,9 @@ def write_plan_dir(plan, folder, *, script_mode="servoj", script_sampling="waypo
         (tmp / "report.txt").write_text(format_report(plan.report) + "\n")
         (tmp / "cell.toml").write_text(cell_to_toml(plan.cell))
         if plan.valid:
-            (tmp / "program.script").write_text(urscript(plan, mode=script_mode, sampling=script_sampling))
+            (tmp / "program.script").write_text(
+                urscript(plan, mode=script_mode, sampling=script_sampling)
+            )
         if png:
             from curvelab.machine.plots import plot_joints
 
@@ -198,7 +221,13 @@ def cmd_plan(args) -> int:
     toolpath = read_toolpath(args.input)
     cell = load_cell(args.cell)
     plan = plan_robot(toolpath, cell, progress=progress)
-    write_plan_dir(plan, args.out, script_mode=args.script_mode, script_sampling=args.script_sampling, png=args.png)
+    write_plan_dir(
+        plan,
+        args.out,
+        script_mode=args.script_mode,
+        script_sampling=args.script_sampling,
+        png=args.png,
+    )
     print(format_report(plan.report))
     print(f"plan folder: {args.out}")
     return 0 if plan.valid else 1
@@ -212,7 +241,10 @@ def cmd_run(args) -> int:
     plan = read_plan(args.plan)
     print(format_report(plan.report))
     if args.live and not plan.valid:
-        raise InputError(f"plan is invalid ({len(plan.problems)} problems); --live refused, no motion sent", args.plan)
+        raise InputError(
+            f"plan is invalid ({len(plan.problems)} problems); --live refused, no motion sent",
+            args.plan,
+        )
     if args.live and not args.host:
         raise InputError("--live needs --host")
     if not args.host:
@@ -227,7 +259,9 @@ def cmd_run(args) -> int:
 
     try:
         executor.connect(control=args.live)
-        session = RobotSession(plan, executor, live=args.live, on_step=on_step, log_every=args.log_every)
+        session = RobotSession(
+            plan, executor, live=args.live, on_step=on_step, log_every=args.log_every
+        )
         log = session.run()
     finally:
         if bar is not None:
@@ -239,7 +273,12 @@ def cmd_run(args) -> int:
         f"{np.degrees(log.start_distance):.2f} deg from the plan's start"
     )
     if args.live:
-        out = Path(args.log) if args.log else (Path(args.plan) if Path(args.plan).is_dir() else Path(args.plan).parent) / "run_log.npz"
+        out = (
+            Path(args.log)
+            if args.log
+            else (Path(args.plan) if Path(args.plan).is_dir() else Path(args.plan).parent)
+            / "run_log.npz"
+        )
         np.savez_compressed(out, **log.arrays(), summary=np.array(json.dumps(log.summary())))
         print(f"run: {json.dumps(log.summary())}")
         print(f"run log: {out}")

@@ -53,9 +53,13 @@ def plot_joints(plan, png=None, *, title=None, max_points: int = 20000):
     on = np.asarray(d["extruder_on"], bool)
     if on.any():
         for ax in axes:
-            ax.fill_between(t, 0, 1, where=on, transform=ax.get_xaxis_transform(), color="0.9", lw=0, zorder=0)
+            ax.fill_between(
+                t, 0, 1, where=on, transform=ax.get_xaxis_transform(), color="0.9", lw=0, zorder=0
+            )
     status = "valid" if d["valid"] else "INVALID"
-    axes[0].set_title(title or f"robot plan ({status}): joints, speeds, singularity margins (grey: extruding)")
+    axes[0].set_title(
+        title or f"robot plan ({status}): joints, speeds, singularity margins (grey: extruding)"
+    )
     if png is None:
         return fig
     fig.savefig(Path(png), dpi=110)

@@ -273,9 +273,13 @@ class RtdeExecutor:
             steps.append("analog")
         for step in steps:
             if step == "digital" and not self.io.setStandardDigitalOut(self.digital_out, on):
-                raise CurvelabError(f"setStandardDigitalOut({self.digital_out}) failed at {self.host}")
+                raise CurvelabError(
+                    f"setStandardDigitalOut({self.digital_out}) failed at {self.host}"
+                )
             if step == "analog" and not self.io.setAnalogOutputVoltage(self.analog_out, level):
-                raise CurvelabError(f"setAnalogOutputVoltage({self.analog_out}) failed at {self.host}")
+                raise CurvelabError(
+                    f"setAnalogOutputVoltage({self.analog_out}) failed at {self.host}"
+                )
         self._extruder = (on, level)
 
     def stop(self):

@@ -172,7 +172,8 @@ def _ik_signs(T, signs, robot):
     rho = np.where(ok, rho, 0.0)
     q1 = phi + np.arctan2(d4, ss * rho)
     c1, s1 = np.cos(q1), np.sin(q1)
-    # M = R01^T R06 = Rz(q234) Ry(-q5) Rz(q6); rows of R01^T: x1=(c1,s1,0), y1=(0,0,1), z1=(s1,-c1,0)
+    # M = R01^T R06 = Rz(q234) Ry(-q5) Rz(q6);
+    # rows of R01^T: x1 = (c1, s1, 0), y1 = (0, 0, 1), z1 = (s1, -c1, 0)
     M0 = c1[..., None] * R[..., 0, :] + s1[..., None] * R[..., 1, :]
     M1 = R[..., 2, :]
     M2 = s1[..., None] * R[..., 0, :] - c1[..., None] * R[..., 1, :]
@@ -228,7 +229,10 @@ def ik(T, robot: str = "UR5"):
 
 
 def ik_branch(T, branch, robot: str = "UR5"):
-    """IK for one branch per pose: ``T (..., 4, 4)``, ``branch`` int (...,) -> (q (..., 6), ok (...,))."""
+    """IK for one branch per pose.
+
+    ``T (..., 4, 4)``, ``branch`` int (...,) -> ``(q (..., 6), ok (...,))``.
+    """
     T = np.asarray(T, dtype=float)
     signs = tuple(np.broadcast_to(s, T.shape[:-2]).astype(float) for s in _branch_signs(branch))
     return _ik_signs(T, signs, robot)
@@ -528,7 +532,8 @@ def _validate_toolpath(tp: Toolpath):
     bad = np.abs(norm - 1) > 1e-6
     if bad.any():
         raise InputError(
-            f"toolpath.directions: {int(bad.sum())} not unit (first: {int(np.argmax(bad))}, |n| = {norm[bad][0]:.6g})"
+            f"toolpath.directions: {int(bad.sum())} not unit "
+            f"(first: {int(np.argmax(bad))}, |n| = {norm[bad][0]:.6g})"
         )
     dirs = dirs / norm[:, None]
     E = np.asarray(tp.extrusion, dtype=float).reshape(-1)
@@ -542,7 +547,8 @@ def _validate_toolpath(tp: Toolpath):
     dE = np.diff(E)
     if np.any(dE < -1e-9):
         raise InputError(
-            f"toolpath.extrusion: decreases at {int(np.sum(dE < -1e-9))} steps (first: {int(np.argmax(dE < -1e-9)) + 1})"
+            f"toolpath.extrusion: decreases at {int(np.sum(dE < -1e-9))} steps "
+            f"(first: {int(np.argmax(dE < -1e-9)) + 1})"
         )
     layer = np.asarray(tp.layer).reshape(-1) if tp.layer is not None else np.zeros(n, int)
     return pts, dirs, E, travel, layer
@@ -643,8 +649,9 @@ class Plan:
         }
 
     _ARRAYS = (
-        "points directions extrusion travel layer psi branch q_waypoints waypoint_times reachable times q "
-        "segment fraction margins extruder_on extruder_rate event_index event_on event_level event_rate"
+        "points directions extrusion travel layer psi branch q_waypoints waypoint_times reachable "
+        "times q segment fraction margins extruder_on extruder_rate "
+        "event_index event_on event_level event_rate"
     ).split()
 
     def to_arrays(self) -> dict:
@@ -865,7 +872,7 @@ def _unwrap_nan(q):
 
 
 def _fit_limits(q, lo, hi):
-    """Shift each joint by a multiple of 2*pi to fit [lo, hi]; returns (q, joints that do not fit)."""
+    """Shift each joint by a multiple of 2*pi to fit [lo, hi]; returns (q, joints that don't)."""
     q = q.copy()
     bad = []
     for j in range(6):
@@ -925,24 +932,28 @@ def _evaluate(kw, stats, cell: Cell):
     if np.any(mqd > cell.qd_max * (1 + 1e-6)):
         j = int(np.argmax(mqd / cell.qd_max))
         problems.append(
-            f"joint speed over the limit after {stats['slowdown_passes']} slow-down passes: joint {j + 1} "
+            f"joint speed over the limit after {stats['slowdown_passes']} slow-down passes: "
+            f"joint {j + 1} "
             f"{np.degrees(mqd[j]):.1f} > {np.degrees(cell.qd_max[j]):.1f} deg/s"
         )
     if np.any(mqdd > cell.qdd_max * (1 + 1e-6)):
         j = int(np.argmax(mqdd / cell.qdd_max))
         problems.append(
-            f"joint acceleration over the limit after {stats['slowdown_passes']} slow-down passes: joint {j + 1} "
+            f"joint acceleration over the limit after {stats['slowdown_passes']} slow-down passes: "
+            f"joint {j + 1} "
             f"{np.degrees(mqdd[j]):.1f} > {np.degrees(cell.qdd_max[j]):.1f} deg/s^2"
         )
     for j in stats["limit_bad"]:
         problems.append(
-            f"joint {j + 1} range {np.degrees(np.fmin.reduce(q_t[:, j])):.1f}..{np.degrees(np.fmax.reduce(q_t[:, j])):.1f} deg "
-            f"does not fit its limits {np.degrees(cell.q_min[j]):.1f}..{np.degrees(cell.q_max[j]):.1f}"
+            f"joint {j + 1} range {np.degrees(np.fmin.reduce(q_t[:, j])):.1f}.."
+            f"{np.degrees(np.fmax.reduce(q_t[:, j])):.1f} deg does not fit its limits "
+            f"{np.degrees(cell.q_min[j]):.1f}..{np.degrees(cell.q_max[j]):.1f}"
         )
     sat = int(np.sum(stats["level_raw"] > 1.0 + 0.5 * cell.extruder_rate_step))
     if sat:
         problems.append(
-            f"extruder rate over full scale ({cell.extruder_full_scale} mm/s) during {sat} servo steps"
+            f"extruder rate over full scale ({cell.extruder_full_scale} mm/s) "
+            f"during {sat} servo steps"
         )
     # constraints at waypoints and at every servo sample
     good = reach
@@ -982,7 +993,10 @@ def _evaluate(kw, stats, cell: Cell):
         if len(q_t) > 1
         else [0.0] * 6,
         "joint_range_deg": [
-            [float(np.degrees(np.fmin.reduce(q_t[:, j]))), float(np.degrees(np.fmax.reduce(q_t[:, j])))]
+            [
+                float(np.degrees(np.fmin.reduce(q_t[:, j]))),
+                float(np.degrees(np.fmax.reduce(q_t[:, j]))),
+            ]
             for j in range(6)
         ],
         "slowdown_passes": stats["slowdown_passes"],
@@ -1030,37 +1044,63 @@ def plan_report(plan: Plan) -> dict:
     return dict(plan.report)
 
 
+class _Num:
+    """Formats like a number, prints "n/a" for None (a NaN in the strict-JSON report)."""
+
+    def __init__(self, v):
+        self.v = v
+
+    def __format__(self, spec):
+        return "n/a" if self.v is None else format(self.v, spec)
+
+
+def _nums(d):
+    if isinstance(d, dict):
+        return {k: _nums(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_nums(v) for v in d]
+    return _Num(d) if d is None or isinstance(d, int | float) and not isinstance(d, bool) else d
+
+
 def format_report(report: dict) -> str:
-    """A printable dry-run report."""
-    r = report
+    """A printable dry-run report (the dict from :func:`plan_report`)."""
+    r = _nums(report)
+    valid = "VALID" if report["valid"] else "INVALID"
     lines = [
-        f"robot plan ({r['robot']}, {r['servo_rate_hz']:g} Hz): {'VALID' if r['valid'] else 'INVALID'}",
+        f"robot plan ({r['robot']}, {r['servo_rate_hz']:g} Hz): {valid}",
         f"  waypoints        {r['reachable_waypoints']} of {r['waypoints']} reachable, "
         f"{r['path_length_mm']:.1f} mm of path, {r['keyframes']} DP keyframes",
         f"  duration         {r['duration_s']:.2f} s, {r['servo_samples']} servo samples, "
         f"{r['slowdown_passes']} slow-down passes ({r['segments_slowed']} segments slowed)",
         f"  psi              {r['psi_range_deg'][0]:.1f} .. {r['psi_range_deg'][1]:.1f} deg; "
-        f"branches {', '.join(r['branches_used'])} ({r['branch_changes']} changes)",
+        f"branches {', '.join(report['branches_used'])} ({r['branch_changes']} changes)",
     ]
     for name, m in r["min_margin"].items():
         lines.append(
-            f"  {name:<9} margin {m['min']:.4f} (hard minimum {m['hard_min']}) at t = {m['time_s']:.2f} s, "
-            f"waypoint {m['waypoint']}"
+            f"  {name:<9} margin {m['min']:.4f} (hard minimum {m['hard_min']}) "
+            f"at t = {m['time_s']:.2f} s, waypoint {m['waypoint']}"
         )
     sp = ", ".join(f"{v:.1f}" for v in r["max_joint_speed_deg_s"])
     ac = ", ".join(f"{v:.1f}" for v in r["max_joint_accel_deg_s2"])
+    vr = _Num(
+        None if report["max_joint_speed_ratio"] is None else 100 * report["max_joint_speed_ratio"]
+    )
+    ar = _Num(
+        None if report["max_joint_accel_ratio"] is None else 100 * report["max_joint_accel_ratio"]
+    )
     lines += [
-        f"  max joint speed  [{sp}] deg/s ({100 * r['max_joint_speed_ratio']:.0f}% of limit)",
-        f"  max joint accel  [{ac}] deg/s^2 ({100 * r['max_joint_accel_ratio']:.0f}% of limit)",
+        f"  max joint speed  [{sp}] deg/s ({vr:.0f}% of limit)",
+        f"  max joint accel  [{ac}] deg/s^2 ({ar:.0f}% of limit)",
         f"  constraints      tip {r['max_tip_error_mm']:.2e} mm, axis {r['max_axis_error']:.2e}; "
         f"between samples {r['max_deviation_between_samples_mm']:.2e} mm",
     ]
     e = r["extruder"]
     lines.append(
-        f"  extruder         {e['events']} events ({e['switch_on']} switch-on), {e['total_filament_mm']:.1f} mm filament, "
-        f"max {e['max_rate_mm_s']:.3f} mm/s (DO{e['digital_out']}, AO{e['analog_out']}, full scale {e['full_scale_mm_s']} mm/s)"
+        f"  extruder         {e['events']} events ({e['switch_on']} switch-on), "
+        f"{e['total_filament_mm']:.1f} mm filament, max {e['max_rate_mm_s']:.3f} mm/s "
+        f"(DO{e['digital_out']}, AO{e['analog_out']}, full scale {e['full_scale_mm_s']} mm/s)"
     )
-    for p in r["problems"]:
+    for p in report["problems"]:
         lines.append(f"  problem: {p}")
     return "\n".join(lines)
 
@@ -1118,7 +1158,8 @@ def urscript(
         )
     lines = [
         f"def {name}():",
-        f"  # generated by curvelab: {plan.report['waypoints']} waypoints, {plan.duration:.2f} s planned, {c.robot}",
+        f"  # generated by curvelab: {plan.report['waypoints']} waypoints, "
+        f"{plan.duration:.2f} s planned, {c.robot}",
         f"  set_standard_digital_out({do}, False)",
         f"  set_standard_analog_out({ao}, 0.0)",
         f"  movej({_ur_list(qs[0])}, a={c.move_accel:.4f}, v={c.move_speed:.4f})",
@@ -1135,7 +1176,8 @@ def urscript(
         t = max(float(durs[i]), min_t)
         if mode == "servoj":
             lines.append(
-                f"  servoj({_ur_list(qs[i + 1])}, 0, 0, {t:.5f}, {c.lookahead_time:.3f}, {c.gain:.0f})"
+                f"  servoj({_ur_list(qs[i + 1])}, 0, 0, {t:.5f}, "
+                f"{c.lookahead_time:.3f}, {c.gain:.0f})"
             )
         else:
             lines.append(f"  movej({_ur_list(qs[i + 1])}, t={t:.5f})")
