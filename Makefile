@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SHARED := ../shared/data
 
-.PHONY: setup demo test lint bench lab clean
+.PHONY: setup demo test data lint bench lab clean
 
 $(STAMP): pyproject.toml scripts/system-deps.sh
 	bash scripts/system-deps.sh
@@ -21,6 +21,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+data: $(STAMP)
+	$(BIN)/curvelab model bundled
 
 lint: $(STAMP)
 	$(BIN)/ruff check curvelab tests bench

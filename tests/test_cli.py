@@ -184,3 +184,14 @@ def test_kitten_geodesic_run(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert abs(s["layers"]["count"] - s["field"]["max"] / 0.5) <= 1
     assert s["model"]["tets"] == 54660
+
+
+def test_model_command_writes_a_tet_file(tmp_path, capsys):
+    from curvelab.io import load_model
+
+    out = tmp_path / "tee.tet"
+    assert main(["model", "overhang", "--size", "40", "--tets", "2000", "--out", str(out)]) == 0
+    mesh = load_model(out)
+    assert mesh.n_tets > 500 and mesh.height.max() > 20
+    assert main(["model", "pretzel", "--out", str(out)]) == 2
+    assert "unknown name" in capsys.readouterr().err

@@ -54,6 +54,13 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=cmd_info)
 
+    p = sub.add_parser("model", help="generate a procedural test model (genus 0-3) as a .tet file")
+    p.add_argument("name", help="ring | genus2 | genus3 | overhang, or 'bundled' to rewrite data/")
+    p.add_argument("--size", type=float, default=80.0, help="largest dimension, mm (default 80)")
+    p.add_argument("--tets", type=int, default=20000, help="approximate tet count (default 20000)")
+    p.add_argument("--out", default=None, help="output .tet file (not with 'bundled')")
+    p.set_defaults(func=cmd_model)
+
     p = sub.add_parser("render", help="draw the layer stack of a run folder off-screen")
     p.add_argument("run", metavar="RUN_DIR")
     p.add_argument("--png", required=True)
@@ -209,6 +216,27 @@ def write_run(
         summary.update(extra)
     atomic_write(folder / RUN_SUMMARY, json.dumps(summary, indent=2))
     return summary
+
+
+def cmd_model(args) -> int:
+    from curvelab import models
+    from curvelab.io import write_tet
+
+    if args.name == "bundled":
+        for filename, (name, opts) in models.BUNDLED.items():
+            mesh = models.make(name, **opts)
+            write_tet(models.bundled_path(filename), mesh.V, mesh.T)
+            path = models.bundled_path(filename)
+            print(f"{path}: {mesh.n_vertices} vertices, {mesh.n_tets} tets")
+        return 0
+    if not args.out:
+        raise InputError("model: --out FILE.tet is required")
+    if not args.out.endswith(".tet"):
+        raise InputError(f"--out: expected a .tet file name, got {args.out!r}")
+    mesh = models.make(args.name, size=args.size, target_tets=args.tets)
+    write_tet(args.out, mesh.V, mesh.T)
+    print(f"{args.out}: {args.name}, {mesh.n_vertices} vertices, {mesh.n_tets} tets")
+    return 0
 
 
 def cmd_render(args) -> int:
