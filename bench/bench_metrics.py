@@ -2,8 +2,10 @@
 
 Tetrahedralises ``kitten_nf20k.off`` (x46, +y up, ~100k tets), slices it at 0.5 mm (not timed
 as part of the metrics) and prints the split of :func:`curvelab.metrics.evaluate_layers`:
-remeshing, curvature, volumetric error, overhang, total (wall and CPU seconds). Target: total
-under 10 s on the 2-core development machine.
+remeshing, curvature, volumetric error, overhang (CPU seconds of work, whichever process ran
+them), then the wall time and the CPU time of all processes. Target: total under 10 s on the
+2-core development machine. On a shared machine the wall time follows the load; the CPU split
+and the CPU total / workers are the numbers to compare.
 
 Run: ``.venv/bin/python bench/bench_metrics.py [--method geodesic] [--workers N] [--repeats N]``
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import time
 from pathlib import Path
@@ -21,6 +24,13 @@ from curvelab.metrics import MetricParams, evaluate_layers
 from curvelab.pipeline import SliceParams, slice_model
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and its finished children (the worker processes)."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
 
 
 def main() -> None:
@@ -51,19 +61,19 @@ def main() -> None:
     params = MetricParams(remesh_iterations=args.iterations)
     runs = []
     for _ in range(args.repeats):
-        c0 = time.process_time()
+        c0 = _cpu()
         m = evaluate_layers(mesh, res.field, res.layers, params, workers=args.workers)
-        cpu = time.process_time() - c0
-        runs.append((m.timings, cpu))
+        runs.append((m.timings, _cpu() - c0))
     keys = ("remesh", "curvature", "volume", "overhang", "total")
     med = {k: statistics.median(t[k] for t, _ in runs) for k in keys}
     cpu = statistics.median(c for _, c in runs)
     tot = m.totals()
     print(
         f"metrics ({args.workers} workers, {args.iterations} remesh iterations, median of "
-        f"{args.repeats}): "
-        + ", ".join(f"{k} {med[k]:.2f} s" for k in keys)
-        + f"; main-process CPU {cpu:.2f} s"
+        f"{args.repeats}): CPU remesh {med['remesh']:.2f} s, curvature {med['curvature']:.2f} s, "
+        f"volume {med['volume']:.2f} s, overhang {med['overhang']:.2f} s; "
+        f"wall total {med['total']:.2f} s; CPU all processes {cpu:.2f} s "
+        f"(/ {args.workers} = {cpu / args.workers:.2f} s); load average {os.getloadavg()[0]:.1f}"
     )
     print(
         f"remeshed vertices {tot['n_vertices']}, V_O {tot['V_O']}, V_U {tot['V_U']}, "

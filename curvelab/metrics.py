@@ -20,6 +20,9 @@ Conventions (DESIGN.md, "Definitions and defaults"):
 * Shape index ``S_V = (2/pi) atan2(k2 + k1, k2 - k1)``: in ``[-1, 1]``; an umbilic point
   (``k1 == k2 != 0``) gets ``sign(k1)``, a planar point (curvedness below
   :attr:`MetricParams.planar_tol`) gets 0.
+* Curvatures come from a least-squares quadric fit over the vertices within
+  ``MetricParams.curvature_radius`` (3 mm) of each vertex of the remeshed layer: the scale at
+  which a layer is "curved" is stated, not left to the mesh density.
 * Curvedness ``C_V`` is dimensionless: ``L_ref * sqrt((k1^2 + k2^2) / 2)`` with
   ``L_ref = MetricParams.curvature_length`` (46 mm by default). Why: the paper gives C_V no
   unit, and its threshold (``C_V > 4``) and figures (max C_V 5–8 on a kitten layer) would mean
@@ -30,6 +33,11 @@ Conventions (DESIGN.md, "Definitions and defaults"):
   the threshold an explicit length: ``C_V > 4`` means a radius of curvature below
   ``L_ref / 4 = 11.5 mm`` (for an umbilic point). To get a scale-free criterion on other models,
   pass ``L_ref`` = half the model height (the kitten's 92 mm / 2).
+
+* Volumetric error: boundary loops resampled every ``boundary_spacing`` mm; each sample's
+  partner is the closest point of the adjacent layer's boundary polyline (the dense limit of the
+  paper's nearest boundary vertex, so that totals do not depend on mesh density).
+* Overhang: vertices standing on the platform (the field's base) are never overhangs.
 
 Every function is a plain function over arrays; nothing here prints or writes files.
 """
@@ -61,6 +69,7 @@ __all__ = [
     "resample_loop",
     "volumetric_error",
     "volumetric_error_detail",
+    "VolumeErrorDetail",
     "tet_gradient",
     "vertex_directions",
     "surface_normals",
@@ -82,8 +91,10 @@ class MetricParams:
     Attributes
     ----------
     remesh : bool
-        Remesh layers isotropically before curvature (DESIGN "Remeshing"); False measures the
-        layers as sliced.
+        Remesh layers isotropically before curvature (DESIGN "Remeshing"). False measures the
+        layers as sliced (about 3x faster) and counts H_K as the number of vertices an
+        isotropic mesh at ``target_edge`` would have in the high-risk area
+        (area / (sqrt(3)/2 e^2)), so that it still does not depend on mesh density.
     target_edge : float
         Remeshing target edge length, mm (DESIGN: the nozzle diameter, 1 mm).
     remesh_iterations : int
@@ -462,7 +473,14 @@ def _loops_samples(layer: Layer, spacing: float):
 
 
 @dataclass(frozen=True, eq=False)
-class _VEDetail:
+class VolumeErrorDetail:
+    """The cross-sections of the prism model between two layers (see :func:`volumetric_error`).
+
+    ``samples`` are on the boundary with fewer samples; ``partner`` the closest point of the
+    other boundary; ``foot`` the third corner; ``area`` mm^2 (0 where unmatched); ``loop`` the
+    loop each sample belongs to; ``volume`` the total, mm^3.
+    """
+
     volume: float
     samples: np.ndarray  # (s,3) points on the shorter boundary
     partner: np.ndarray  # (s,3) nearest sample on the other boundary
@@ -479,13 +497,18 @@ def volumetric_error_detail(
     *,
     max_gap: float = 10.0,
     jump: float = 4.0,
-) -> _VEDetail:
-    """The prism model of :func:`volumetric_error` with its cross-sections (for tests and plots)."""
+) -> VolumeErrorDetail:
+    """The prism model of :func:`volumetric_error` with its cross-sections (for tests and plots).
+
+    ``jump``: a prism edge between consecutive partners (or feet) longer than ``jump`` times the
+    sample step means the correspondence jumped to another part of the other boundary; that
+    edge then counts as long as the step itself.
+    """
     import igl
 
     if not (np.isfinite(spacing) and spacing > 0):
         raise InputError(f"spacing: must be a finite arc length > 0 mm, got {spacing}")
-    empty = _VEDetail(
+    empty = VolumeErrorDetail(
         0.0, *(np.zeros((0, 3)),) * 3, np.zeros(0), np.zeros(0, bool), np.zeros(0, int)
     )
     sa, sb = _loops_samples(layer_a, spacing), _loops_samples(layer_b, spacing)
@@ -533,7 +556,7 @@ def volumetric_error_detail(
         A = 0.5 * (area[k] + area[nxt])
         vol += float(np.sum(np.where(both, A * H, 0.0)))
         start += len(s)
-    return _VEDetail(vol, P, Q, foot, area, matched, loop)
+    return VolumeErrorDetail(vol, P, Q, foot, area, matched, loop)
 
 
 def volumetric_error(
@@ -810,8 +833,10 @@ class LayerMetrics:
 
     def totals(self) -> dict:
         """Totals as a plain dict of numbers (JSON ready)."""
-        all_t = [t for lay in self.layers for t in np.asarray(lay.thickness).ravel()]
-        ts = thickness_stats(np.asarray(all_t), self.params.h_min, self.params.h_max)
+        th = [np.asarray(lay.thickness, dtype=float).ravel() for lay in self.layers]
+        ts = thickness_stats(
+            np.concatenate(th) if th else np.zeros(0), self.params.h_min, self.params.h_max
+        )
         return {
             "n_layers": len(self.rows),
             "V_O": self.V_O,
@@ -873,15 +898,15 @@ def _layer_part(layer: Layer, params: MetricParams) -> _Part:
     """Remeshing and curvature of one layer (the per-layer, parallelisable part)."""
     from curvelab.remesh import _remesh
 
-    t = time.perf_counter()
+    t = time.process_time()
     if params.remesh:
         lay, why = _remesh(
             layer, params.target_edge, params.remesh_iterations, params.remesh_feature_deg, None
         )
     else:
         lay, why = canonical_layer(layer), None
-    t_remesh = time.perf_counter() - t
-    t = time.perf_counter()
+    t_remesh = time.process_time() - t
+    t = time.process_time()
     note = why or ""
     k1, k2, ok = principal_curvatures(
         lay.V,
@@ -901,18 +926,18 @@ def _layer_part(layer: Layer, params: MetricParams) -> _Part:
     R = high_risk(S, C, sv_max=params.sv_max, cv_min=params.cv_min) & ok
     if is_deg:  # curvature at sub-target resolution is not meaningful: count nothing
         R = np.zeros(len(lay.V), dtype=bool)
-    return _Part(lay, is_deg, note, S, C, R, ok, t_remesh, time.perf_counter() - t)
+    return _Part(lay, is_deg, note, S, C, R, ok, t_remesh, time.process_time() - t)
 
 
 def _chunk(layers: list, params: MetricParams):
     """Parts of consecutive layers and the volumetric errors of the pairs inside the chunk."""
     parts = [_layer_part(lay, params) for lay in layers]
-    t = time.perf_counter()
+    t = time.process_time()
     hv = [
         volumetric_error(a.layer, b.layer, params.boundary_spacing, max_gap=params.max_gap)
         for a, b in zip(parts[:-1], parts[1:], strict=True)
     ]
-    return parts, hv, time.perf_counter() - t
+    return parts, hv, time.process_time() - t
 
 
 def evaluate_layers(
@@ -945,9 +970,10 @@ def evaluate_layers(
     LayerMetrics
         Degenerate layers (too small to remesh, no faces, rejected by the remesher, no curvature
         fit anywhere) are kept in the table with ``degenerate`` set and count no high-risk
-        vertices; nothing in the result is NaN. ``timings``: ``remesh``, ``curvature`` and
-        ``volume`` are summed over the layers (seconds of work, in whichever process),
-        ``layers_wall`` the wall time of that per-layer part, ``overhang`` and ``total`` wall.
+        vertices; nothing in the result is NaN. ``timings`` (seconds): ``remesh``,
+        ``curvature``, ``volume`` and ``overhang`` are CPU seconds of work summed over the
+        layers (in whichever process ran them; CPU time, so that a busy machine does not
+        inflate them); ``layers_wall`` and ``total`` are wall-clock.
     """
     from curvelab.progress import progress as bar
 
@@ -987,7 +1013,7 @@ def evaluate_layers(
     t_vol = sum(tv for _, _, tv in results)
     for ci, (ps, hv, _) in enumerate(results):
         if ci > 0:  # the pair across the chunk boundary
-            tv = time.perf_counter()
+            tv = time.process_time()
             HV.append(
                 volumetric_error(
                     results[ci - 1][0][-1].layer,
@@ -996,7 +1022,7 @@ def evaluate_layers(
                     max_gap=params.max_gap,
                 )
             )
-            t_vol += time.perf_counter() - tv
+            t_vol += time.process_time() - tv
         HV.extend(hv)
     HV = HV[: len(parts)]
     timings["remesh"] = float(sum(p.t_remesh for p in parts))
@@ -1004,11 +1030,11 @@ def evaluate_layers(
     timings["volume"] = float(t_vol)
     timings["layers_wall"] = time.perf_counter() - t
 
-    t = time.perf_counter()
+    t = time.process_time()
     ov = overhang(
         mesh, grad, max_angle_deg=params.overhang_deg, base=base, base_tol=params.base_tol
     )
-    timings["overhang"] = time.perf_counter() - t
+    timings["overhang"] = time.process_time() - t
 
     import igl
 
@@ -1016,7 +1042,12 @@ def evaluate_layers(
     for k, part in enumerate(parts):
         lay = part.layer
         ts = thickness_stats(lay.thickness, params.h_min, params.h_max)
-        hk = int(part.risk.sum())
+        F = np.asarray(lay.F, dtype=np.int64)
+        risk_area = float(_vertex_areas(lay.V, F)[part.risk].sum()) if part.risk.any() else 0.0
+        if params.remesh:
+            hk = int(part.risk.sum())
+        else:  # vertices an isotropic mesh at target_edge would have there (density-free)
+            hk = int(round(risk_area / (0.5 * math.sqrt(3.0) * params.target_edge**2)))
         hv = float(HV[k])
         err = hk > params.max_high_risk or hv > params.max_volume_error
         flags = [
@@ -1029,9 +1060,7 @@ def evaluate_layers(
             )
             if on
         ]
-        F = np.asarray(lay.F, dtype=np.int64)
         n_isl = int(igl.facet_components(F)[0]) if len(F) else 0
-        risk_area = float(_vertex_areas(lay.V, F)[part.risk].sum()) if hk else 0.0
         rows.append(
             LayerRow(
                 index=int(lay.index),

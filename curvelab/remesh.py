@@ -195,13 +195,13 @@ def boundary_deviation(original: Layer, remeshed: Layer) -> float:
     return float(np.sqrt(d2.max()))
 
 
-def canonical_layer(layer: Layer) -> Layer:
+def canonical_layer(layer: Layer, *, loops: bool = True) -> Layer:
     """The same layer with vertices sorted by coordinates (x, then y, then z) and faces sorted,
     each face rotated to start at its smallest id (orientation kept).
 
     Remeshing and the metrics are run on this form, so that they do not depend on how the input
     happened to be numbered. ``face_tet`` and ``thickness`` follow their faces and vertices;
-    ``boundary_loops`` are recomputed.
+    ``boundary_loops`` are recomputed (left empty with ``loops=False``).
     """
     V = np.asarray(layer.V, dtype=np.float64)
     F = np.asarray(layer.F, dtype=np.int64).reshape(-1, 3)
@@ -225,7 +225,7 @@ def canonical_layer(layer: Layer) -> Layer:
         F=F2,
         normals=normals,
         face_tet=face_tet,
-        boundary_loops=boundary_loops(F2),
+        boundary_loops=boundary_loops(F2) if loops else (),
         thickness=thickness,
     )
 
@@ -281,10 +281,10 @@ def _pymeshlab_remesh(V, F, target_edge, iterations, feature_deg):
 
 def _orient_like(V2, F2, N_orig_at_face):
     """Flip whole connected components of (V2,F2) whose area-weighted normals disagree with the
-    original normals sampled at their faces."""
+    original normals sampled at their faces (the remesher keeps a consistent orientation within
+    a component; which way it points is checked here)."""
     import igl
 
-    F2, _ = igl.bfs_orient(F2)
     _, comp = igl.facet_components(F2)
     c = np.cross(V2[F2[:, 1]] - V2[F2[:, 0]], V2[F2[:, 2]] - V2[F2[:, 0]])
     vote = np.bincount(comp, weights=np.einsum("ij,ij->i", c, N_orig_at_face))
@@ -298,17 +298,19 @@ def _remesh(layer: Layer, target_edge: float, iterations: int, feature_deg: floa
     """Returns (layer, reason): reason is None on success, else why the input came back as is."""
     import igl
 
-    layer = canonical_layer(layer)
+    layer = canonical_layer(layer, loops=False)
     reason = remesh_status(layer, target_edge)
     if reason is not None:
-        return layer, reason
+        return replace(layer, boundary_loops=boundary_loops(layer.F)), reason
     V = np.ascontiguousarray(layer.V, dtype=np.float64)
     F = np.ascontiguousarray(layer.F, dtype=np.int64)
     try:
         V2, F2 = _pymeshlab_remesh(V, F, target_edge, iterations, feature_deg)
     except Exception as exc:  # the backend rejects some broken inputs; report, never crash
+        layer = replace(layer, boundary_loops=boundary_loops(layer.F))
         return layer, f"remesher failed: {exc}".splitlines()[0]
     if len(F2) < MIN_FACES:
+        layer = replace(layer, boundary_loops=boundary_loops(layer.F))
         return layer, f"remeshing left {len(F2)} triangles"
 
     # Boundary back onto the original polyline (VCG smooths boundary vertices along the border
@@ -354,6 +356,7 @@ def _remesh(layer: Layer, target_edge: float, iterations: int, feature_deg: floa
     if boundary_tol is not None:
         dev = boundary_deviation(layer, out)
         if dev > boundary_tol:
+            layer = replace(layer, boundary_loops=boundary_loops(layer.F))
             return layer, f"boundary moved {dev:.3g} mm (> {boundary_tol:g})"
     return out, None
 

@@ -717,3 +717,16 @@ def test_cli_bad_options_exit_2(mushroom_file, tmp_path, capsys, argv, msg):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("curvelab: error:") and msg in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_unremeshed_high_risk_counts_do_not_depend_on_density():
+    # remesh=False counts H_K as vertices of an ideal mesh at target_edge over the high-risk
+    # area: a bowl meshed at 1 mm and at 0.5 mm (4x the vertices) gives the same H_K within 5 %.
+    mesh = slab_mesh()
+    p = MetricParams(remesh=False, curvature_length=100.0)
+    coarse = evaluate_layers(mesh, mesh.height, [bowl(1.0, a=8.0)], p).rows[0]
+    fine = evaluate_layers(mesh, mesh.height, [bowl(0.5, a=8.0)], p).rows[0]
+    assert fine.n_vertices > 3.5 * coarse.n_vertices
+    assert abs(fine.H_K - coarse.H_K) / coarse.H_K < 0.05
+    ideal = coarse.area / (np.sqrt(3) / 2)  # the whole bowl is high risk
+    assert abs(coarse.H_K - ideal) / ideal < 0.05
