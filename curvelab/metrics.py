@@ -868,6 +868,8 @@ def _field_parts(mesh: TetMesh, field_or_phi):
     if grad is None or np.shape(grad) != (mesh.n_tets, 3):
         grad = tet_gradient(mesh.V, mesh.T, phi)
     base = getattr(field_or_phi, "base", None)
+    if base is not None and len(base) == 0:
+        base = None  # a field always has its base; an empty one means "not recorded"
     return phi, np.asarray(grad, dtype=np.float64), base
 
 

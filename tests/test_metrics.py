@@ -730,3 +730,30 @@ def test_unremeshed_high_risk_counts_do_not_depend_on_density():
     assert abs(fine.H_K - coarse.H_K) / coarse.H_K < 0.05
     ideal = coarse.area / (np.sqrt(3) / 2)  # the whole bowl is high risk
     assert abs(coarse.H_K - ideal) / ideal < 0.05
+
+
+# ------------------------------------------------------------------------------------------
+# Real model
+
+
+@pytest.mark.slow
+def test_kitten_geodesic_beats_planar_on_overhang_and_volume(kitten):
+    # Table 1's ordering on the kitten (kitten_tet.mesh, +y): Geodesic has fewer overhang
+    # vertices and less volumetric error than Planar; planar layers are flat (V_U = 0). The
+    # layers are measured as sliced (remesh=False) to keep the test short: V_O does not use the
+    # layers and VE changes by < 1 % with remeshing here.
+    from curvelab.pipeline import SliceParams, slice_model
+
+    res = {}
+    for method in ("planar", "geodesic"):
+        sl = slice_model(kitten, SliceParams(method=method, layer_height=0.5))
+        m = evaluate_layers(kitten, sl.field, sl.layers, MetricParams(remesh=False))
+        res[method] = m.totals()
+        for r in m.to_rows():
+            _finite(r)
+        _finite(res[method])
+    p, g = res["planar"], res["geodesic"]
+    assert p["V_U"] == 0 and p["max_C_V"] < 1e-6
+    assert g["V_O"] < 0.2 * p["V_O"] and p["V_O"] > 500
+    assert g["VE_mm3"] < 0.8 * p["VE_mm3"]
+    assert g["V_U"] > 0 and g["n_degenerate"] <= 3
