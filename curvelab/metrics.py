@@ -54,7 +54,14 @@ from scipy.spatial import cKDTree
 
 from curvelab.errors import InputError
 from curvelab.layers import Layer
-from curvelab.remesh import MIN_FACES, boundary_edges, canonical_layer, vertex_normals
+from curvelab.remesh import (
+    FEATURE_DEG,
+    ITERATIONS,
+    MIN_FACES,
+    boundary_edges,
+    canonical_layer,
+    vertex_normals,
+)
 from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = [
@@ -139,8 +146,8 @@ class MetricParams:
 
     remesh: bool = True
     target_edge: float = 1.0  # mm, DESIGN "Remeshing" (nozzle diameter)
-    remesh_iterations: int = 2
-    remesh_feature_deg: float = 60.0  # deg, dihedral angle kept as a crease by the remesher
+    remesh_iterations: int = ITERATIONS  # curvelab.remesh
+    remesh_feature_deg: float = FEATURE_DEG  # deg, curvelab.remesh
     curvature_length: float = 46.0  # mm, L_ref of C_V (see module notes)
     curvature_radius: float | None = 3.0  # mm
     curvature_ring: int = 2
