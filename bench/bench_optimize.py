@@ -45,11 +45,12 @@ def bench_eval(n: int = 20) -> None:
     t_build = time.perf_counter() - t
     rng = np.random.default_rng(0)
     X = rng.uniform(ev.xl, ev.xu, size=(n, ev.n_var))
-    times, parts = [], {"weight": [], "poisson": [], "estimate": []}
+    times, cpu, parts = [], [], {"weight": [], "poisson": [], "estimate": []}
     for x in X:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ev.evaluate(x)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         t0 = time.perf_counter()
         R = ev.weight(x)
         t1 = time.perf_counter()
@@ -70,6 +71,8 @@ def bench_eval(n: int = 20) -> None:
             "evaluator_build_s": round(t_build, 3),
             "eval_median_s": round(float(np.median(times)), 4),
             "eval_max_s": round(float(np.max(times)), 4),
+            "eval_cpu_median_s": round(float(np.median(cpu)), 4),
+            "load_average_1min": round(os.getloadavg()[0], 2),
             **{f"{k}_median_s": round(float(np.median(v)), 4) for k, v in parts.items()},
             "n": n,
             "cpus": os.cpu_count(),
@@ -115,8 +118,9 @@ def bench_run(pop: int = 16, gens: int = 4) -> None:
 def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -> dict:
     """Spearman rank correlation between the in-loop estimate and the full metric.
 
-    ``n`` random designs (N_B = 8, centres uniform in the part, values log-uniform in
-    [0.6, 1.7], i.e. nominal thickness 0.3–0.8 mm) plus the geodesic field.
+    ``n`` random designs (N_B = 8, centres uniform in the part, log values uniform in
+    ``[-s, s]`` with ``s`` cycling through 0.15, 0.3, 0.6: the GA's first population uses 0.3)
+    plus the geodesic field, all at the geodesic layer budget (the optimiser's default).
     """
     from scipy.stats import spearmanr
 
@@ -131,9 +135,10 @@ def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -
     ev = Evaluator(mesh, params, metric_params=mp)
     rng = np.random.default_rng(seed)
     X = [ev.geodesic_x(rng)]
-    for _ in range(n):
+    for i in range(n):
         x = rng.uniform(ev.xl, ev.xu)
-        x[3::4] = rng.uniform(np.log(0.6), np.log(1.7), size=len(x[3::4]))
+        spread = (0.15, 0.3, 0.6)[i % 3]
+        x[ev.value_genes] = rng.uniform(-spread, spread, size=len(ev.value_genes))
         X.append(x)
     rows = []
     for i, x in enumerate(X):
@@ -148,9 +153,15 @@ def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -
                      "t_est": t_est, "t_full": t_full})  # fmt: skip
         print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     out_d = {"bench": "rank", "model": model, "tets": mesh.n_tets, "n": len(rows)}
-    for k in ("VE", "VU", "VO", "SE"):
-        a = [r["est"][k] for r in rows]
-        b = [r["full"][k] for r in rows]
+    for k in ("VE", "VU", "VO", "SE", "sum"):
+        if k == "sum":  # the normalised objective sum the final choice ranks by
+            a = [r["est"]["VE"] / rows[0]["est"]["VE"] + r["est"]["VU"] / rows[0]["est"]["VU"]
+                 for r in rows]  # fmt: skip
+            b = [r["full"]["VE"] / rows[0]["full"]["VE"] + r["full"]["VU"] / rows[0]["full"]["VU"]
+                 for r in rows]  # fmt: skip
+        else:
+            a = [r["est"][k] for r in rows]
+            b = [r["full"][k] for r in rows]
         rho = spearmanr(a, b).statistic
         out_d[f"spearman_{k}"] = None if not np.isfinite(rho) else round(float(rho), 3)
     out_d["t_est_median_s"] = float(np.median([r["t_est"] for r in rows]))

@@ -27,6 +27,15 @@ Constraints (§3.1.3): V_O no worse than the geodesic field; the tet-volume frac
 thickness ``dF / |grad phi|`` leaves ``[h_min, h_max]`` no worse than the geodesic field's (or
 ``thickness_tol``, whichever is larger).
 
+Layer budget (``layer_budget="geodesic"``, the default). ``phi`` is linear in ``R``: a weight
+``c * R`` gives ``c * phi``, the same layer shapes at ``1/c`` the thickness. Such a uniform
+change trades VE (about proportional to the thickness) against V_U (about proportional to the
+number of layers) exactly as changing the geodesic field's layer height would; it is no
+improvement. So every candidate field is multiplied by the constant that gives it the geodesic
+field's maximum (the design records it as ``RBFDesign.scale``): the GA compares fields with the
+same number of layers, and the RBF-versus-geodesic comparison is at equal layer count. The local
+thickness still varies (it is what the weight changes).
+
 Fitness inside the loop (``objective="estimate"``, :func:`estimate_scores`): the full metric
 (slice, remesh, curvature per layer) takes seconds per field, so the GA uses estimates computed
 from the field itself in milliseconds:
@@ -87,6 +96,7 @@ __all__ = [
     "estimate_scores",
     "full_scores",
     "full_metrics",
+    "thickness_violation",
     "FullChoice",
     "choose_by_full_metric",
     "level_set_curvatures",
@@ -176,6 +186,14 @@ class OptimizeParams:
     weights : (W1, W2) or None; when given, one objective ``W1 VE + W2 V_U`` (§3.1.2)
     se_penalty : float, each erroneous layer's share of all layers inflates both objectives
     thickness_tol : float, allowed tet-volume fraction outside ``[h_min, h_max]``
+    init_spread : float, the first population's log centre values are uniform in
+        ``[-init_spread, init_spread]`` (0.3: weights within -26 %..+35 % of the geodesic's 1);
+        the GA's bounds stay ``[log r_min, log r_max]``. Random designs over the whole range
+        are almost all infeasible (100 of 100 on the kitten: overhang or thickness).
+    layer_budget : "geodesic" or None. "geodesic": every RBF field is multiplied by the
+        constant that gives it the geodesic field's maximum, so it has the same number of
+        layers (the layer shapes are unchanged; local thickness still varies). None: the
+        weight's overall level is free, and thinner layers everywhere trade V_U for VE.
     base_tol, t_factor : base detection (mm) and heat time factor, as in curvelab.field
     estimate : EstimateParams, thresholds shared with the metric
     """
@@ -188,6 +206,8 @@ class OptimizeParams:
     weights: tuple[float, float] | None = None
     se_penalty: float = 1.0
     thickness_tol: float = 0.01
+    layer_budget: str | None = "geodesic"
+    init_spread: float = 0.3
     base_tol: float = 0.5
     t_factor: float = 2.0
     estimate: EstimateParams = field(default_factory=EstimateParams)
@@ -224,6 +244,12 @@ class OptimizeParams:
             object.__setattr__(self, "weights", w)
         if not (np.isfinite(self.se_penalty) and self.se_penalty >= 0):
             raise InputError(f"se_penalty: must be >= 0, got {self.se_penalty!r}")
+        if self.layer_budget not in (None, "geodesic"):
+            raise InputError(
+                f"layer_budget: expected 'geodesic' or None, got {self.layer_budget!r}"
+            )
+        if not (np.isfinite(self.init_spread) and self.init_spread > 0):
+            raise InputError(f"init_spread: must be > 0, got {self.init_spread!r}")
         if not (0 <= self.thickness_tol < 1):
             raise InputError(f"thickness_tol: must lie in [0, 1), got {self.thickness_tol!r}")
 
@@ -388,6 +414,26 @@ def level_set_curvatures(
     return 0.5 * (trS - disc), 0.5 * (trS + disc)
 
 
+def thickness_violation(ev: Evaluator, grad: np.ndarray) -> float:
+    """Tet-volume fraction whose local thickness ``dF / |grad phi|`` leaves ``[h_min, h_max]``.
+
+    ``|grad phi|`` is taken from the volume-averaged vertex gradients, averaged back over each
+    tet's four vertices: the raw per-tet gradient of a heat-method field is noisy (on
+    ``kitten_tet.mesh`` its geodesic field's raw per-tet thickness spans 0.23–1.33 mm at a
+    nominal 0.5 mm, the smoothed one 0.36–0.87 mm), and a layer's thickness is a distance
+    between layers, an average over several tets.
+    """
+    p = ev.params.rbf
+    gv = np.linalg.norm(ev.geometry.avg @ grad, axis=1)
+    T = ev.mesh.T
+    gt = 0.25 * (gv[T[:, 0]] + gv[T[:, 1]] + gv[T[:, 2]] + gv[T[:, 3]])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        th = p.layer_height / gt
+    bad = (th < p.h_min) | (th > p.h_max) | ~np.isfinite(th)
+    geo = ev.geometry
+    return float(geo.vol[bad].sum() / geo.vol_total)
+
+
 def estimate_scores(ev: Evaluator, fld: Field) -> Scores:
     """Fast estimate of VE, V_U, S_E and the exact V_O of a field (see module notes)."""
     p = ev.params
@@ -426,10 +472,7 @@ def estimate_scores(ev: Evaluator, fld: Field) -> Scores:
         dn = np.linalg.norm(d, axis=1)
         c = np.einsum("ij,ij->i", d, geo.surf_normals) / dn
     vo = int(np.count_nonzero(c < np.cos(np.radians(e.overhang_deg))))
-    with np.errstate(divide="ignore"):
-        th = dF / gn
-    bad = (th < p.rbf.h_min) | (th > p.rbf.h_max) | ~np.isfinite(th)
-    tv = float(geo.vol[bad].sum() / geo.vol_total)
+    tv = thickness_violation(ev, g)
     return Scores(
         VE=float(ve_face.sum()),
         VU=float(vu_tet.sum()),
@@ -461,17 +504,13 @@ def full_metrics(ev: Evaluator, fld: Field, *, workers: int = 1):
     layers = slice_field(ev.mesh, fld.phi, values, grad=fld.grad)
     mp = ev.metric_params if ev.metric_params is not None else metrics.MetricParams()
     lm = metrics.evaluate_layers(ev.mesh, fld, layers, mp, workers=workers)
-    gn = np.linalg.norm(fld.grad, axis=1)
-    with np.errstate(divide="ignore"):
-        th = p.rbf.layer_height / gn
-    bad = (th < p.rbf.h_min) | (th > p.rbf.h_max) | ~np.isfinite(th)
     s = Scores(
         VE=float(lm.VE),
         VU=float(lm.V_U),
         VO=float(lm.V_O),
         SE=float(lm.S_E),
         n_layers=len(layers),
-        thickness_violation=float(ev.geometry.vol[bad].sum() / ev.geometry.vol_total),
+        thickness_violation=thickness_violation(ev, fld.grad),
         source="full",
     )
     return s, lm, layers
@@ -589,10 +628,12 @@ class Evaluator:
         if self._has_nb_gene:
             xl[0], xu[0] = lo - 0.5, hi + 0.5 - 1e-9
         vals = off + 4 * np.arange(hi) + 3
+        self.value_genes = vals
         xl[vals] = np.log(params.rbf.r_min)
         xu[vals] = np.log(params.rbf.r_max)
         self.xl, self.xu = xl, xu
         self.geodesic = self.solver.field(None)
+        self._phi_max_geo = float(np.max(self.geodesic.phi))
         self.baseline = self.score(self.geodesic)
         if not self.baseline.finite:
             raise InputError("geodesic field: its scores are not finite", mesh.source or None)
@@ -620,9 +661,13 @@ class Evaluator:
         return np.asarray(tets, dtype=np.int64), np.exp(slots[:, 3])
 
     def decode(self, x: np.ndarray) -> RBFDesign:
-        """The :class:`RBFDesign` of GA vector ``x`` (centres at tet centroids)."""
+        """The :class:`RBFDesign` of GA vector ``x`` (centres at tet centroids); with a layer
+        budget its ``scale`` holds the normalisation (one Poisson solve)."""
         tets, vals = self.decode_tets(x)
-        return RBFDesign(centres=self._cen[tets], values=vals, eps=self.params.rbf.eps)
+        scale = 1.0
+        if self.params.layer_budget is not None:
+            scale = self._budget_scale(self.solver.field(self.weight(x)).phi)
+        return RBFDesign(centres=self._cen[tets], values=vals, eps=self.params.rbf.eps, scale=scale)
 
     def encode(self, design: RBFDesign, rng: np.random.Generator | None = None) -> np.ndarray:
         """A GA vector for ``design`` (centres snap back to their nearest centroids); unused
@@ -667,15 +712,31 @@ class Evaluator:
         R = rbf_evaluate(self._cen_scaled, Cs, W, c, self.params.rbf.eps)
         return np.clip(R, self.params.rbf.r_min, self.params.rbf.r_max)
 
+    def _budget_scale(self, phi: np.ndarray) -> float:
+        top = float(np.max(phi))
+        if not (np.isfinite(top) and top > 0):
+            raise InputError(f"field: maximum {top} is not a positive height")
+        return self._phi_max_geo / top
+
     def field_of(self, x_or_design) -> Field:
-        """Sequence field of a GA vector or an :class:`RBFDesign` (one Poisson solve)."""
+        """Sequence field of a GA vector or an :class:`RBFDesign` (one Poisson solve).
+
+        A GA vector's field is rescaled to the layer budget (``params.layer_budget``); a
+        design carries its own ``scale``.
+        """
         if isinstance(x_or_design, RBFDesign):
             from curvelab.rbf import weight_field
 
             R = weight_field(self.mesh, x_or_design, self.params.rbf, check_inside=False)
-        else:
-            R = self.weight(x_or_design)
-        return self.solver.field(R, method="rbf")
+            return self.solver.field(R, method="rbf")
+        fld = self.solver.field(self.weight(x_or_design), method="rbf")
+        if self.params.layer_budget is None:
+            return fld
+        c = self._budget_scale(fld.phi)
+        return Field(
+            phi=fld.phi * c, H=fld.H, grad=fld.grad * c, method="rbf", base=fld.base,
+            weight=fld.weight * c,
+        )  # fmt: skip
 
     def score(self, fld: Field) -> Scores:
         try:
@@ -860,6 +921,12 @@ def _make_algorithm(ev: Evaluator, params: OptimizeParams, seeds: list[RBFDesign
 
     rng = np.random.default_rng(params.seed)
     X = rng.uniform(ev.xl, ev.xu, size=(params.pop_size, ev.n_var))
+    vals = ev.value_genes
+    X[:, vals] = np.clip(
+        rng.uniform(-params.init_spread, params.init_spread, size=(params.pop_size, len(vals))),
+        ev.xl[vals],
+        ev.xu[vals],
+    )
     X[0] = ev.geodesic_x(rng)  # the geodesic field is always in the first population
     for i, d in enumerate(seeds or []):
         if i + 1 < params.pop_size:

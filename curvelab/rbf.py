@@ -9,7 +9,17 @@ Choices where the paper leaves room (DESIGN.md, "RBF weight field"):
 
 * **Kernel.** Multiquadric ``Phi(r) = sqrt(1 + (eps r)^2)`` (Eq. 2) with the Euclidean ``r``
   (Eq. 1 says L1, Eq. 2 Euclidean) measured on coordinates divided by the model's bounding-box
-  diagonal ``D``, so ``eps = 1`` (the paper's value) means the same on a 1 mm and a 1 m model.
+  diagonal ``D``, so a given ``eps`` means the same on a 1 mm and a 1 m model.
+* **Shape parameter: default eps = 10, not the paper's 1.** On diagonal-scaled coordinates
+  ``eps r <= 1`` everywhere, the flat limit of the multiquadric: for 8 random centres in the
+  kitten the augmented matrix has condition number ~2e5 (median) and the interpolant's range is
+  4.4x the range of the centre values (median; up to 37x: values in [0.9, 1.1] give weights from
+  -6 to 6), so the weight follows round-off more than the design. The paper's ``eps = 1`` was
+  most likely on millimetre coordinates of ~100 mm models, i.e. ``eps ~ D / 1 mm ~ 100`` here,
+  where the kernel is a cone ``eps r`` rounded within ~1 mm of each centre (kinks in the weight,
+  and so in the layers). ``eps = 10`` sits between: condition ~2e2, interpolant range 1.4x the
+  values' range (median; 2.7x at the 90th percentile), weight rounded over ~D/10 (12 mm on the
+  kitten). Measured in tests/test_rbf.py; ``RBFParams(eps=...)`` / ``--eps`` change it.
 * **Interpolation.** The design variables are values ``f_k`` at the centres; the weights
   ``W_k`` of Eq. 1 and a constant ``c`` solve the augmented system
   ``[[A, 1], [1^T, 0]] [W; c] = [f; 0]`` with ``A_ij = Phi(|C_i - C_j| / D)``. The multiquadric
@@ -60,7 +70,8 @@ class RBFParams:
     nb_min, nb_max : int
         Allowed number of RBF centres N_B (§3.1.3: at most 10).
     eps : float
-        Default multiquadric shape parameter on diagonal-scaled coordinates (§2.3: 1).
+        Multiquadric shape parameter on diagonal-scaled coordinates (default 10; §2.3's 1 is the
+        flat, ill-conditioned limit in these units, see the module notes).
     """
 
     layer_height: float = 0.5  # dF, mm (DESIGN "Iso-values and thickness")
@@ -68,7 +79,7 @@ class RBFParams:
     h_max: float = 0.9  # mm, §3.1.3
     nb_min: int = 1  # §3.1.3
     nb_max: int = 10  # §3.1.3
-    eps: float = 1.0  # §2.3, on coordinates / bbox diagonal
+    eps: float = 10.0  # on coordinates / bbox diagonal (§2.3 says 1: see the module notes)
 
     def __post_init__(self):
         for name in ("layer_height", "h_min", "h_max", "eps"):
@@ -115,12 +126,17 @@ class RBFDesign:
     centres : (k,3) float64 centre positions, mm (tet centroids inside the part)
     values : (k,) float64 weight value at each centre (dimensionless, > 0)
     eps : float, multiquadric shape parameter on coordinates / bbox diagonal
+    kernel : str, "multiquadric" (the only one)
+    scale : float, > 0, constant factor applied after clamping: the weight is
+        ``scale * clamp(interpolant)``. The optimiser sets it so that the field keeps the
+        geodesic field's height (its layer budget, see ``curvelab.optimize``); 1 otherwise.
     """
 
     centres: np.ndarray
     values: np.ndarray
-    eps: float = 1.0
+    eps: float = 10.0
     kernel: str = field(default="multiquadric")
+    scale: float = 1.0
 
     def __post_init__(self):
         C = np.array(self.centres, dtype=np.float64, copy=True)
@@ -148,6 +164,9 @@ class RBFDesign:
         object.__setattr__(self, "centres", C)
         object.__setattr__(self, "values", f)
         object.__setattr__(self, "eps", float(self.eps))
+        if not (np.isfinite(self.scale) and self.scale > 0):
+            raise InputError(f"scale: must be finite and > 0, got {self.scale!r}")
+        object.__setattr__(self, "scale", float(self.scale))
 
     @property
     def n_centres(self) -> int:
@@ -160,6 +179,7 @@ class RBFDesign:
             "eps": self.eps,
             "centres_mm": self.centres.tolist(),
             "values": self.values.tolist(),
+            "scale": self.scale,
         }
 
     def to_json(self) -> str:
@@ -171,7 +191,8 @@ class RBFDesign:
             return cls(
                 centres=np.asarray(d["centres_mm"], dtype=float),
                 values=np.asarray(d["values"], dtype=float),
-                eps=float(d.get("eps", 1.0)),
+                eps=float(d.get("eps", 10.0)),
+                scale=float(d.get("scale", 1.0)),
                 kernel=d.get("kernel", "multiquadric"),
             )
         except (KeyError, TypeError, ValueError) as exc:
@@ -192,7 +213,7 @@ class RBFDesign:
         return cls.from_dict(d)
 
 
-def uniform_design(mesh: TetMesh, n_centres: int = 1, value: float = 1.0, eps: float = 1.0):
+def uniform_design(mesh: TetMesh, n_centres: int = 1, value: float = 1.0, eps: float = 10.0):
     """A design with all values equal (``value = 1``: the geodesic field), centres spread
     over the part (tet centroids picked at equal steps in tet order)."""
     m = mesh.n_tets
@@ -315,7 +336,8 @@ def weight_field(
 
     Returns
     -------
-    R : (m,) float64, dimensionless; uniform ``v`` when all values equal ``v``.
+    R : (m,) float64, dimensionless, ``design.scale * clamp(interpolant)`` (``raw``: the bare
+        interpolant); uniform ``v * scale`` when all values equal ``v``.
 
     Raises
     ------
@@ -345,4 +367,5 @@ def weight_field(
     R = rbf_evaluate(P, Cs, W, c, design.eps)
     if raw:
         return R
-    return np.clip(R, params.r_min, params.r_max)
+    R = np.clip(R, params.r_min, params.r_max)
+    return R * design.scale if design.scale != 1.0 else R

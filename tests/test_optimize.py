@@ -347,3 +347,20 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     assert "--nb: expected K or LO-HI" in err
     assert main(["optimize", "x.tet", "--nb", "12", "--out", str(tmp_path / "o")]) == 2
     assert "N_B: range 12..12" in capsys.readouterr().err
+
+
+def test_layer_budget_keeps_the_geodesic_height_and_the_design_reproduces_it(ev, part):
+    rng = np.random.default_rng(5)
+    x = rng.uniform(ev.xl, ev.xu)
+    x[ev.value_genes] = rng.uniform(-0.5, 0.5, len(ev.value_genes))
+    f = ev.field_of(x)
+    assert f.phi.max() == pytest.approx(ev.geodesic.phi.max(), rel=1e-12)
+    d = ev.decode(x)
+    assert d.scale != 1.0
+    g = ev.field_of(RBFDesign.from_json(d.to_json()))  # a design file alone gives the field
+    np.testing.assert_allclose(g.phi, f.phi, rtol=1e-9, atol=1e-9 * f.phi.max())
+    free = Evaluator(part, OptimizeParams(**SMALL, layer_budget=None))
+    assert free.decode(x).scale == 1.0
+    assert free.field_of(x).phi.max() != pytest.approx(ev.geodesic.phi.max(), rel=1e-3)
+    with pytest.raises(InputError, match="layer_budget"):
+        OptimizeParams(layer_budget="max")

@@ -197,3 +197,22 @@ def test_bad_json_raises():
         RBFDesign.from_json('{"values": [1]}')
     with pytest.raises(InputError, match="expected a JSON object"):
         RBFDesign.from_json("[1, 2]")
+
+
+def test_default_eps_is_well_conditioned_where_eps_1_is_not(kitten):
+    """On diagonal-scaled coordinates eps = 1 is the flat limit: the interpolant swings far
+    outside the centre values; the default eps = 10 stays close (see the module notes)."""
+    lo, D = kitten.V.min(0), kitten.bbox_diagonal()
+    P = (kitten.centroids - lo) / D
+    rng = np.random.default_rng(0)
+    ratio = {1.0: [], RBFParams().eps: []}
+    for _ in range(30):
+        idx = rng.choice(len(P), 8, replace=False)
+        f = rng.uniform(0.9, 1.1, 8)
+        for eps in ratio:
+            W, c = rbf_coefficients(P[idx], f, eps)
+            R = rbf_evaluate(P, P[idx], W, c, eps)
+            ratio[eps].append((R.max() - R.min()) / (f.max() - f.min()))
+    assert RBFParams().eps == 10.0
+    assert np.median(ratio[1.0]) > 3.0  # measured 4.4 (max 37)
+    assert np.median(ratio[10.0]) < 2.0  # measured 1.4

@@ -33,7 +33,9 @@ def register(sub) -> None:
     p.add_argument("--layer-height", type=float, default=0.5, help="dF, mm (default 0.5)")
     p.add_argument("--h-min", type=float, default=0.1, help="min layer thickness, mm")
     p.add_argument("--h-max", type=float, default=0.9, help="max layer thickness, mm")
-    p.add_argument("--eps", type=float, default=1.0, help="multiquadric shape parameter")
+    p.add_argument(
+        "--eps", type=float, default=10.0, help="multiquadric shape parameter (diagonal units)"
+    )
     p.add_argument(
         "--weights", default=None, help="W1,W2: one objective W1*VE + W2*V_U (normalised)"
     )
