@@ -74,7 +74,9 @@ def _add_metric_args(p) -> None:
         default=DEFAULT_WORKERS,
         help=f"processes for the per-layer work (default {DEFAULT_WORKERS})",
     )
-    g.add_argument("--json", action="store_true", help="print the totals as JSON instead of text")
+    g.add_argument(
+        "--json", action="store_true", help="print the totals as JSON instead of a table"
+    )
 
 
 def register(sub) -> None:
@@ -342,6 +344,9 @@ def cmd_compare(args) -> int:
         atomic_write(tmp / "compare.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
         for method, rows in tables.items():
             atomic_write(tmp / f"layers_{method}.csv", _rows_csv(rows))
+    if args.json:
+        print(json.dumps(doc, indent=2, allow_nan=False))
+        return 0
     print(md, end="")
     print(f"\nwritten: {out}/compare.md, compare.csv, compare.json, layers_<method>.csv")
     return 0
