@@ -396,7 +396,7 @@ def test_overhang_known_face():
 def test_overhang_sphere_area():
     # Ball R = 10, printed along +z: overhang below 45 deg from the bottom pole, minus the base
     # cap within 0.5 mm of the platform: 2 pi R^2 (1 - cos 45) - 2 pi R 0.5 = 152.6 mm^2
-    # (within 6 %: vertex areas straddle the 135 deg circle).
+    # (within 2 %, measured 0.3 %: vertex areas straddle the 135 deg circle).
     import igl
 
     from curvelab.tetmesh import tetrahedralize
@@ -407,7 +407,7 @@ def test_overhang_sphere_area():
     mesh = TetMesh(V=Vt, T=T, source="ball")
     ov = overhang(mesh, np.tile([0.0, 0.0, 1.0], (mesh.n_tets, 1)))
     exact = 2 * np.pi * 100 * (1 - np.cos(np.pi / 4)) - 2 * np.pi * 10 * 0.5
-    assert abs(ov.area - exact) / exact < 0.06
+    assert abs(ov.area - exact) / exact < 0.02
     ang = ov.angle_deg
     pol = np.degrees(np.arccos(np.clip(mesh.V[ov.vertices, 2] / 10.0, -1, 1)))  # from +z
     np.testing.assert_allclose(ang, pol, atol=3.0)  # outward normal ~ radial
