@@ -30,6 +30,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_foundation.py
+	$(BIN)/python bench/bench_metrics.py
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks
