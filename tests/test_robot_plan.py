@@ -135,8 +135,15 @@ def test_joint_steps_speeds_and_accels_under_limits(dome_plan):
         step <= c.qd_max * dt[:, None] * (1 + 1e-9)
     )  # per-step joint motion under the limit
     qd = np.diff(plan.q, axis=0) / dt[:, None]
-    qdd = np.diff(qd, axis=0) / dt[1:, None]
+    # accelerations as the controller runs them: velocities averaged over the servoJ lookahead
+    m = int(round(c.lookahead_time * c.servo_rate))
+    assert m == plan.report["accel_window_steps"] == 12
+    qd_avg = np.stack([np.convolve(qd[:, j], np.ones(m) / m, mode="valid") for j in range(6)], 1)
+    qdd = np.diff(qd_avg, axis=0) / dt[0]
     assert np.all(np.abs(qdd) <= c.qdd_max * (1 + 1e-9))
+    # the raw per-step difference quotient is larger (vertex kinks) and reported as such
+    raw = np.abs(np.diff(qd, axis=0) / dt[1:, None]).max(axis=0)
+    np.testing.assert_allclose(np.radians(plan.report["max_step_accel_deg_s2"]), raw, rtol=1e-4)
     r = plan.report
     assert r["max_joint_speed_ratio"] <= 1 + 1e-9 and r["max_joint_accel_ratio"] <= 1 + 1e-9
     # joints stay within limits and the trajectory starts and ends at rest
@@ -181,6 +188,38 @@ def test_branch_and_psi_are_continuous(dome_plan):
     r = dome_plan.report
     assert r["branch_changes"] == 0
     assert np.all(np.abs(np.diff(dome_plan.psi)) < np.radians(30))
+
+
+def test_build_direction_and_plate_frame():
+    tp = dome_spiral(turns=1)
+    z_up = plan_robot(tp, default_cell())
+    # the same part standing on +y: rotate the toolpath, tell the planner
+    R = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # z -> y
+    ty = dataclasses.replace(
+        tp, points=tp.points @ R.T + [5, 7, -3], directions=tp.directions @ R.T
+    )
+    y_up = plan_robot(ty, default_cell(), up=(0, 1, 0))
+    np.testing.assert_allclose(y_up.points, z_up.points, atol=1e-12)
+    np.testing.assert_allclose(y_up.q, z_up.q, atol=1e-9)
+    T = y_up.plate_from_part
+    np.testing.assert_allclose(T[:3, :3] @ [0, 1, 0], [0, 0, 1], atol=1e-15)
+    # plate frame: platform at z = 0, footprint centred
+    assert abs(z_up.points[:, 2].min()) < 1e-12
+    np.testing.assert_allclose((z_up.points.min(0) + z_up.points.max(0))[:2], 0, atol=1e-12)
+    # wrongly up (+x): the part lies on its side and the plan says so or differs
+    assert not np.allclose(plan_robot(ty, default_cell()).q[:5], y_up.q[:5])
+
+
+def test_extruder_full_scale_slows_the_path():
+    cell = dataclasses.replace(default_cell(), extruder_full_scale=1.0)
+    plan = plan_robot(dome_spiral(turns=1), cell)
+    assert plan.valid, plan.problems
+    assert plan.extruder_rate.max() <= 1.0 * (1 + 1e-6)
+    p, _ = plan.task_samples()
+    v = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(plan.times)
+    v = v[plan.extruder_on[:-1]]
+    assert v.max() < cell.feed_rate  # 1 mm/s of filament = 1/FILAMENT_PER_MM ~ 11.5 mm/s
+    assert v.max() <= 1.0 / FILAMENT_PER_MM * (1 + 1e-3)
 
 
 def test_two_layers_with_travel_stop_at_switches():

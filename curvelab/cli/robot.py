@@ -27,6 +27,7 @@ from curvelab.errors import InputError
 __all__ = [
     "register",
     "read_toolpath",
+    "toolpath_up",
     "write_plan_dir",
     "read_plan",
     "TOOLPATH_COLUMNS",
@@ -47,6 +48,13 @@ def register(sub) -> None:
         "input", metavar="RUN_DIR_OR_TOOLPATH", help="toolpath .csv/.npz or a folder with one"
     )
     p.add_argument("--cell", default=None, help="cell TOML (default: the packaged UR5 cell)")
+    p.add_argument(
+        "--up",
+        default=None,
+        help="the toolpath's build direction (+y, or x,y,z); default: the run folder's "
+        "summary.json model.up, else +z",
+    )
+    p.add_argument("--no-center", action="store_true", help="keep the toolpath's x, y on the plate")
     p.add_argument("--out", required=True, help="plan folder (written atomically)")
     p.add_argument("--script-mode", choices=("servoj", "movej"), default="servoj")
     p.add_argument("--script-sampling", choices=("waypoints", "dense"), default="waypoints")
@@ -128,6 +136,26 @@ def read_toolpath(path):
         island=data[:, 9].astype(np.int64),
         travel=data[:, 10] != 0,
     )
+
+
+def toolpath_up(source, up=None) -> np.ndarray:
+    """The build direction: ``up`` if given, else ``model.up`` from a ``summary.json`` next to
+    the toolpath (its folder or the run folder above), else +z."""
+    from curvelab.tetmesh import parse_up
+
+    if up is not None:
+        return parse_up(up)
+    source = Path(source)
+    folder = source if source.is_dir() else source.parent
+    for cand in (folder / "summary.json", folder.parent / "summary.json"):
+        if cand.is_file():
+            try:
+                model = json.loads(cand.read_text()).get("model", {})
+            except (json.JSONDecodeError, AttributeError):
+                raise InputError("unreadable JSON", str(cand)) from None
+            if "up" in model:
+                return parse_up(model["up"])
+    return np.array([0.0, 0.0, 1.0])
 
 
 # --------------------------------------------------------------------------- plan folder
@@ -220,7 +248,8 @@ def cmd_plan(args) -> int:
 
     toolpath = read_toolpath(args.input)
     cell = load_cell(args.cell)
-    plan = plan_robot(toolpath, cell, progress=progress)
+    up = toolpath_up(args.input, args.up)
+    plan = plan_robot(toolpath, cell, up=up, center=not args.no_center, progress=progress)
     write_plan_dir(
         plan,
         args.out,

@@ -134,7 +134,7 @@ class Cell:
     gain: float = 300.0
     extruder_digital_out: int = 0
     extruder_analog_out: int = 0
-    extruder_full_scale: float = 5.0
+    extruder_full_scale: float = 10.0
     extruder_rate_step: float = 0.01
     planning: PlanOptions = field(default_factory=PlanOptions)
 

@@ -9,13 +9,14 @@ import numpy as np
 __all__ = ["plot_joints"]
 
 
-def plot_joints(plan, png=None, *, title=None, max_points: int = 20000):
+def plot_joints(plan, png=None, *, title=None, t_range=None, max_points: int = 20000):
     """Joint angles, joint speeds and singularity margins of a plan over time.
 
     Parameters
     ----------
     plan : curvelab.machine.ur.Plan (or any object with ``plot_data()``)
     png : path, optional — write the figure there (Agg backend) and close it.
+    t_range : (t0, t1) s, optional — plot only this time window.
     max_points : int — plot at most this many samples per curve (evenly strided).
 
     Returns
@@ -30,6 +31,10 @@ def plot_joints(plan, png=None, *, title=None, max_points: int = 20000):
 
     d = plan.plot_data()
     t, q, m = d["times"], d["q"], d["margins"]
+    on = np.asarray(d["extruder_on"], bool)
+    if t_range is not None:
+        sel = (t >= t_range[0]) & (t <= t_range[1])
+        t, q, m, on = t[sel], q[sel], m[sel], on[sel]
     stride = max(1, int(np.ceil(len(t) / max_points)))
     ts, qs, ms = t[::stride], q[::stride], m[::stride]
     dt = np.diff(t)
@@ -50,7 +55,6 @@ def plot_joints(plan, png=None, *, title=None, max_points: int = 20000):
     axes[2].set_ylabel("singularity margin")
     axes[2].set_xlabel("time (s)")
     axes[2].legend(fontsize=8, loc="lower right")
-    on = np.asarray(d["extruder_on"], bool)
     if on.any():
         for ax in axes:
             ax.fill_between(

@@ -410,6 +410,8 @@ def _choose_psi_branch(points, directions, keys, cell: Cell, progress=None):
     back = np.zeros((nkeys, P, 8), dtype=np.int32)
     cost = C[0].copy()
     costpad = np.full((P + 2 * W, 8), np.inf)
+    # away from a singularity the branches never meet, so a branch change is a jump of the arm
+    branch_jump = _INFEASIBLE * (1.0 - np.eye(8))
     it = range(1, nkeys)
     if progress is not None:
         it = progress(it, total=nkeys - 1, desc="robot: psi/branch DP")
@@ -421,6 +423,7 @@ def _choose_psi_branch(points, directions, keys, cell: Cell, progress=None):
         tot = (
             tr
             + dpsi[:, :, None, None]
+            + branch_jump
             + np.where(valid_d[:, :, None], costpad_d, np.inf)[:, :, None, :]
         )
         tot = tot.transpose(1, 2, 0, 3).reshape(P, 8, D * 8)
@@ -561,6 +564,7 @@ class Plan:
     Attributes
     ----------
     cell : Cell
+    plate_from_part : (4,4) the toolpath's part frame -> plate frame (see :func:`plate_transform`)
     points, directions : (n,3) toolpath points (mm, plate frame) and unit nozzle directions
     extrusion : (n,) accumulated E, mm; travel : (n,) bool; layer : (n,) int
     psi : (n,) rad, the chosen rotation about the nozzle axis; branch : (n,) IK branch 0..7
@@ -576,6 +580,7 @@ class Plan:
     """
 
     cell: Cell
+    plate_from_part: np.ndarray
     points: np.ndarray
     directions: np.ndarray
     extrusion: np.ndarray
@@ -649,7 +654,8 @@ class Plan:
         }
 
     _ARRAYS = (
-        "points directions extrusion travel layer psi branch q_waypoints waypoint_times reachable "
+        "plate_from_part points directions extrusion travel layer psi branch q_waypoints "
+        "waypoint_times reachable "
         "times q segment fraction margins extruder_on extruder_rate "
         "event_index event_on event_level event_rate"
     ).split()
@@ -688,13 +694,42 @@ class Plan:
         )
 
 
-def plan_robot(toolpath: Toolpath, cell: Cell, *, progress=None) -> Plan:
+def plate_transform(points, up=(0.0, 0.0, 1.0), *, center: bool = True) -> np.ndarray:
+    """The (4,4) transform from the part frame of a toolpath to the plate frame W.
+
+    The plate frame has +z along the build direction ``up`` (the smallest rotation taking
+    ``up`` to +z), the platform (the lowest toolpath point along ``up``) at z = 0 and, with
+    ``center``, the centre of the toolpath's bounding box in x and y at the origin.
+    """
+    up = np.asarray(up, dtype=float)
+    if up.shape != (3,) or not np.linalg.norm(up) > 0:
+        raise InputError(f"up: expected a non-zero 3-vector, got {up.tolist()!r}")
+    R = align_rotation(up / np.linalg.norm(up), np.array([0.0, 0.0, 1.0]))
+    p = np.asarray(points, dtype=float) @ R.T
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    if not center:
+        shift[:2] = 0.0
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = shift
+    return T
+
+
+def plan_robot(
+    toolpath: Toolpath, cell: Cell, *, up=(0.0, 0.0, 1.0), center: bool = True, progress=None
+) -> Plan:
     """Plan a toolpath for a robot cell (see the module docstring for the method).
 
     Parameters
     ----------
-    toolpath : Toolpath — points (n,3) mm plate frame, unit directions, E, travel flags, layers.
+    toolpath : Toolpath — points (n,3) mm in the part frame, unit directions, E, travel flags.
     cell : Cell
+    up : (3,) the toolpath's build direction (for example +y for the multi-axis models that
+        stand on +y). The toolpath is taken into the plate frame by :func:`plate_transform`
+        (up -> +z, platform at z = 0, centred); ``plan.plate_from_part`` records it and
+        ``plan.points`` / ``plan.directions`` are in the plate frame.
+    center : bool — centre the toolpath's footprint on the plate origin.
     progress : callable, optional — ``curvelab.progress.progress``-like wrapper for the DP loop.
 
     Returns
@@ -705,6 +740,9 @@ def plan_robot(toolpath: Toolpath, cell: Cell, *, progress=None) -> Plan:
     """
     t_start = time.perf_counter()
     pts, dirs, E, travel, layer = _validate_toolpath(toolpath)
+    plate_from_part = plate_transform(pts, up, center=center)
+    pts = pts @ plate_from_part[:3, :3].T + plate_from_part[:3, 3]
+    dirs = dirs @ plate_from_part[:3, :3].T
     n = len(pts)
     o = cell.planning
     robot = cell.robot
@@ -759,7 +797,7 @@ def plan_robot(toolpath: Toolpath, cell: Cell, *, progress=None) -> Plan:
         dts = np.diff(times)
         dts = np.where(dts > 0, dts, 1.0 / rate)
         qd = np.diff(q_t, axis=0) / dts[:, None]
-        qdd = np.diff(qd, axis=0) / dts[1:, None] if len(qd) > 1 else np.zeros((0, 6))
+        qdd = _smoothed_accel(qd, dts, cell)
         rv = np.fmax.reduce(np.abs(qd) / cell.qd_max, axis=1) if len(qd) else np.zeros(0)
         ra = np.fmax.reduce(np.abs(qdd) / cell.qdd_max, axis=1) if len(qdd) else np.zeros(0)
         # time-scale offending segments (and their neighbours, so the change is gradual) by
@@ -772,6 +810,9 @@ def plan_robot(toolpath: Toolpath, cell: Cell, *, progress=None) -> Plan:
             # one servo step): the first passes assume the former, later ones the latter
             expo = 0.5 if passes < 3 else 1.0
             np.maximum.at(fac, seg[1:-1], np.nan_to_num(ra, nan=1.0) ** expo)
+        if len(dts):  # the extruder's rate must stay within its analog full scale
+            lev = np.diff(e_t) / dts / cell.extruder_full_scale
+            np.maximum.at(fac, seg[:-1], lev)
         over = fac > 1.0 + 1e-9
         if not over.any() or passes >= o.max_slowdown_passes:
             break
@@ -808,6 +849,7 @@ def plan_robot(toolpath: Toolpath, cell: Cell, *, progress=None) -> Plan:
     ev = np.flatnonzero((on != prev_on) | (np.abs(level - prev_level) > 0.5 * step_l))
     plan_kw = dict(
         cell=cell,
+        plate_from_part=plate_from_part,
         points=pts,
         directions=dirs,
         extrusion=E,
@@ -861,6 +903,41 @@ def _json_safe(x):
     if isinstance(x, float) and not np.isfinite(x):
         return None
     return x
+
+
+def accel_window(cell: Cell) -> int:
+    """Servo steps over which joint accelerations are measured: the servoJ lookahead time."""
+    return max(1, int(round(cell.lookahead_time * cell.servo_rate)))
+
+
+def _smoothed_accel(qd, dts, cell: Cell):
+    """Joint accelerations (k-2, 6) of the servo stream as the controller executes it.
+
+    servoJ smooths its targets over ``lookahead_time``; a polyline toolpath has a velocity jump
+    at every vertex, whose per-step difference quotient (jump / servo period) is no motion the
+    arm makes. The velocities are averaged over the lookahead window (a centred moving average)
+    before differencing, so a jump dv counts as dv / lookahead_time, while smooth accelerations
+    are unchanged. The raw per-step value is reported as well (``max_step_accel_deg_s2``).
+    """
+    if len(qd) < 2:
+        return np.zeros((0, 6))
+    m = accel_window(cell)
+    if m > 1 and len(qd) > m:
+        c = np.cumsum(np.vstack([np.zeros((1, 6)), np.nan_to_num(qd)]), axis=0)
+        lo = np.clip(np.arange(len(qd)) - m // 2, 0, len(qd))
+        hi = np.clip(lo + m, 0, len(qd))
+        lo = hi - m
+        qd = (c[hi] - c[lo]) / m
+    return np.diff(qd, axis=0) / dts[1:, None]
+
+
+def _raw_accel(q, times):
+    if len(q) < 3:
+        return np.zeros(6)
+    dt = np.diff(times)
+    dt = np.where(dt > 0, dt, np.inf)
+    qd = np.diff(q, axis=0) / dt[:, None]
+    return np.fmax.reduce(np.abs(np.diff(qd, axis=0) / dt[1:, None]), axis=0)
 
 
 def _unwrap_nan(q):
@@ -985,6 +1062,8 @@ def _evaluate(kw, stats, cell: Cell):
         "joint_speed_limit_deg_s": np.round(np.degrees(cell.qd_max), 3).tolist(),
         "max_joint_speed_ratio": float(np.max(mqd / cell.qd_max)),
         "max_joint_accel_deg_s2": np.round(np.degrees(mqdd), 3).tolist(),
+        "accel_window_steps": accel_window(cell),
+        "max_step_accel_deg_s2": np.round(np.degrees(_raw_accel(q_t, times)), 3).tolist(),
         "joint_accel_limit_deg_s2": np.round(np.degrees(cell.qdd_max), 3).tolist(),
         "max_joint_accel_ratio": float(np.max(mqdd / cell.qdd_max)),
         "max_joint_step_deg": np.round(
@@ -1090,7 +1169,8 @@ def format_report(report: dict) -> str:
     )
     lines += [
         f"  max joint speed  [{sp}] deg/s ({vr:.0f}% of limit)",
-        f"  max joint accel  [{ac}] deg/s^2 ({ar:.0f}% of limit)",
+        f"  max joint accel  [{ac}] deg/s^2 ({ar:.0f}% of limit; velocities averaged over "
+        f"{r['accel_window_steps']} servo steps = the servoJ lookahead)",
         f"  constraints      tip {r['max_tip_error_mm']:.2e} mm, axis {r['max_axis_error']:.2e}; "
         f"between samples {r['max_deviation_between_samples_mm']:.2e} mm",
     ]
