@@ -167,6 +167,23 @@ def test_missing_inputs(tmp_path, capsys):
     assert "plan not found" in capsys.readouterr().err
 
 
+def test_build_direction_from_the_run_summary(tmp_path, capsys):
+    from curvelab.cli.robot import toolpath_up
+
+    run = tmp_path / "run"
+    (run / "toolpath").mkdir(parents=True)
+    (run / "summary.json").write_text(json.dumps({"model": {"up": [0.0, 1.0, 0.0]}}))
+    csv = write_csv(two_squares(side=5), run / "toolpath" / "toolpath.csv")
+    np.testing.assert_allclose(toolpath_up(csv), [0, 1, 0])
+    np.testing.assert_allclose(toolpath_up(run), [0, 1, 0])
+    np.testing.assert_allclose(toolpath_up(csv, "-x"), [-1, 0, 0])
+    np.testing.assert_allclose(toolpath_up(tmp_path / "elsewhere.csv"), [0, 0, 1])
+    assert main(["robot", "plan", str(run), "--out", str(tmp_path / "p")]) == 0
+    T = read_plan(tmp_path / "p").plate_from_part
+    np.testing.assert_allclose(T[:3, :3] @ [0, 1, 0], [0, 0, 1], atol=1e-15)
+    capsys.readouterr()
+
+
 def test_cell_command_prints_the_default(tmp_path, capsys):
     assert main(["robot", "cell"]) == 0
     text = capsys.readouterr().out

@@ -22,16 +22,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rtde_receive  # noqa: F401 — ur_rtde is a project dependency (the 'robot' extra): no skip
 from test_robot_plan import two_squares
 
 from curvelab.errors import InputError
 from curvelab.machine.cell import default_cell
 from curvelab.machine.rtde import RtdeExecutor, probe
 from curvelab.machine.ur import plan_robot
-
-pytest.importorskip(
-    "rtde_receive", reason="ur_rtde is part of the project's dependencies ('robot' extra)"
-)
 
 HERE = Path(__file__).resolve().parent
 PEER = HERE / "rtde_peer.py"
