@@ -286,34 +286,37 @@ def cmd_run(args) -> int:
         if bar is not None and k % 25 == 0:
             bar.update(25)
 
+    session = None
     try:
         executor.connect(control=args.live)
         session = RobotSession(
             plan, executor, live=args.live, on_step=on_step, log_every=args.log_every
         )
-        log = session.run()
+        session.run()
     finally:
         if bar is not None:
             bar.close()
         executor.close()
+        if args.live and session is not None:  # the log is kept after a stop or an error too
+            _save_run_log(session.log, args)
+    log = session.log
     q = log.start_q
     print(
         f"robot at {args.host}: joints [{', '.join(f'{np.degrees(x):.2f}' for x in q)}] deg, "
         f"{np.degrees(log.start_distance):.2f} deg from the plan's start"
     )
     if args.live:
-        out = (
-            Path(args.log)
-            if args.log
-            else (Path(args.plan) if Path(args.plan).is_dir() else Path(args.plan).parent)
-            / "run_log.npz"
-        )
-        np.savez_compressed(out, **log.arrays(), summary=np.array(json.dumps(log.summary())))
         print(f"run: {json.dumps(log.summary())}")
-        print(f"run log: {out}")
     else:
         print("dry run: nothing sent (add --live to move the robot)")
     return 0 if plan.valid else 1
+
+
+def _save_run_log(log, args) -> None:
+    plan_dir = Path(args.plan) if Path(args.plan).is_dir() else Path(args.plan).parent
+    out = Path(args.log) if args.log else plan_dir / "run_log.npz"
+    np.savez_compressed(out, **log.arrays(), summary=np.array(json.dumps(log.summary())))
+    print(f"run log: {out}")
 
 
 def cmd_cell(args) -> int:

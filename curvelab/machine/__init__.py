@@ -25,6 +25,7 @@ from curvelab.machine.ur import (
     ik,
     ik_branch,
     plan_robot,
+    plate_transform,
     singularity_margins,
     urscript,
 )
@@ -37,6 +38,7 @@ __all__ = [
     "load_cell",
     "Plan",
     "plan_robot",
+    "plate_transform",
     "fk",
     "ik",
     "ik_branch",

@@ -7,12 +7,24 @@ the plate pose in the robot base frame B is::
     R_BW = Rot(u_N, psi) @ Align(n -> u_N),   t_BW = p_N - R_BW @ p,   T_BF = T_BW @ inv(T_FW)
 
 so that the point sits on the nozzle tip ``p_N`` and its direction lies on the nozzle axis
-``u_N`` (both in B). :func:`plan_robot` chooses psi and the inverse-kinematics branch along the
-path by dynamic programming, times the path from the feed rate, samples a dense joint trajectory
-at the servo rate (exact IK at every sample, so the tip and axis constraints hold at every
-sample), slows down segments that exceed joint speed or acceleration limits, and builds the
-extruder timeline. Lengths are mm, angles rad, times s. Kinematics use the standard DH
-convention ``T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)`` with the published UR tables.
+``u_N`` (both in B). :func:`plan_robot`
+
+1. takes the toolpath into the plate frame (build direction ``up`` -> +z, platform at z = 0);
+2. chooses psi and the inverse-kinematics branch by dynamic programming over psi samples x 8
+   branches on keyframe waypoints (joint motion + singularity penalties; infeasible states and
+   branch changes, which are jumps of the arm, cost 1e6), psi interpolated in between;
+3. times the path: per-segment trapezoidal speed profiles (feed rate for deposition, travel rate
+   for travels, path acceleration, grbl-style junction speeds, stops where the extruder
+   switches) in "generalised mm" ``max(length, rotation_radius * turn)``;
+4. samples the servo trajectory at the servo rate with exact IK at every sample (so the tip and
+   axis constraints hold at every sample to round-off), checks joint speeds per step and joint
+   accelerations with velocities averaged over the servoJ lookahead window (the controller's own
+   smoothing; the raw per-step value is reported too), and the extruder's analog full scale, and
+   time-scales the offending segments until they pass (or reports them);
+5. builds the extruder timeline (filament pushed per servo step -> on/off and a quantised rate).
+
+Lengths are mm, angles rad, times s. Kinematics use the standard DH convention
+``T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)`` with the published UR tables.
 """
 
 from __future__ import annotations
@@ -42,6 +54,8 @@ __all__ = [
     "axis_rotation",
     "workpiece_poses",
     "flange_poses",
+    "plate_transform",
+    "accel_window",
     "constraint_errors",
     "Plan",
     "plan_robot",
