@@ -138,8 +138,9 @@ def run_client(code: str, tmp_path, *args) -> dict:
     return json.loads(out.read_text())
 
 
-def test_receive_client_reads_the_peer(peer_factory, tmp_path):
-    peer = peer_factory()
+@pytest.mark.parametrize("version, rate", [("3.15.7.0", 125.0), ("5.11.1.0", 500.0)])
+def test_receive_client_reads_the_peer(peer_factory, tmp_path, version, rate):
+    peer = peer_factory("--version", version)
     res = run_client(
         """
         import json, sys, time
@@ -148,26 +149,35 @@ def test_receive_client_reads_the_peer(peer_factory, tmp_path):
         r = rtde_receive.RTDEReceiveInterface(host, 125.0, ["timestamp", "actual_q"])
         time.sleep(0.3)
         t1 = r.getTimestamp(); q = r.getActualQ(); time.sleep(0.1); t2 = r.getTimestamp()
+        r.disconnect()
         from curvelab.machine.rtde import RtdeExecutor
-        ex = RtdeExecutor(host).connect(control=False)
+        ex = RtdeExecutor(host, servo_rate=float(sys.argv[3])).connect(control=False)
         time.sleep(0.2)
         q2 = ex.actual_q().tolist()
-        out = dict(q=list(q), t1=t1, t2=t2, connected=r.isConnected(), q2=q2)
-        r.disconnect(); ex.close()
+        stopped = ex.receive.isProtectiveStopped() or ex.receive.isEmergencyStopped()
+        ex.close()
+        d = rtde_receive.RTDEReceiveInterface(host)  # default frequency: chosen by controller
+        time.sleep(0.1)
+        d.disconnect()
+        out = dict(q=list(q), t1=t1, t2=t2, q2=q2, stopped=stopped)
         json.dump(out, open(sys.argv[1], "w"))
         """,
         tmp_path,
         peer.host,
+        rate,
     )
-    assert res["connected"]
     np.testing.assert_allclose(res["q"], Q_PEER, atol=0)
     np.testing.assert_allclose(res["q2"], Q_PEER, atol=0)
     assert res["t2"] > res["t1"] > 0  # the peer streams at the requested frequency
+    assert res["stopped"] is False  # safety_status_bits decoded: normal mode
     proto = peer.records("protocol")
-    assert proto and all(p["version"] == 2 for p in proto)
+    assert len(proto) == 3 and all(p["version"] == 2 for p in proto)
     outs = peer.records("setup_outputs")
     assert outs[0]["names"] == ["timestamp", "actual_q"] and outs[0]["frequency"] == 125.0
-    assert "actual_q" in outs[1]["names"] and "safety_status_bits" in outs[1]["names"]
+    assert "safety_status_bits" in outs[1]["names"] and outs[1]["frequency"] == rate
+    # ur_rtde's default frequency follows the controller generation: 125 Hz CB3, 500 Hz e-Series
+    assert outs[2]["frequency"] == rate and len(outs[2]["names"]) > 40
+    assert all("NOT_FOUND" not in o["types"] for o in outs)
     assert peer.records("version")  # the receive client asks for the controller version
 
 
