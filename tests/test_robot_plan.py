@@ -419,3 +419,46 @@ def test_bad_toolpaths_are_rejected():
         plan_robot(dataclasses.replace(tp, points=P), default_cell())
     with pytest.raises(InputError, match="at least 2"):
         plan_robot(dataclasses.replace(tp, points=tp.points[:1]), default_cell())
+
+
+def _line(P, D=None, travel=None, E=None):
+    P = np.asarray(P, float)
+    n = len(P)
+    return Toolpath(
+        points=P,
+        directions=np.tile([0, 0, 1.0], (n, 1)) if D is None else np.asarray(D, float),
+        thickness=np.full(n, 0.3),
+        extrusion=np.linspace(0, 1, n) if E is None else np.asarray(E, float),
+        layer=np.zeros(n, np.int64),
+        island=np.zeros(n, np.int64),
+        travel=np.r_[True, np.zeros(n - 1, bool)] if travel is None else np.asarray(travel),
+    )
+
+
+def test_small_and_degenerate_paths():
+    c = default_cell()
+    two = plan_robot(_line([[0, 0, 0], [10, 0, 0]]), c)
+    assert two.valid and two.extruder_on.any()
+    # a pure re-orientation (same point, the nozzle axis turns 0.5 rad) takes rotation_radius time
+    turn = plan_robot(
+        _line([[0, 0, 0], [0, 0, 0]], D=[[0, 0, 1], [np.sin(0.5), 0, np.cos(0.5)]]), c
+    )
+    assert turn.valid and turn.duration >= 0.5 * c.rotation_radius / c.feed_rate
+    p, n = turn.task_samples()
+    assert constraint_errors(turn.q, p, n, c)[1].max() < 1e-9
+    travel = plan_robot(
+        _line([[0, 0, 0], [10, 0, 0], [10, 10, 0]], travel=[1, 1, 1], E=[0, 0, 0]), c
+    )
+    assert travel.valid and len(travel.event_index) == 0 and not travel.extruder_on.any()
+    one_psi = dataclasses.replace(
+        c, planning=dataclasses.replace(c.planning, psi_samples=1, psi_min=0.3, psi_max=0.3)
+    )
+    assert np.all(plan_robot(_line([[0, 0, 0], [10, 0, 0]]), one_psi).psi == 0.3)
+
+
+def test_extruding_in_place_is_reported_not_slowed():
+    P = [[0, 0, 0], [0, 0, 0], [5, 0, 0], [5, 0, 0], [10, 0, 0]]
+    plan = plan_robot(_line(P), default_cell())
+    assert not plan.valid
+    assert plan.problems[0] == "toolpath extrudes without moving at 2 segments (first: 0)"
+    assert plan.duration < 2.0  # 10 mm at 20 mm/s with two stops, not slowed down 50 times

@@ -793,6 +793,7 @@ def plan_robot(
         deflection = np.zeros(0)
         stop = np.zeros(0, dtype=bool)
 
+    dwell = (np.diff(E) > 1e-12) & (ell <= 1e-6)
     slow = np.ones(n - 1)
     rate = cell.servo_rate
     passes = 0
@@ -824,16 +825,18 @@ def plan_robot(
             # one servo step): the first passes assume the former, later ones the latter
             expo = 0.5 if passes < 3 else 1.0
             np.maximum.at(fac, seg[1:-1], np.nan_to_num(ra, nan=1.0) ** expo)
-        if len(dts):  # the extruder's rate must stay within its analog full scale
-            lev = np.diff(e_t) / dts / cell.extruder_full_scale
-            np.maximum.at(fac, seg[:-1], lev)
+        # the extruder's rate (peak of each segment: dE/ell at the segment's top speed) must
+        # stay within its analog full scale
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lev = np.where(dwell, 0.0, np.diff(E) / ell * prof[0] / cell.extruder_full_scale)
+        fac = np.maximum(fac, lev)
         over = fac > 1.0 + 1e-9
         if not over.any() or passes >= o.max_slowdown_passes:
             break
         # segments through a hard singularity or out of reach are reported, not slowed
         hard = np.array([o.wrist_min, o.elbow_min, o.shoulder_min])
         bad_t = ~ok_t | np.any(singularity_margins(q_t, robot) < hard, axis=1)
-        bad_seg = np.zeros(n - 1, dtype=bool)
+        bad_seg = dwell.copy()  # extruding in place: slowing cannot help
         bad_seg[seg[bad_t]] = True
         over &= ~bad_seg
         if not over.any():
@@ -896,6 +899,7 @@ def plan_robot(
         "limit_bad": limit_bad,
         "level_raw": level_raw,
         "dp_cost": dp_cost,
+        "dwell": dwell,
         "keyframes": len(keys),
         "ell": ell,
         "sample": lambda t: _sample_segments(t, cum, v0, prof, acc, ell),
@@ -1039,6 +1043,12 @@ def _evaluate(kw, stats, cell: Cell):
             f"joint {j + 1} range {np.degrees(np.fmin.reduce(q_t[:, j])):.1f}.."
             f"{np.degrees(np.fmax.reduce(q_t[:, j])):.1f} deg does not fit its limits "
             f"{np.degrees(cell.q_min[j]):.1f}..{np.degrees(cell.q_max[j]):.1f}"
+        )
+    dwell = stats["dwell"]
+    if dwell.any():
+        problems.append(
+            f"toolpath extrudes without moving at {int(dwell.sum())} segments "
+            f"(first: {int(np.argmax(dwell))})"
         )
     sat = int(np.sum(stats["level_raw"] > 1.0 + 0.5 * cell.extruder_rate_step))
     if sat:
