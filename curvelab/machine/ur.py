@@ -1067,7 +1067,7 @@ def _evaluate(kw, stats, cell: Cell):
     gt = np.all(np.isfinite(q_t), axis=1)
     tip_t, ax_t = constraint_errors(q_t[gt], p_t[gt], n_t[gt], cell)
     dev_servo = _midpoint_deviation(q_t, times, kw, cell, stats["sample"])
-    dev_wp = _waypoint_chord_deviation(kw, cell)
+    dev_wp, dev_wp_travel = _waypoint_chord_deviation(kw, cell)
     events = len(kw["event_index"])
     n_on = int(np.sum(kw["event_on"] & ~np.concatenate([[False], kw["event_on"][:-1]])))
     report = {
@@ -1109,6 +1109,7 @@ def _evaluate(kw, stats, cell: Cell):
         "max_axis_error": float(max(ax_w.max(initial=0), ax_t.max(initial=0))),
         "max_deviation_between_samples_mm": dev_servo,
         "max_deviation_between_waypoints_mm": dev_wp,
+        "max_deviation_between_waypoints_travel_mm": dev_wp_travel,
         "extruder": {
             "events": events,
             "switch_on": n_on,
@@ -1124,21 +1125,23 @@ def _evaluate(kw, stats, cell: Cell):
     return report, problems
 
 
-def _waypoint_chord_deviation(kw, cell: Cell) -> float:
+def _waypoint_chord_deviation(kw, cell: Cell) -> tuple[float, float]:
     """Largest distance (mm, plate frame) between the path and the point under the nozzle
     midway between waypoints when the joints move linearly from waypoint to waypoint (what the
-    waypoint-level URScript program does)."""
+    waypoint-level URScript program does), over printing and over travel segments."""
     q = kw["q_waypoints"]
     if len(q) < 2:
-        return 0.0
+        return 0.0, 0.0
     qm = 0.5 * (q[1:] + q[:-1])
     good = np.all(np.isfinite(qm), axis=1)
     if not good.any():
-        return float("nan")
+        return float("nan"), float("nan")
     pm = 0.5 * (kw["points"][1:] + kw["points"][:-1])[good]
     T = fk(qm[good], cell.robot) @ cell.T_FW
     under = np.einsum("kji,kj->ki", T[:, :3, :3], cell.p_N - T[:, :3, 3])
-    return float(np.max(np.linalg.norm(under - pm, axis=1)))
+    dev = np.linalg.norm(under - pm, axis=1)
+    printing = ~kw["travel"][1:][good]
+    return float(dev[printing].max(initial=0.0)), float(dev[~printing].max(initial=0.0))
 
 
 def _midpoint_deviation(q_t, times, kw, cell: Cell, sample) -> float:
@@ -1216,7 +1219,8 @@ def format_report(report: dict) -> str:
         f"{r['accel_window_steps']} servo steps = the servoJ lookahead)",
         f"  constraints      tip {r['max_tip_error_mm']:.2e} mm, axis {r['max_axis_error']:.2e}; "
         f"between samples {r['max_deviation_between_samples_mm']:.2e} mm, "
-        f"between waypoints (joint-linear) {r['max_deviation_between_waypoints_mm']:.2e} mm",
+        f"between waypoints (joint-linear) {r['max_deviation_between_waypoints_mm']:.2e} mm "
+        f"printing, {r['max_deviation_between_waypoints_travel_mm']:.2e} mm travelling",
     ]
     e = r["extruder"]
     lines.append(
