@@ -19,6 +19,7 @@ from curvelab.machine.cell import (
 )
 from curvelab.machine.ur import (
     Plan,
+    adaptive_samples,
     constraint_errors,
     dh_table,
     fk,
@@ -309,7 +310,7 @@ def test_plan_arrays_round_trip(dome_plan):
 
 
 def test_urscript_program(dome_plan):
-    text = urscript(dome_plan)
+    text = urscript(dome_plan, sampling="waypoints")
     lines = text.splitlines()
     assert lines[0] == "def curvelab_print():" and lines[-1] == "curvelab_print()"
     assert sum(line.strip().startswith("servoj(") for line in lines) == len(dome_plan.points) - 1
@@ -322,6 +323,32 @@ def test_urscript_program(dome_plan):
     assert sum(line.strip().startswith("movej(") for line in mj.splitlines()) == len(dome_plan.q)
     with pytest.raises(InputError, match="mode"):
         urscript(dome_plan, mode="speedj")
+
+
+def test_adaptive_urscript_keeps_the_nozzle_on_the_path(dome_plan):
+    plan = dome_plan
+    tol = 0.05
+    idx = adaptive_samples(plan, tol)
+    assert idx[0] == 0 and idx[-1] == len(plan.q) - 1 and np.all(np.diff(idx) > 0)
+    assert set(plan.event_index.tolist()) <= set(idx.tolist())  # switches where planned
+    assert len(idx) < len(plan.points)  # fewer steps than waypoints on this path
+    # joint-linear motion between kept samples, checked at every servo sample in between
+    p, _ = plan.task_samples()
+    worst = 0.0
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        k = np.arange(a, b + 1)
+        f = ((k - a) / (b - a))[:, None]
+        T = fk(plan.q[a] + f * (plan.q[b] - plan.q[a])) @ plan.cell.T_FW
+        under = np.einsum("kji,kj->ki", T[:, :3, :3], plan.cell.p_N - T[:, :3, 3])
+        worst = max(worst, np.linalg.norm(under - p[k], axis=1).max())
+    assert worst <= tol
+    assert adaptive_samples(plan, 1e-4).size > len(idx)  # a tighter tolerance keeps more
+    text = urscript(plan)  # adaptive is the default
+    steps = [line for line in text.splitlines() if line.strip().startswith("servoj(")]
+    assert len(steps) == len(idx) - 1
+    assert text.count("set_standard_digital_out(0, True)") == int(
+        np.sum(plan.event_on & ~np.r_[False, plan.event_on[:-1]])
+    )
 
 
 def test_invalid_plan_gives_no_urscript():

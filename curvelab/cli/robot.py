@@ -57,7 +57,9 @@ def register(sub) -> None:
     p.add_argument("--no-center", action="store_true", help="keep the toolpath's x, y on the plate")
     p.add_argument("--out", required=True, help="plan folder (written atomically)")
     p.add_argument("--script-mode", choices=("servoj", "movej"), default="servoj")
-    p.add_argument("--script-sampling", choices=("waypoints", "dense"), default="waypoints")
+    p.add_argument(
+        "--script-sampling", choices=("adaptive", "waypoints", "dense"), default="adaptive"
+    )
     p.add_argument("--png", action="store_true", help="also draw joints.png (joints and margins)")
     p.set_defaults(func=cmd_plan)
 
@@ -196,7 +198,7 @@ def _savetxt(cols, fmt) -> str:
 
 
 def write_plan_dir(
-    plan, folder, *, script_mode="servoj", script_sampling="waypoints", png=False
+    plan, folder, *, script_mode="servoj", script_sampling="adaptive", png=False
 ) -> Path:
     """Write a plan folder (see the module docstring) atomically; returns its path."""
     from curvelab.io import atomic_dir

@@ -62,6 +62,7 @@ __all__ = [
     "plan_report",
     "format_report",
     "urscript",
+    "adaptive_samples",
     "BRANCH_NAMES",
 ]
 
@@ -1237,8 +1238,58 @@ def _ur_list(q):
     return "[" + ", ".join(f"{float(x):.7f}" for x in q) + "]"
 
 
+def adaptive_samples(plan: Plan, tol: float = 0.05) -> np.ndarray:
+    """Servo-sample indices such that moving linearly in joint space from one to the next keeps
+    the nozzle within ``tol`` mm of the path (checked at every servo sample in between).
+
+    Always includes the first and last samples and every extruder event, so the extruder
+    switches exactly where planned. Greedy: from each kept sample, the farthest next one that
+    still meets ``tol`` (exponential then binary search).
+    """
+    if not tol > 0:
+        raise InputError(f"tol: must be > 0 mm, got {tol!r}")
+    q = plan.q
+    p_task, _ = plan.task_samples()
+    K = len(q) - 1
+    must = np.unique(np.concatenate([[0, K], plan.event_index[plan.event_index <= K]]))
+    TFW = plan.cell.T_FW
+
+    def ok(i, j):
+        if j <= i + 1:
+            return True
+        k = np.arange(i + 1, j)
+        f = ((k - i) / (j - i))[:, None]
+        T = fk(q[i] + f * (q[j] - q[i]), plan.cell.robot) @ TFW
+        under = np.einsum("kji,kj->ki", T[:, :3, :3], plan.cell.p_N - T[:, :3, 3])
+        return bool(np.max(np.linalg.norm(under - p_task[k], axis=1)) <= tol)
+
+    out = [0]
+    i = 0
+    while i < K:
+        limit = int(must[np.searchsorted(must, i, side="right")])
+        good, step = i + 1, 1
+        while good < limit:
+            j = min(i + 2 * step, limit)
+            if not ok(i, j):
+                lo, hi = good, j  # ok(lo), not ok(hi)
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    lo, hi = (mid, hi) if ok(i, mid) else (lo, mid)
+                good = lo
+                break
+            good, step = j, step * 2
+        out.append(good)
+        i = good
+    return np.asarray(out, dtype=np.int64)
+
+
 def urscript(
-    plan: Plan, *, mode: str = "servoj", sampling: str = "waypoints", name: str = "curvelab_print"
+    plan: Plan,
+    *,
+    mode: str = "servoj",
+    sampling: str = "adaptive",
+    tol: float = 0.05,
+    name: str = "curvelab_print",
 ) -> str:
     """A URScript program that runs the plan on the controller (instead of streaming it).
 
@@ -1246,33 +1297,34 @@ def urscript(
     ----------
     mode : "servoj" (``servoj(q, 0, 0, t, lookahead, gain)`` per step, blocking for t) or
         "movej" (``movej(q, t=t)`` per step, the fallback for controllers without servoj tuning).
-    sampling : "waypoints" (one step per toolpath segment, the segment's planned time) or
-        "dense" (one step per servo sample: the streamed trajectory, large for long prints).
+    sampling : "adaptive" (the fewest servo samples that keep the nozzle within ``tol`` mm of
+        the path under joint-linear motion, see :func:`adaptive_samples`), "waypoints" (one step
+        per toolpath segment: joint-linear between waypoints deviates from the path, see the
+        report's ``max_deviation_between_waypoints_mm``) or "dense" (every servo sample).
+    tol : float, mm — for "adaptive".
 
     The extruder is driven by ``set_standard_digital_out`` (on/off) and
     ``set_standard_analog_out`` (rate as a fraction of full scale) before the step it applies to.
+    Long prints make long programs; streaming (:class:`~curvelab.machine.rtde.RobotSession`)
+    has no such limit.
     """
     if mode not in ("servoj", "movej"):
         raise InputError(f"mode: expected 'servoj' or 'movej', got {mode!r}")
-    if sampling not in ("waypoints", "dense"):
-        raise InputError(f"sampling: expected 'waypoints' or 'dense', got {sampling!r}")
+    if sampling not in ("adaptive", "waypoints", "dense"):
+        raise InputError(f"sampling: expected 'adaptive', 'waypoints' or 'dense', got {sampling!r}")
     if not plan.valid:
         raise InputError(f"plan is invalid ({len(plan.problems)} problems: {plan.problems[0]})")
     c = plan.cell
     do, ao = c.extruder_digital_out, c.extruder_analog_out
     min_t = 1.0 / c.servo_rate
-    if sampling == "dense":
-        qs = plan.q
-        durs = np.diff(plan.times)
-        on = plan.extruder_on[:-1]
-        step = c.extruder_rate_step
-        lvl = np.where(
-            on,
-            np.clip(
-                np.round(plan.extruder_rate[:-1] / c.extruder_full_scale / step) * step, step, 1
-            ),
-            0,
-        )
+    if sampling in ("dense", "adaptive"):
+        idx = np.arange(len(plan.q)) if sampling == "dense" else adaptive_samples(plan, tol)
+        qs = plan.q[idx]
+        durs = np.diff(plan.times[idx])
+        # extruder state at each sample: the latest event at or before it
+        ev = np.searchsorted(plan.event_index, idx[:-1], side="right") - 1
+        on = np.where(ev >= 0, plan.event_on[np.maximum(ev, 0)], False)
+        lvl = np.where(ev >= 0, plan.event_level[np.maximum(ev, 0)], 0.0)
     else:
         qs = plan.q_waypoints
         durs = np.diff(plan.waypoint_times)
