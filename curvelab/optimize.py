@@ -21,11 +21,14 @@ Design variables (§3.1.1), one GA vector ``x``:
 Objectives (§3.1.2): total volumetric error VE and total number of high-risk vertices V_U, each
 multiplied by ``1 + se_penalty * S_E / n_layers`` (S_E, the erroneous layers, as a penalty) and
 divided by the geodesic baseline's penalised value (so the geodesic field scores (1, 1) and
-W1/W2 weigh relative gains); with
-``weights=(W1, W2)`` one objective ``W1 * VE + W2 * V_U`` (normalised the same way).
-Constraints (§3.1.3): V_O no worse than the geodesic field; the tet-volume fraction whose local
-thickness ``dF / |grad phi|`` leaves ``[h_min, h_max]`` no worse than the geodesic field's (or
-``thickness_tol``, whichever is larger).
+W1/W2 weigh relative gains); with ``weights=(W1, W2)`` one objective ``W1 * VE + W2 * V_U``
+(normalised the same way). Constraints (§3.1.3): V_O no worse than the geodesic field; the
+tet-volume fraction whose local thickness ``dF / |grad phi|`` (smoothed, see
+:func:`thickness_violation`) leaves ``[h_min, h_max]`` no worse than the geodesic field's (or
+``thickness_tol``, whichever is larger). The first population holds the geodesic design and
+designs near it (``init_spread``); NSGA-II is elitist, so the final Pareto set never loses to the
+geodesic field in the in-loop objectives. The design reported is chosen among the best few
+Pareto designs by the full metric (:func:`choose_by_full_metric`).
 
 Layer budget (``layer_budget="geodesic"``, the default). ``phi`` is linear in ``R``: a weight
 ``c * R`` gives ``c * phi``, the same layer shapes at ``1/c`` the thickness. Such a uniform
@@ -56,13 +59,17 @@ from the field itself in milliseconds:
   ``VE ~ sum_faces area * h |n . nu| / 2`` with ``h = dF / |grad phi|`` in the face's tet (base
   faces on the platform excluded). Per-layer sums (faces and tets binned by ``phi / dF``) give
   the per-layer ``H_V``, ``H_K`` and so ``S_E``.
-* **V_O**: exact, not estimated: surface vertices (off the platform) whose printing direction
-  (volume-averaged ``grad phi``) makes more than 135 deg with the outward vertex normal.
+* **V_O**: exact, not estimated (the same count as ``curvelab.metrics.overhang``): surface
+  vertices off the platform whose printing direction (unit per-tet ``grad phi``,
+  volume-averaged into the vertex) makes more than 135 deg with the outward vertex normal.
 
 Reported numbers come from the full metric (:func:`full_scores`, ``curvelab.metrics``).
 
 Parallel evaluation: one :class:`Evaluator` per process (built once per worker by an initializer,
-never pickled per task), local processes (``workers``) or a Dask cluster (``dask`` address).
+never pickled per task), local processes (``workers``, started with "spawn": a script that
+calls :func:`optimize` with workers needs an ``if __name__ == "__main__":`` guard) or a Dask
+cluster (``dask`` address; each worker process builds its evaluator once, keyed by a content
+hash of model and parameters). Results do not depend on the back-end.
 Checkpoints: the whole pymoo algorithm (population, its numpy Generator) and the archive of
 scores, pickled after every generation through a temp file and ``os.replace``; resuming continues
 from the last checkpoint and reaches the same final Pareto set as an uninterrupted run.
@@ -99,6 +106,7 @@ __all__ = [
     "thickness_violation",
     "FullChoice",
     "choose_by_full_metric",
+    "full_rank_key",
     "level_set_curvatures",
     "optimize",
     "optimize_rbf",
@@ -1253,6 +1261,15 @@ def optimize_rbf(
     return design, ev.field_of(result.X[best]), result
 
 
+def full_rank_key(f: Scores, baseline: Scores) -> tuple:
+    """Sort key of full-metric scores: designs that beat ``baseline`` on VE and V_U with V_O
+    no worse first, then by ``VE / VE_base + V_U / V_U_base``; rejected designs last."""
+    if not f.finite:
+        return (2, math.inf)
+    beats = f.VE < baseline.VE and f.VU < baseline.VU and f.VO <= baseline.VO
+    return (0 if beats else 1, f.VE / max(baseline.VE, 1e-12) + f.VU / max(baseline.VU, 1.0))
+
+
 @dataclass(frozen=True, eq=False)
 class FullChoice:
     """Pareto designs re-scored by the full metric (:func:`choose_by_full_metric`).
@@ -1308,14 +1325,7 @@ def choose_by_full_metric(
         full[i] = sc
         detail[i] = (lm, layers, fld)
 
-    def rank(i):
-        f = full[i]
-        if not f.finite:
-            return (2, math.inf)
-        beats = f.VE < base_full.VE and f.VU < base_full.VU and f.VO <= base_full.VO
-        return (0 if beats else 1, f.VE / max(base_full.VE, 1e-12) + f.VU / max(base_full.VU, 1))
-
-    best = min(cand, key=rank)
+    best = min(cand, key=lambda i: full_rank_key(full[i], base_full))
     lm, layers, fld = detail[best]
     return FullChoice(
         index=best, scores=full, baseline=base_full, metrics=lm, layers=layers, field=fld

@@ -14,16 +14,18 @@ the planar slicing has nothing to fix).
 
 Modes:
 
-* ``quick`` (tests): each model scaled by 1/2, its surface decimated and re-tetrahedralised
-  (a few thousand tets), layers measured as sliced (no remeshing), a GA of 8 x 3, no
-  re-ranking. It exercises the whole path in about a minute; its numbers are not results.
+* ``quick`` (tests): each model scaled by 0.3, its surface decimated to ~1000 triangles and
+  re-tetrahedralised (~3000 tets), layers 0.8 mm apart and measured as sliced (no remeshing),
+  a GA of 8 x 3 per N_B range, no re-ranking. It exercises the whole path quickly; its numbers
+  are not results.
 * ``full`` (the real run): the models as stored (3holes at ~60k tets), remeshed layers,
   NSGA-II 40 x 25 per N_B range, the 3 best Pareto designs re-scored by the full metric.
 
 Table 2 runs the N_B ranges in increasing order and seeds each larger range with the best design
 of the smaller one, padded with extra centres whose values are the smaller design's weight at
-those points (nearly the same field), so a larger N_B starts from what a smaller one found.
-Table 1's RBF column is the 8–10 run.
+those points (nearly the same field), so a larger N_B starts from what a smaller one found; in
+full mode that padded design also competes in the final full-metric choice, so a larger range
+reports at worst (nearly) what the smaller one found. Table 1's RBF column is the 8–10 run.
 """
 
 from __future__ import annotations
@@ -92,57 +94,72 @@ class TableConfig:
     pop_size: int
     n_gen: int
     rerank: int
-    layer_height: float = 0.5  # mm
-    quick_scale: float = 0.5
-    quick_faces: int = 1500
-    quick_tets: int = 5000
+    layer_height: float = 0.5  # mm (quick mode: 0.8)
+    quick_scale: float = 0.3
+    quick_faces: int = 1000
+    quick_tets: int = 3000
     workers: int = 1
     seed: int = 0
 
 
 def table_config(quick: bool, **kw) -> TableConfig:
     if quick:
-        base = TableConfig(quick=True, pop_size=8, n_gen=3, rerank=0)
+        base = TableConfig(quick=True, pop_size=8, n_gen=3, rerank=0, layer_height=0.8)
     else:
         base = TableConfig(quick=False, pop_size=40, n_gen=25, rerank=3)
     return replace(base, **kw)
 
 
-def coarsen(mesh: TetMesh, *, scale: float, faces: int, tets: int) -> TetMesh:
-    """A coarse copy of ``mesh``: its surface scaled, decimated (quadric edge collapse, genus
-    kept) to about ``faces`` triangles and re-tetrahedralised to about ``tets`` tets."""
+def _decimated_tets(V, F, *, faces: int, tets: int, up, scale_rec: float, source: str):
     import pymeshlab
 
     from curvelab.tetmesh import tetrahedralize, validate
 
-    F = mesh.boundary_faces
-    used = np.unique(F)
-    remap = np.full(mesh.n_vertices, -1)
-    remap[used] = np.arange(len(used))
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(mesh.V[used] * scale, remap[F]))
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(V, float), np.asarray(F, np.int32)))
     if len(F) > faces:
         ms.meshing_decimation_quadric_edge_collapse(
             targetfacenum=int(faces), preservetopology=True, preservenormal=True, qualitythr=0.5
         )
     m = ms.current_mesh()
-    V, T = tetrahedralize(m.vertex_matrix(), m.face_matrix(), target_tets=tets, source=mesh.source)
-    V, T, _ = validate(V, T, source=mesh.source)
-    return TetMesh(V=V, T=T, up=mesh.up, scale=mesh.scale * scale, source=mesh.source)
+    Vt, Tt = tetrahedralize(m.vertex_matrix(), m.face_matrix(), target_tets=tets, source=source)
+    Vt, Tt, _ = validate(Vt, Tt, source=source)
+    return TetMesh(V=Vt, T=Tt, up=up, scale=scale_rec, source=source)
+
+
+def coarsen(mesh: TetMesh, *, scale: float, faces: int, tets: int) -> TetMesh:
+    """A coarse copy of ``mesh``: its surface scaled, decimated (quadric edge collapse, genus
+    kept) to about ``faces`` triangles and re-tetrahedralised to about ``tets`` tets."""
+    F = mesh.boundary_faces
+    used = np.unique(F)
+    remap = np.full(mesh.n_vertices, -1)
+    remap[used] = np.arange(len(used))
+    return _decimated_tets(
+        mesh.V[used] * scale, remap[F], faces=faces, tets=tets, up=mesh.up,
+        scale_rec=mesh.scale * scale, source=mesh.source,
+    )  # fmt: skip
 
 
 def load_table_model(spec: ModelSpec, *, quick: bool, cfg: TableConfig | None = None) -> TetMesh:
     """The mesh a table row is computed on (coarse in quick mode)."""
-    from curvelab.io import load_model
+    from curvelab.io import SURFACE_EXTENSIONS, load_model, read_surface
+    from curvelab.tetmesh import parse_up
 
     path = SHARED / spec.file
     if not path.is_file():
         raise InputError(f"table model missing: {path} (the shared data sit beside the repo)")
-    mesh = load_model(path, up=spec.up, scale=spec.scale, target_tets=spec.target_tets)
-    if quick:
-        cfg = cfg or table_config(True)
-        mesh = coarsen(mesh, scale=cfg.quick_scale, faces=cfg.quick_faces, tets=cfg.quick_tets)
-    return mesh
+    if not quick:
+        return load_model(path, up=spec.up, scale=spec.scale, target_tets=spec.target_tets)
+    cfg = cfg or table_config(True)
+    if path.suffix.lower() in SURFACE_EXTENSIONS:  # decimate the surface, tetrahedralise once
+        V, F = read_surface(path)
+        s = spec.scale * cfg.quick_scale
+        return _decimated_tets(
+            V * s, F, faces=cfg.quick_faces, tets=cfg.quick_tets, up=parse_up(spec.up),
+            scale_rec=s, source=path.name,
+        )  # fmt: skip
+    mesh = load_model(path, up=spec.up, scale=spec.scale)
+    return coarsen(mesh, scale=cfg.quick_scale, faces=cfg.quick_faces, tets=cfg.quick_tets)
 
 
 def pad_design(ev, design, k: int, rng: np.random.Generator):
@@ -153,7 +170,8 @@ def pad_design(ev, design, k: int, rng: np.random.Generator):
     extra = k - design.n_centres
     if extra <= 0:
         return design
-    R = weight_field(ev.mesh, design, replace(ev.params.rbf, nb_max=max(k, 10)), check_inside=False)
+    rbf = replace(ev.params.rbf, nb_max=max(k, ev.params.rbf.nb_max))
+    R = weight_field(ev.mesh, replace(design, scale=1.0), rbf, check_inside=False)
     tets = rng.choice(ev.mesh.n_tets, size=extra, replace=False)
     return RBFDesign(
         centres=np.vstack([design.centres, ev.mesh.centroids[tets]]),
@@ -191,6 +209,7 @@ def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None) -> dict:
         OptimizeParams,
         choose_by_full_metric,
         full_metrics,
+        full_rank_key,
         optimize,
     )
     from curvelab.rbf import RBFParams
@@ -228,7 +247,14 @@ def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None) -> dict:
         else:
             i = res.best
             s = full_metrics(ev, ev.field_of(res.X[i]), workers=cfg.workers)[0]
-        prev = res.designs[i]
+        chosen = res.designs[i]
+        if seeds and cfg.rerank > 0:
+            # the smaller range's design (padded) competes too: a larger N_B never loses it
+            x_seed = ev.encode(seeds[0])
+            s_seed = full_metrics(ev, ev.field_of(x_seed), workers=cfg.workers)[0]
+            if full_rank_key(s_seed, s_geo) < full_rank_key(s, s_geo):
+                s, chosen = s_seed, ev.decode(x_seed)
+        prev = chosen
         rows2.append(
             _row(spec.label, f"rbf N_B {lo}-{hi}", s,
                  {"N_B": prev.n_centres, "evals": res.n_evals,

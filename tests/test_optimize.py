@@ -364,3 +364,26 @@ def test_layer_budget_keeps_the_geodesic_height_and_the_design_reproduces_it(ev,
     assert free.field_of(x).phi.max() != pytest.approx(ev.geodesic.phi.max(), rel=1e-3)
     with pytest.raises(InputError, match="layer_budget"):
         OptimizeParams(layer_budget="max")
+
+
+def test_tables_quick_on_one_model(tmp_path, capsys):
+    """`curvelab tables --quick`: both tables as Markdown and CSV, numbers from the full metric;
+    even on a coarse mesh the geodesic field beats planar slicing on V_O and VE."""
+    import csv
+
+    from curvelab.cli import main
+
+    out = tmp_path / "tables"
+    assert main(["tables", "--quick", "--models", "genus2", "--out", str(out)]) == 0
+    md = (out / "tables.md").read_text()
+    assert "## Table 1 (quick mode)" in md and "## Table 2 (quick mode)" in md
+    assert md in capsys.readouterr().out
+    rows = list(csv.DictReader((out / "tables.csv").open()))
+    methods = [r["method"] for r in rows]
+    assert methods == ["planar", "geodesic", "rbf", "rbf N_B 2-3", "rbf N_B 4-6", "rbf N_B 8-10"]
+    r = {row["method"]: row for row in rows}
+    assert int(r["geodesic"]["V_O"]) < int(r["planar"]["V_O"])
+    assert float(r["geodesic"]["VE"]) < float(r["planar"]["VE"])
+    nb = [int(r[f"rbf N_B {a}-{b}"]["N_B"]) for a, b in ((2, 3), (4, 6), (8, 10))]
+    assert 2 <= nb[0] <= 3 and 4 <= nb[1] <= 6 and 8 <= nb[2] <= 10
+    assert json.loads((out / "tables.json").read_text())["mode"] == "quick"
