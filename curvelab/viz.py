@@ -43,12 +43,19 @@ def layers_polydata(layers):
     return poly
 
 
-def _camera_for(plotter, up):
+def _view_direction(up) -> np.ndarray:
+    """Unit direction from the part towards the camera of :func:`_camera_for`."""
     up = np.asarray(up, dtype=float)
     # look from a side direction perpendicular to up, a bit from above
     side = np.cross(up, [0.0, 0.0, 1.0]) if abs(up[2]) < 0.9 else np.cross(up, [1.0, 0.0, 0.0])
     side /= np.linalg.norm(side)
     view = side + 0.35 * up + 0.5 * np.cross(up, side)
+    return view / np.linalg.norm(view)
+
+
+def _camera_for(plotter, up):
+    up = np.asarray(up, dtype=float)
+    view = _view_direction(up)
     plotter.camera_position = "xy"
     plotter.camera.up = tuple(up)
     focal = np.array(plotter.camera.focal_point)
@@ -171,8 +178,7 @@ def surface_polydata(V, F, point_data: dict | None = None):
 
 def show_mesh(mesh, base=None, *, plotter=None, show_edges=True):
     """The part's boundary surface, with the base (heat-source) vertices in red."""
-    pv = _pv()
-    p = plotter or pv.Plotter()
+    p = _plotter(plotter)
     sv = mesh.boundary_faces
     p.add_mesh(
         surface_polydata(mesh.V, sv),
@@ -196,7 +202,7 @@ def show_field(
     ``"height"``.
     """
     pv = _pv()
-    p = plotter or pv.Plotter()
+    p = _plotter(plotter)
     grid = tet_grid(
         mesh, {"phi": field.phi, "height": mesh.height}, {"weight": field.weight, "H": field.H}
     )
@@ -239,8 +245,7 @@ def layer_browser(
     """
     import ipywidgets as widgets
 
-    pv = _pv()
-    p = pv.Plotter()
+    p = _plotter()
     if context is not None:
         p.add_mesh(context, color="white", opacity=0.15)
     state = {}
@@ -349,8 +354,7 @@ def base_slider(mesh, base_tol=0.5, *, max_tol=None):
 
     from curvelab.tetmesh import find_base
 
-    pv = _pv()
-    p = pv.Plotter()
+    p = _plotter()
     p.add_mesh(surface_polydata(mesh.V, mesh.boundary_faces), color="lightsteelblue")
     _camera_for(p, mesh.up)
     state = {}
@@ -403,3 +407,629 @@ def plot_distance_vs_height(mesh, field, *, ax=None):
     ax.set_title(f"{below:.2%} of vertices more than {tol:.1f} mm below their height")
     ax.legend()
     return ax
+
+
+# ---------------------------------------------------------------------------------------------
+# Shared pieces of the interactive scenes
+
+
+def _refresh(p) -> None:
+    """Re-render ``p`` after a widget changed it; with the trame backend also push the new
+    scene to the browser views (pyvista's trame viewer keeps its own copy)."""
+    p.render()
+    if not _live():
+        return
+    for mod in ("trame_pyvista.ui", "pyvista.trame.ui"):
+        try:
+            get_viewer = __import__(mod, fromlist=["get_viewer"]).get_viewer
+        except Exception:  # noqa: BLE001 — the trame pieces are optional
+            continue
+        try:
+            get_viewer(p).update()
+        except Exception:  # noqa: BLE001 — no view attached yet: nothing to push
+            pass
+        return
+
+
+def _plotter(plotter=None, window_size=None, **kw):
+    """A new plotter (off-screen when there is no display, so ``save`` works headless)."""
+    import os
+
+    pv = _pv()
+    if plotter is not None:
+        return plotter
+    if not os.environ.get("DISPLAY"):
+        kw.setdefault("off_screen", True)
+    if window_size:
+        kw["window_size"] = window_size
+    return pv.Plotter(**kw)
+
+
+def _replace(p, state: dict, name: str, actor) -> None:
+    """Swap the actor stored under ``name`` in ``state`` for ``actor`` (None: just remove)."""
+    old = state.pop(name, None)
+    if old is not None:
+        p.remove_actor(old)
+    if actor is not None:
+        state[name] = actor
+
+
+def _frame(p, P, zoom_out: float = 2.0) -> None:
+    """Centre the camera on the points ``P (k,3)``, keeping its direction; the points' extent
+    times ``zoom_out`` fills the view."""
+    P = np.asarray(P, dtype=float)
+    if not len(P):
+        return
+    lo, hi = P.min(0), P.max(0)
+    c = 0.5 * (lo + hi)
+    cam = p.camera
+    d = np.array(cam.position) - np.array(cam.focal_point)
+    d /= max(np.linalg.norm(d), 1e-12)
+    size = max(float(np.linalg.norm(hi - lo)), 1e-6) * zoom_out
+    dist = 0.5 * size / np.tan(np.radians(cam.view_angle) / 2)
+    cam.focal_point = tuple(c)
+    cam.position = tuple(c + dist * d)
+    p.renderer.ResetCameraClippingRange()
+
+
+def _cut_normal(up) -> np.ndarray:
+    """Normal of a cut through the part, perpendicular to ``up``, facing the camera."""
+    up = np.asarray(up, dtype=float)
+    v = _view_direction(up)
+    v = v - (v @ up) * up
+    return v / np.linalg.norm(v)
+
+
+# ---------------------------------------------------------------------------------------------
+# RBF weight field (paper §2.2–2.3)
+
+__all__ += ["show_weight", "rbf_browser", "compare_layers"]
+
+
+def _weight_actors(p, mesh, weight, centres, values, *, clim, clip, state):
+    pv = _pv()
+    grid = tet_grid(mesh, cell_data={"R": np.asarray(weight, dtype=float)})
+    shown = grid
+    if clip:
+        # cut away the half facing the camera, so the weight inside the part shows
+        shown = grid.clip(normal=_cut_normal(mesh.up), origin=mesh.V.mean(0))
+    _replace(
+        p,
+        state,
+        "field",
+        p.add_mesh(
+            shown,
+            scalars="R",
+            cmap="RdYlBu_r",
+            clim=clim,
+            log_scale=clim[0] > 0,
+            ambient=0.4,
+            diffuse=0.6,
+            show_scalar_bar=True,
+            scalar_bar_args={"title": "weight R"},
+            name="weight-field",
+        ),
+    )
+    _replace(p, state, "context", p.add_mesh(
+        surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.12,
+        name="weight-context",
+    ))  # fmt: skip
+    if centres is not None and len(centres):
+        pts = pv.PolyData(np.asarray(centres, dtype=float))
+        labels = [f"C{i + 1}" for i in range(len(pts.points))]
+        if values is not None:
+            labels = [f"C{i + 1}: {v:.2f}" for i, v in enumerate(np.asarray(values))]
+        _replace(p, state, "centres", p.add_point_labels(
+            pts, labels, point_color="crimson", point_size=14, render_points_as_spheres=True,
+            font_size=12, shape_opacity=0.6, always_visible=True, name="weight-centres",
+        ))  # fmt: skip
+    else:
+        _replace(p, state, "centres", None)
+
+
+def _log_clim(w, least: float = 2.0):
+    """A colour range symmetric about 1 on a log scale that holds ``w`` (at least 1/2..2)."""
+    w = np.asarray(w, dtype=float)
+    c = max(least, float(np.max(w)), 1.0 / max(float(np.min(w)), 1e-12))
+    return (1.0 / c, c)
+
+
+def show_weight(
+    mesh, weight, centres=None, values=None, *, design=None, clip=True, plotter=None, clim=None
+):
+    """The per-tet RBF weight ``R (m,)`` on a clipped view of the part, with the centres.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    weight : (m,) per-tet weight (``curvelab.rbf.weight_field`` or ``Field.weight``)
+    centres : (k,3) RBF centres, mm, drawn as red points labelled with ``values`` (k,)
+    design : RBFDesign, optional: its centres, labelled with their values times its
+        ``scale`` (the weight the field really has there, before clamping)
+    clim : (lo, hi) colour range (default: log-symmetric about 1, at least 1/2..2)
+    """
+    if design is not None:
+        centres, values = design.centres, np.asarray(design.values) * design.scale
+    p = _plotter(plotter)
+    w = np.asarray(weight, dtype=float)
+    clim = clim or _log_clim(w)
+    _weight_actors(p, mesh, w, centres, values, clim=clim, clip=clip, state={})
+    _camera_for(p, mesh.up)
+    return p
+
+
+def rbf_browser(mesh, centres, values=None, *, n_centres=None, params=None, eps=10.0, clip=True):
+    """Sliders for the number of centres N_B and each centre value, redrawing the weight R.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    centres : (K,3) pool of centre positions, mm; the first ``N_B`` are active
+    values : (K,) initial centre values (default 1: the geodesic field)
+    n_centres : initial N_B (default K)
+    params : RBFParams (clamp range, allowed N_B); eps : multiquadric shape parameter
+
+    Returns
+    -------
+    (plotter, controls): an ipywidgets box with the N_B slider, one log slider per centre
+    value within the clamp range (inactive ones disabled) and a line with the weight's range;
+    the plotter shows the weight field (one colour range, set from the initial values) and the
+    active centres.
+    """
+    import ipywidgets as widgets
+
+    from curvelab.rbf import RBFDesign, RBFParams, weight_field
+
+    params = params or RBFParams()
+    C = np.asarray(centres, dtype=float).reshape(-1, 3)
+    K = min(len(C), params.nb_max)
+    C = C[:K]
+    f0 = np.ones(K) if values is None else np.asarray(values, dtype=float).reshape(-1)[:K]
+    if len(f0) < K:
+        f0 = np.concatenate([f0, np.ones(K - len(f0))])
+    f0 = np.clip(f0, params.r_min, params.r_max)
+    nb0 = K if n_centres is None else int(np.clip(n_centres, max(1, params.nb_min), K))
+    p = _plotter()
+    state = {}
+    info = widgets.HTML()
+    clim = _log_clim(f0)
+    lo, hi = np.log10(params.r_min), np.log10(params.r_max)
+    nb = widgets.IntSlider(value=nb0, min=max(1, params.nb_min), max=K, description="N_B",
+                           continuous_update=False)  # fmt: skip
+    sliders = [
+        widgets.FloatLogSlider(
+            value=float(v),
+            base=10,
+            min=lo,
+            max=hi,
+            step=(hi - lo) / 100,
+            description=f"f{i + 1}",
+            continuous_update=False,
+            readout_format=".2f",
+        )  # fmt: skip
+        for i, v in enumerate(f0)
+    ]
+
+    def draw(*_):
+        k = nb.value
+        for i, s in enumerate(sliders):
+            s.disabled = i >= k
+        vals = np.array([s.value for s in sliders[:k]])
+        design = RBFDesign(centres=C[:k], values=vals, eps=eps)
+        R = weight_field(mesh, design, params, check_inside=False)
+        raw = weight_field(mesh, design, params, check_inside=False, raw=True)
+        _weight_actors(p, mesh, R, C[:k], vals, clim=clim, clip=clip, state=state)
+        clamped = float(np.mean((raw < params.r_min) | (raw > params.r_max)))
+        info.value = (
+            f"N_B = {k}: R from {R.min():.2f} to {R.max():.2f} (clamped to "
+            f"[{params.r_min:.2f}, {params.r_max:.2f}] in {clamped:.1%} of the tets); "
+            f"local layer thickness about dF / R = {params.layer_height / R.max():.2f} to "
+            f"{params.layer_height / R.min():.2f} mm"
+        )
+        _refresh(p)
+
+    draw()
+    _camera_for(p, mesh.up)
+    nb.observe(draw, names="value")
+    for s in sliders:
+        s.observe(draw, names="value")
+    rows = [widgets.HBox(sliders[i : i + 5]) for i in range(0, len(sliders), 5)]
+    return p, widgets.VBox([nb, *rows, info])
+
+
+def compare_layers(stacks, titles=None, *, up=(0, 0, 1), color="thickness", every=1,
+                   window_size=(1400, 650), clim=None, cmap="viridis"):  # fmt: skip
+    """Layer stacks side by side (linked cameras), e.g. geodesic against RBF.
+
+    ``stacks`` is a list of lists of :class:`~curvelab.layers.Layer`; ``color`` a point array
+    of :func:`layers_polydata` (``"thickness"`` or ``"layer"``); one colour range for all.
+    """
+    n = len(stacks)
+    p = _plotter(shape=(1, n), window_size=window_size)
+    polys = [layers_polydata(s) for s in stacks]
+    if clim is None:
+        vals = np.concatenate([q.point_data[color] for q in polys if q.n_points])
+        clim = (float(np.nanpercentile(vals, 1)), float(np.nanpercentile(vals, 99)))
+    for i, (poly, stack) in enumerate(zip(polys, stacks, strict=True)):
+        p.subplot(0, i)
+        if every > 1 and poly.n_points:
+            poly = poly.extract_points(poly.point_data["layer"] % every == 0, adjacent_cells=False)
+        if poly.n_points:
+            p.add_mesh(poly, scalars=color, cmap=cmap, clim=clim, smooth_shading=True,
+                       scalar_bar_args={"title": f"{color} ({i})"})  # fmt: skip
+        label = titles[i] if titles else f"stack {i}"
+        p.add_text(f"{label}: {len(stack)} layers", font_size=10)
+        _camera_for(p, up)
+    p.link_views()
+    return p
+
+
+# ---------------------------------------------------------------------------------------------
+# Layers and metrics (paper §2.5)
+
+__all__ += ["metrics_browser", "plot_layer_metrics", "plot_risk_thresholds"]
+
+_METRIC_CMAPS = {"S_V": "coolwarm", "C_V": "magma", "thickness": "viridis"}
+
+
+def _metric_arrays(lm, name):
+    if name == "S_V":
+        return list(lm.shape_index)
+    if name == "C_V":
+        return list(lm.curvedness)
+    return [np.asarray(lay.thickness, dtype=float) for lay in lm.layers]
+
+
+def _risk_marks(lm, k, sv_max, cv_min):
+    if lm.rows[k].degenerate:
+        return np.zeros(len(lm.layers[k].V), dtype=bool)
+    S, C = np.asarray(lm.shape_index[k]), np.asarray(lm.curvedness[k])
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(S) & np.isfinite(C) & (S < sv_max) & (C > cv_min)
+
+
+def metrics_browser(lm, *, scalars="S_V", layer=None, mesh=None, up=None):
+    """Scroll through the measured layers coloured by S_V, C_V or thickness, with the
+    high-risk vertices (``S_V < sv_max and C_V > cv_min``, Eq. 8) marked in black.
+
+    Parameters
+    ----------
+    lm : curvelab.metrics.LayerMetrics (its remeshed layers and per-vertex S_V, C_V)
+    scalars : initial colouring, "S_V", "C_V" or "thickness"
+    layer : initial layer position (default: the layer with the most high-risk vertices)
+    mesh : TetMesh, optional, drawn faintly around the layer
+    up : camera up (default ``mesh.up`` or +z)
+
+    Returns
+    -------
+    (plotter, controls): controls hold the layer slider, the colouring, the two risk-threshold
+    sliders (defaults: the metric's own thresholds) and a line with the counts.
+    """
+    import ipywidgets as widgets
+
+    n = len(lm.layers)
+    if n == 0:
+        raise ValueError("metrics_browser: the metrics hold no layers")
+    prm = lm.params
+    p = _plotter()
+    if mesh is not None:
+        p.add_mesh(surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.12)
+    up = np.asarray(up if up is not None else (mesh.up if mesh is not None else (0, 0, 1.0)))
+    state = {}
+    if layer is None:
+        layer = int(np.argmax([r.H_K for r in lm.rows]))
+    clims = {"S_V": (-1.0, 1.0), "thickness": (0.0, max(prm.h_max, 1e-3))}
+    allc = np.concatenate([np.asarray(c, float) for c in lm.curvedness])
+    allc = allc[np.isfinite(allc)]
+    clims["C_V"] = (0.0, float(max(np.percentile(allc, 99), 2 * prm.cv_min)) if len(allc) else 1.0)
+    k_slider = widgets.IntSlider(value=int(layer), min=0, max=n - 1, description="layer",
+                                 continuous_update=False)  # fmt: skip
+    which = widgets.ToggleButtons(options=["S_V", "C_V", "thickness"], value=scalars,
+                                  description="colour")  # fmt: skip
+    sv = widgets.FloatSlider(value=prm.sv_max, min=-1.0, max=1.0, step=0.05,
+                             description="S_V <", continuous_update=False)  # fmt: skip
+    cv = widgets.FloatSlider(value=prm.cv_min, min=0.0, max=max(20.0, 3 * prm.cv_min), step=0.25,
+                             description="C_V >", continuous_update=False)  # fmt: skip
+    info = widgets.HTML()
+
+    def draw(*_):
+        k = k_slider.value
+        lay = lm.layers[k]
+        name = which.value
+        vals = _metric_arrays(lm, name)[k]
+        poly = surface_polydata(lay.V, lay.F, {name: np.asarray(vals, dtype=float)})
+        _replace(p, state, "layer", p.add_mesh(
+            poly, scalars=name, cmap=_METRIC_CMAPS[name], clim=clims[name], name="metric-layer",
+            show_scalar_bar=True, scalar_bar_args={"title": name}, nan_color="lightgray",
+        ))  # fmt: skip
+        marks = _risk_marks(lm, k, sv.value, cv.value)
+        pts = None
+        if marks.any():
+            pts = p.add_points(lay.V[marks], color="black", point_size=8,
+                               render_points_as_spheres=True, name="metric-risk")  # fmt: skip
+        else:
+            p.remove_actor("metric-risk")
+        _replace(p, state, "marks", pts)
+        total = sum(int(_risk_marks(lm, j, sv.value, cv.value).sum()) for j in range(n))
+        row = lm.rows[k]
+        p.add_text(
+            f"layer {row.index} (phi = {row.value:.1f}): {int(marks.sum())} high-risk vertices",
+            name="metric-title", font_size=10,
+        )  # fmt: skip
+        info.value = (
+            f"layer {row.index}: {int(marks.sum())} of {len(lay.V)} vertices high-risk at "
+            f"S_V &lt; {sv.value:.2f} and C_V &gt; {cv.value:.2f}; all layers: {total} "
+            f"(at the metric's S_V &lt; {prm.sv_max}, C_V &gt; {prm.cv_min}: V_U = {lm.V_U}); "
+            f"max C_V on this layer {row.max_C_V:.1f}, H_V {row.H_V:.1f} mm^3"
+            + (" <b>(degenerate layer)</b>" if row.degenerate else "")
+        )
+        _refresh(p)
+
+    draw()
+    _camera_for(p, up / max(np.linalg.norm(up), 1e-12))
+    # frame the first layer shown (with some of the part around it); later moves keep the view
+    _frame(p, lm.layers[k_slider.value].V, 2.2)
+    for w in (k_slider, which, sv, cv):
+        w.observe(draw, names="value")
+    return p, widgets.VBox([widgets.HBox([k_slider, which]), widgets.HBox([sv, cv]), info])
+
+
+def plot_layer_metrics(lm, *, figsize=(9, 8.5)):
+    """Per-layer curves of a :class:`~curvelab.metrics.LayerMetrics`: high-risk vertices H_K,
+    volumetric error H_V, largest C_V and the local thickness, with the limits (K1, K2,
+    the C_V threshold, [h_min, h_max]) dashed and erroneous layers shaded."""
+    import matplotlib.pyplot as plt
+
+    rows = lm.rows
+    prm = lm.params
+    idx = np.array([r.index for r in rows])
+    fig, ax = plt.subplots(4, 1, figsize=figsize, sharex=True, constrained_layout=True)
+    ax[0].bar(idx, [r.H_K for r in rows], width=1.0, color="indianred")
+    ax[0].axhline(prm.max_high_risk, color="k", ls="--", lw=1, label=f"K1 = {prm.max_high_risk}")
+    ax[0].set_ylabel("H_K (vertices)")
+    ax[1].bar(idx, [r.H_V for r in rows], width=1.0, color="steelblue")
+    ax[1].axhline(prm.max_volume_error, color="k", ls="--", lw=1,
+                  label=f"K2 = {prm.max_volume_error:g} mm³")  # fmt: skip
+    ax[1].set_ylabel("H_V (mm³)")
+    ax[2].plot(idx, [r.max_C_V for r in rows], color="purple")
+    ax[2].axhline(prm.cv_min, color="k", ls="--", lw=1, label=f"C_V threshold {prm.cv_min:g}")
+    ax[2].set_ylabel("max C_V")
+    ax[3].fill_between(idx, [r.thickness_min for r in rows], [r.thickness_max for r in rows],
+                       color="seagreen", alpha=0.3, label="min..max")  # fmt: skip
+    ax[3].plot(idx, [r.thickness_median for r in rows], color="seagreen", label="median")
+    for h in (prm.h_min, prm.h_max):
+        ax[3].axhline(h, color="k", ls="--", lw=1)
+    ax[3].set_ylabel("thickness (mm)")
+    ax[3].set_xlabel("layer")
+    bad = [r.index for r in rows if r.erroneous]
+    for a in ax:
+        for b in bad:
+            a.axvspan(b - 0.5, b + 0.5, color="orange", alpha=0.15, lw=0)
+        a.legend(fontsize=8, loc="upper right")
+    t = lm.totals()
+    ax[0].set_title(
+        f"{t['n_layers']} layers: V_U = {t['V_U']}, VE = {t['VE_mm3']:.1f} mm³, V_O = {t['V_O']}, "
+        f"S_E = {t['S_E']} (erroneous layers shaded)"
+    )
+    return fig
+
+
+def plot_risk_thresholds(lm, *, sv_values=(0.0, 0.2, 0.4), cv_range=None, ax=None):
+    """High-risk vertex count over all layers against the C_V threshold, one curve per S_V
+    threshold; the metric's own thresholds (Eq. 8) marked."""
+    import matplotlib.pyplot as plt
+
+    prm = lm.params
+    ok = [not r.degenerate for r in lm.rows]
+    S = np.concatenate([np.asarray(s, float) for s, o in zip(lm.shape_index, ok, strict=True) if o])
+    C = np.concatenate([np.asarray(c, float) for c, o in zip(lm.curvedness, ok, strict=True) if o])
+    fin = np.isfinite(S) & np.isfinite(C)
+    S, C = S[fin], C[fin]
+    if cv_range is None:
+        cv_range = (0.0, max(3 * prm.cv_min, float(np.percentile(C, 99)) if len(C) else 1.0))
+    cvs = np.linspace(*cv_range, 60)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.5, 3.8), constrained_layout=True)
+    for s in sorted(set(sv_values) | {prm.sv_max}):
+        counts = [int(np.sum((S < s) & (C > c))) for c in cvs]
+        ax.plot(cvs, counts, lw=2 if s == prm.sv_max else 1, label=f"S_V < {s:g}")
+    ax.axvline(prm.cv_min, color="k", ls="--", lw=1)
+    ax.plot([prm.cv_min], [lm.V_U], "ko", label=f"V_U = {lm.V_U} (metric)")
+    ax.set_xlabel("C_V threshold")
+    ax.set_ylabel("high-risk vertices (all layers)")
+    ax.set_yscale("symlog", linthresh=10)
+    ax.legend(fontsize=8)
+    return ax
+
+
+# ---------------------------------------------------------------------------------------------
+# Optimisation (paper §3.1)
+
+__all__ += ["plot_pareto", "plot_optimization"]
+
+
+def plot_pareto(result, *, ax=None):
+    """Every evaluated candidate, the Pareto set, the chosen design and the geodesic baseline
+    in the (VE, V_U) plane (``result``: an OptimizeResult or its ``pareto_front_data``)."""
+    import matplotlib.pyplot as plt
+
+    from curvelab.optimize import pareto_front_data
+
+    d = result if isinstance(result, dict) else pareto_front_data(result)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.5, 4.8), constrained_layout=True)
+    ok = np.asarray(d["all_feasible"], bool)
+    ax.scatter(d["all_VE"][~ok], d["all_VU"][~ok], s=12, c="0.75", marker="x",
+               label=f"infeasible ({int((~ok).sum())})")  # fmt: skip
+    ax.scatter(d["all_VE"][ok], d["all_VU"][ok], s=14, c="steelblue", alpha=0.7,
+               label=f"feasible ({int(ok.sum())})")  # fmt: skip
+    pv_, pu = np.asarray(d["pareto_VE"]), np.asarray(d["pareto_VU"])
+    order = np.argsort(pv_)
+    ax.plot(pv_[order], pu[order], "o-", color="crimson", ms=5, lw=1.2, label="Pareto set")
+    c = int(d["chosen"])
+    ax.plot([pv_[c]], [pu[c]], "*", color="gold", mec="k", ms=16, label="chosen design")
+    ax.plot([d["baseline_VE"]], [d["baseline_VU"]], "kP", ms=11, label="geodesic field")
+    ax.set_xlabel("total volumetric error VE (mm³)")
+    ax.set_ylabel("high-risk vertices V_U")
+    ax.set_title(f"NSGA-II candidates ({d['source']} scores)")
+    ax.legend(fontsize=8)
+    return ax
+
+
+def plot_optimization(result, *, figsize=(12, 4.5)):
+    """Pareto front (left) and the best feasible VE and V_U per generation (right)."""
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=figsize, constrained_layout=True)
+    plot_pareto(result, ax=a)
+    h = result.history
+    g = [r["gen"] for r in h]
+    base = result.baseline
+    b.plot(g, [r["best_VE"] / base.VE for r in h], "o-", label="best VE / geodesic VE")
+    b.plot(g, [r["best_VU"] / max(base.VU, 1e-12) for r in h], "s-",
+           label="best V_U / geodesic V_U")  # fmt: skip
+    b.axhline(1.0, color="k", lw=1, ls="--")
+    b.set_xlabel("generation")
+    b.set_ylabel("relative to the geodesic field")
+    b.set_title(f"{result.n_evals} evaluations in {result.seconds:.1f} s")
+    b.legend(fontsize=8)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# Paper tables (Table 1 and Table 2), shown beside the paper's values
+
+__all__ += ["PAPER_TABLE1", "PAPER_TABLE2", "tables_beside_paper", "table_orderings", "plot_tables"]
+
+#: The paper's Table 1 (its own meshes): per model and method (V_O, V_U, VE mm^3); planar V_U
+#: is not given. Nintendo is not available to this project (DESIGN.md "Data").
+PAPER_TABLE1 = {
+    "Kitten": {"planar": (435, None, 5.89), "geodesic": (115, 1539, 3.42), "rbf": (86, 900, 2.21)},
+    "2-genus": {"planar": (580, None, 6.2), "geodesic": (302, 1150, 4.3), "rbf": (166, 592, 3.8)},
+    "3-genus": {"planar": (289, None, 4.12), "geodesic": (153, 1473, 1.8), "rbf": (81, 837, 1.05)},
+}  # fmt: skip
+#: The paper's Table 2: per model, (V_O, V_U, VE) for N_B in 2–3, 4–6, 8–10.
+PAPER_TABLE2 = {
+    "Kitten": ((102, 979, 2.32), (98, 941, 2.29), (86, 900, 2.11)),
+    "2-genus": ((252, 744, 5.9), (210, 682, 5.06), (166, 592, 3.8)),
+    "3-genus": ((123, 993, 1.58), (112, 941, 1.45), (81, 837, 1.05)),
+}
+_METHOD_LABEL = {"planar": "Planar", "geodesic": "Geodesic", "rbf": "RBF"}
+
+
+def _num(v, fmt="{:.1f}"):
+    if v is None:
+        return "–"
+    return fmt.format(v) if isinstance(v, float) else str(v)
+
+
+def tables_beside_paper(result) -> str:
+    """Markdown: our Table 1 and Table 2 rows (``curvelab.tables.run_tables``) next to the
+    paper's. Absolute numbers differ (other meshes; quick mode runs on coarse copies); the
+    orderings are what compares (:func:`table_orderings`)."""
+    mode = result["mode"]
+    out = [f"**Table 1** ({mode} mode; ours | paper) — V_O, V_U, VE (mm³)", ""]
+    paper_cols = "paper V_O | paper V_U | paper VE |"
+    out.append(f"| model | tets (ours) | method | V_O | V_U | VE | {paper_cols}")
+    out.append("|---|---|---|---|---|---|---|---|---|")
+    for m in result["models"]:
+        paper = PAPER_TABLE1.get(m["model"], {})
+        for row in m["table1"]:
+            meth = row["method"]
+            pv_ = paper.get(meth, (None, None, None))
+            vu = row["V_U"] if meth != "planar" else None
+            out.append(
+                f"| {m['model']} | {m['tets']} | {_METHOD_LABEL.get(meth, meth)} | {row['V_O']} | "
+                f"{_num(vu)} | {_num(float(row['VE']))} | {_num(pv_[0])} | {_num(pv_[1])} | "
+                f"{_num(pv_[2], '{:g}')} |"
+            )
+    out += ["", f"**Table 2** ({mode} mode; ours | paper) — RBF by number of centres N_B", ""]
+    out.append(f"| model | N_B range | N_B used | V_O | V_U | VE | {paper_cols}")
+    out.append("|---|---|---|---|---|---|---|---|---|")
+    for m in result["models"]:
+        paper = PAPER_TABLE2.get(m["model"], ())
+        for i, row in enumerate(m["table2"]):
+            pv_ = paper[i] if i < len(paper) else (None, None, None)
+            rng = row["method"].replace("rbf N_B ", "")
+            out.append(
+                f"| {m['model']} | {rng} | {row.get('N_B', '')} | {row['V_O']} | {row['V_U']} | "
+                f"{_num(float(row['VE']))} | {_num(pv_[0])} | {_num(pv_[1])} | "
+                f"{_num(pv_[2], '{:g}')} |"
+            )
+    return "\n".join(out) + "\n"
+
+
+_ORDERINGS = {
+    # name: list of (left method, right method, metric, relation)
+    "geodesic_vs_planar": [("geodesic", "planar", "V_O", "<"), ("geodesic", "planar", "VE", "<")],
+    "rbf_vs_geodesic": [
+        ("rbf", "geodesic", "V_O", "<="),
+        ("rbf", "geodesic", "V_U", "<"),
+        ("rbf", "geodesic", "VE", "<"),
+    ],
+}
+
+
+def table_orderings(result, which: str = "geodesic_vs_planar") -> str:
+    """The paper's orderings as lines ``"Kitten: Geodesic V_O < Planar V_O: True"``.
+
+    ``which``: ``"geodesic_vs_planar"`` (Geodesic beats Planar on V_O and VE),
+    ``"rbf_vs_geodesic"`` (RBF no worse on V_O, better on V_U and VE) or ``"nb"`` (Table 2:
+    more centres give a smaller V_U and VE). Only booleans, no numbers, so the lines can be a
+    checked notebook output.
+    """
+    lines = []
+    for m in result["models"]:
+        rows = {r["method"]: r for r in m["table1"]}
+        if which == "nb":
+            t2 = m["table2"]
+            for key in ("V_U", "VE"):
+                ok = all(a[key] > b[key] for a, b in zip(t2[:-1], t2[1:], strict=True))
+                lines.append(f"{m['model']}: {key} falls as N_B grows: {ok}")
+            continue
+        if which not in _ORDERINGS:
+            raise ValueError(
+                f"which: expected geodesic_vs_planar, rbf_vs_geodesic or nb, got {which!r}"
+            )
+        for a, b, key, rel in _ORDERINGS[which]:
+            x, y = rows[a][key], rows[b][key]
+            ok = x < y if rel == "<" else x <= y
+            lines.append(
+                f"{m['model']}: {_METHOD_LABEL[a]} {key} {rel} {_METHOD_LABEL[b]} {key}: {ok}"
+            )
+    return "\n".join(lines)
+
+
+def plot_tables(result, *, figsize=(12, 4.2)):
+    """Table 1 as ratios, ours against the paper's: V_O and VE of Geodesic and RBF relative
+    to Planar, and V_U of RBF relative to Geodesic (below 1: better), one group per model."""
+    import matplotlib.pyplot as plt
+
+    models = result["models"]
+    fig, axes = plt.subplots(1, 3, figsize=figsize, constrained_layout=True)
+    panels = [
+        ("V_O", "planar", "V_O relative to Planar"),
+        ("VE", "planar", "VE relative to Planar"),
+        ("V_U", "geodesic", "V_U relative to Geodesic"),
+    ]
+    idx = {"V_O": 0, "V_U": 1, "VE": 2}
+    for ax, (key, ref, title) in zip(axes, panels, strict=True):
+        methods = ("geodesic", "rbf") if ref == "planar" else ("rbf",)
+        labels, ours, paper = [], [], []
+        for m in models:
+            rows = {r["method"]: r for r in m["table1"]}
+            pp = PAPER_TABLE1.get(m["model"])
+            for meth in methods:
+                labels.append(f"{m['model']}\n{_METHOD_LABEL[meth]}")
+                den = rows[ref][key]
+                ours.append(rows[meth][key] / den if den else np.nan)
+                paper.append(pp[meth][idx[key]] / pp[ref][idx[key]] if pp else np.nan)
+        x = np.arange(len(labels))
+        ax.bar(x - 0.2, ours, 0.4, label=f"ours ({result['mode']})", color="steelblue")
+        ax.bar(x + 0.2, paper, 0.4, label="paper", color="lightgray", edgecolor="k")
+        ax.axhline(1.0, color="k", lw=1, ls="--")
+        ax.set_xticks(x, labels, fontsize=8)
+        ax.set_title(title)
+        ax.legend(fontsize=8, loc="best")
+    fig.suptitle("Table 1 as ratios (below the dashed line: better than the reference)")
+    return fig
