@@ -510,19 +510,38 @@ def _weight_actors(p, mesh, weight, centres, values, *, clim, clip, state):
             name="weight-field",
         ),
     )
-    _replace(p, state, "context", p.add_mesh(
-        surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.12,
-        name="weight-context",
-    ))  # fmt: skip
+    _replace(
+        p,
+        state,
+        "context",
+        p.add_mesh(
+            surface_polydata(mesh.V, mesh.boundary_faces),
+            color="white",
+            opacity=0.12,
+            name="weight-context",
+        ),
+    )
     if centres is not None and len(centres):
         pts = pv.PolyData(np.asarray(centres, dtype=float))
         labels = [f"C{i + 1}" for i in range(len(pts.points))]
         if values is not None:
             labels = [f"C{i + 1}: {v:.2f}" for i, v in enumerate(np.asarray(values))]
-        _replace(p, state, "centres", p.add_point_labels(
-            pts, labels, point_color="crimson", point_size=14, render_points_as_spheres=True,
-            font_size=12, shape_opacity=0.6, always_visible=True, name="weight-centres",
-        ))  # fmt: skip
+        _replace(
+            p,
+            state,
+            "centres",
+            p.add_point_labels(
+                pts,
+                labels,
+                point_color="crimson",
+                point_size=14,
+                render_points_as_spheres=True,
+                font_size=12,
+                shape_opacity=0.6,
+                always_visible=True,
+                name="weight-centres",
+            ),
+        )
     else:
         _replace(p, state, "centres", None)
 
@@ -594,8 +613,9 @@ def rbf_browser(mesh, centres, values=None, *, n_centres=None, params=None, eps=
     info = widgets.HTML()
     clim = _log_clim(f0)
     lo, hi = np.log10(params.r_min), np.log10(params.r_max)
-    nb = widgets.IntSlider(value=nb0, min=max(1, params.nb_min), max=K, description="N_B",
-                           continuous_update=False)  # fmt: skip
+    nb = widgets.IntSlider(
+        value=nb0, min=max(1, params.nb_min), max=K, description="N_B", continuous_update=False
+    )
     sliders = [
         widgets.FloatLogSlider(
             value=float(v),
@@ -606,7 +626,7 @@ def rbf_browser(mesh, centres, values=None, *, n_centres=None, params=None, eps=
             description=f"f{i + 1}",
             continuous_update=False,
             readout_format=".2f",
-        )  # fmt: skip
+        )
         for i, v in enumerate(f0)
     ]
 
@@ -637,8 +657,17 @@ def rbf_browser(mesh, centres, values=None, *, n_centres=None, params=None, eps=
     return p, widgets.VBox([nb, *rows, info])
 
 
-def compare_layers(stacks, titles=None, *, up=(0, 0, 1), color="thickness", every=1,
-                   window_size=(1400, 650), clim=None, cmap="viridis"):  # fmt: skip
+def compare_layers(
+    stacks,
+    titles=None,
+    *,
+    up=(0, 0, 1),
+    color="thickness",
+    every=1,
+    window_size=(1400, 650),
+    clim=None,
+    cmap="viridis",
+):
     """Layer stacks side by side (linked cameras), e.g. geodesic against RBF.
 
     ``stacks`` is a list of lists of :class:`~curvelab.layers.Layer`; ``color`` a point array
@@ -655,8 +684,14 @@ def compare_layers(stacks, titles=None, *, up=(0, 0, 1), color="thickness", ever
         if every > 1 and poly.n_points:
             poly = poly.extract_points(poly.point_data["layer"] % every == 0, adjacent_cells=False)
         if poly.n_points:
-            p.add_mesh(poly, scalars=color, cmap=cmap, clim=clim, smooth_shading=True,
-                       scalar_bar_args={"title": f"{color} ({i})"})  # fmt: skip
+            p.add_mesh(
+                poly,
+                scalars=color,
+                cmap=cmap,
+                clim=clim,
+                smooth_shading=True,
+                scalar_bar_args={"title": f"{color} ({i})"},
+            )
         label = titles[i] if titles else f"stack {i}"
         p.add_text(f"{label}: {len(stack)} layers", font_size=10)
         _camera_for(p, up)
@@ -722,14 +757,23 @@ def metrics_browser(lm, *, scalars="S_V", layer=None, mesh=None, up=None):
     allc = np.concatenate([np.asarray(c, float) for c in lm.curvedness])
     allc = allc[np.isfinite(allc)]
     clims["C_V"] = (0.0, float(max(np.percentile(allc, 99), 2 * prm.cv_min)) if len(allc) else 1.0)
-    k_slider = widgets.IntSlider(value=int(layer), min=0, max=n - 1, description="layer",
-                                 continuous_update=False)  # fmt: skip
-    which = widgets.ToggleButtons(options=["S_V", "C_V", "thickness"], value=scalars,
-                                  description="colour")  # fmt: skip
-    sv = widgets.FloatSlider(value=prm.sv_max, min=-1.0, max=1.0, step=0.05,
-                             description="S_V <", continuous_update=False)  # fmt: skip
-    cv = widgets.FloatSlider(value=prm.cv_min, min=0.0, max=max(20.0, 3 * prm.cv_min), step=0.25,
-                             description="C_V >", continuous_update=False)  # fmt: skip
+    k_slider = widgets.IntSlider(
+        value=int(layer), min=0, max=n - 1, description="layer", continuous_update=False
+    )
+    which = widgets.ToggleButtons(
+        options=["S_V", "C_V", "thickness"], value=scalars, description="colour"
+    )
+    sv = widgets.FloatSlider(
+        value=prm.sv_max, min=-1.0, max=1.0, step=0.05, description="S_V <", continuous_update=False
+    )
+    cv = widgets.FloatSlider(
+        value=prm.cv_min,
+        min=0.0,
+        max=max(20.0, 3 * prm.cv_min),
+        step=0.25,
+        description="C_V >",
+        continuous_update=False,
+    )
     info = widgets.HTML()
 
     def draw(*_):
@@ -738,15 +782,31 @@ def metrics_browser(lm, *, scalars="S_V", layer=None, mesh=None, up=None):
         name = which.value
         vals = _metric_arrays(lm, name)[k]
         poly = surface_polydata(lay.V, lay.F, {name: np.asarray(vals, dtype=float)})
-        _replace(p, state, "layer", p.add_mesh(
-            poly, scalars=name, cmap=_METRIC_CMAPS[name], clim=clims[name], name="metric-layer",
-            show_scalar_bar=True, scalar_bar_args={"title": name}, nan_color="lightgray",
-        ))  # fmt: skip
+        _replace(
+            p,
+            state,
+            "layer",
+            p.add_mesh(
+                poly,
+                scalars=name,
+                cmap=_METRIC_CMAPS[name],
+                clim=clims[name],
+                name="metric-layer",
+                show_scalar_bar=True,
+                scalar_bar_args={"title": name},
+                nan_color="lightgray",
+            ),
+        )
         marks = _risk_marks(lm, k, sv.value, cv.value)
         pts = None
         if marks.any():
-            pts = p.add_points(lay.V[marks], color="black", point_size=8,
-                               render_points_as_spheres=True, name="metric-risk")  # fmt: skip
+            pts = p.add_points(
+                lay.V[marks],
+                color="black",
+                point_size=8,
+                render_points_as_spheres=True,
+                name="metric-risk",
+            )
         else:
             p.remove_actor("metric-risk")
         _replace(p, state, "marks", pts)
@@ -754,8 +814,9 @@ def metrics_browser(lm, *, scalars="S_V", layer=None, mesh=None, up=None):
         row = lm.rows[k]
         p.add_text(
             f"layer {row.index} (phi = {row.value:.1f}): {int(marks.sum())} high-risk vertices",
-            name="metric-title", font_size=10,
-        )  # fmt: skip
+            name="metric-title",
+            font_size=10,
+        )
         info.value = (
             f"layer {row.index}: {int(marks.sum())} of {len(lay.V)} vertices high-risk at "
             f"S_V &lt; {sv.value:.2f} and C_V &gt; {cv.value:.2f}; all layers: {total} "
@@ -788,14 +849,21 @@ def plot_layer_metrics(lm, *, figsize=(9, 8.5)):
     ax[0].axhline(prm.max_high_risk, color="k", ls="--", lw=1, label=f"K1 = {prm.max_high_risk}")
     ax[0].set_ylabel("H_K (vertices)")
     ax[1].bar(idx, [r.H_V for r in rows], width=1.0, color="steelblue")
-    ax[1].axhline(prm.max_volume_error, color="k", ls="--", lw=1,
-                  label=f"K2 = {prm.max_volume_error:g} mm³")  # fmt: skip
+    ax[1].axhline(
+        prm.max_volume_error, color="k", ls="--", lw=1, label=f"K2 = {prm.max_volume_error:g} mm³"
+    )
     ax[1].set_ylabel("H_V (mm³)")
     ax[2].plot(idx, [r.max_C_V for r in rows], color="purple")
     ax[2].axhline(prm.cv_min, color="k", ls="--", lw=1, label=f"C_V threshold {prm.cv_min:g}")
     ax[2].set_ylabel("max C_V")
-    ax[3].fill_between(idx, [r.thickness_min for r in rows], [r.thickness_max for r in rows],
-                       color="seagreen", alpha=0.3, label="min..max")  # fmt: skip
+    ax[3].fill_between(
+        idx,
+        [r.thickness_min for r in rows],
+        [r.thickness_max for r in rows],
+        color="seagreen",
+        alpha=0.3,
+        label="min..max",
+    )
     ax[3].plot(idx, [r.thickness_median for r in rows], color="seagreen", label="median")
     for h in (prm.h_min, prm.h_max):
         ax[3].axhline(h, color="k", ls="--", lw=1)
@@ -859,10 +927,22 @@ def plot_pareto(result, *, ax=None):
     if ax is None:
         _, ax = plt.subplots(figsize=(6.5, 4.8), constrained_layout=True)
     ok = np.asarray(d["all_feasible"], bool)
-    ax.scatter(d["all_VE"][~ok], d["all_VU"][~ok], s=12, c="0.75", marker="x",
-               label=f"infeasible ({int((~ok).sum())})")  # fmt: skip
-    ax.scatter(d["all_VE"][ok], d["all_VU"][ok], s=14, c="steelblue", alpha=0.7,
-               label=f"feasible ({int(ok.sum())})")  # fmt: skip
+    ax.scatter(
+        d["all_VE"][~ok],
+        d["all_VU"][~ok],
+        s=12,
+        c="0.75",
+        marker="x",
+        label=f"infeasible ({int((~ok).sum())})",
+    )
+    ax.scatter(
+        d["all_VE"][ok],
+        d["all_VU"][ok],
+        s=14,
+        c="steelblue",
+        alpha=0.7,
+        label=f"feasible ({int(ok.sum())})",
+    )
     pv_, pu = np.asarray(d["pareto_VE"]), np.asarray(d["pareto_VU"])
     order = np.argsort(pv_)
     ax.plot(pv_[order], pu[order], "o-", color="crimson", ms=5, lw=1.2, label="Pareto set")
@@ -871,7 +951,10 @@ def plot_pareto(result, *, ax=None):
     ax.plot([d["baseline_VE"]], [d["baseline_VU"]], "kP", ms=11, label="geodesic field")
     ax.set_xlabel("total volumetric error VE (mm³)")
     ax.set_ylabel("high-risk vertices V_U")
-    ax.set_title(f"NSGA-II candidates ({d['source']} scores)")
+    ax.set_title(
+        f"NSGA-II candidates ({d['source']} scores; Pareto set of the penalised objectives)",
+        fontsize=10,
+    )
     ax.legend(fontsize=8)
     return ax
 
@@ -885,9 +968,13 @@ def plot_optimization(result, *, figsize=(12, 4.5)):
     h = result.history
     g = [r["gen"] for r in h]
     base = result.baseline
-    b.plot(g, [r["best_VE"] / base.VE for r in h], "o-", label="best VE / geodesic VE")
-    b.plot(g, [r["best_VU"] / max(base.VU, 1e-12) for r in h], "s-",
-           label="best V_U / geodesic V_U")  # fmt: skip
+    b.plot(g, [r["best_VE"] / base.VE for r in h], "o-", label="lowest feasible VE / geodesic")
+    b.plot(
+        g,
+        [r["best_VU"] / max(base.VU, 1e-12) for r in h],
+        "s-",
+        label="lowest feasible V_U / geodesic",
+    )
     b.axhline(1.0, color="k", lw=1, ls="--")
     b.set_xlabel("generation")
     b.set_ylabel("relative to the geodesic field")
@@ -907,7 +994,7 @@ PAPER_TABLE1 = {
     "Kitten": {"planar": (435, None, 5.89), "geodesic": (115, 1539, 3.42), "rbf": (86, 900, 2.21)},
     "2-genus": {"planar": (580, None, 6.2), "geodesic": (302, 1150, 4.3), "rbf": (166, 592, 3.8)},
     "3-genus": {"planar": (289, None, 4.12), "geodesic": (153, 1473, 1.8), "rbf": (81, 837, 1.05)},
-}  # fmt: skip
+}
 #: The paper's Table 2: per model, (V_O, V_U, VE) for N_B in 2–3, 4–6, 8–10.
 PAPER_TABLE2 = {
     "Kitten": ((102, 979, 2.32), (98, 941, 2.29), (86, 900, 2.11)),
@@ -1033,3 +1120,465 @@ def plot_tables(result, *, figsize=(12, 4.2)):
         ax.legend(fontsize=8, loc="best")
     fig.suptitle("Table 1 as ratios (below the dashed line: better than the reference)")
     return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# Toolpaths, nozzle orientation (paper §3.2, Eq. 12) and collisions
+
+__all__ += [
+    "toolpath_polydata",
+    "show_toolpath",
+    "nozzle_browser",
+    "collision_browser",
+    "plot_orient_search",
+    "plot_collisions_per_layer",
+]
+
+_HIT_COLOURS = {0: "lightgray", 1: "orange", 2: "crimson", 3: "royalblue"}
+
+
+def toolpath_polydata(points, travel=None, point_data: dict | None = None):
+    """A toolpath as ``pyvista.PolyData`` lines, one segment per printing move (travels left
+    out when ``travel (n,)`` is given)."""
+    pv = _pv()
+    P = np.asarray(points, dtype=float)
+    n = len(P)
+    seg = np.arange(1, n)
+    if travel is not None:
+        seg = seg[~np.asarray(travel, bool)[1:]]
+    lines = np.column_stack([np.full(len(seg), 2), seg - 1, seg]).ravel()
+    poly = pv.PolyData(P, lines=lines if len(seg) else None)
+    for k, v in (point_data or {}).items():
+        poly.point_data[k] = v
+    return poly
+
+
+def show_toolpath(tp, *, layers=None, color="layer", mesh=None, plotter=None, tube=False):
+    """The toolpath's printing moves coloured by ``color`` (``"layer"``, ``"thickness"`` or
+    ``"extrusion"``); ``layers`` (lo, hi) keeps those layer indices only."""
+    p = _plotter(plotter)
+    keep = np.ones(len(tp), bool)
+    if layers is not None:
+        keep = (tp.layer >= layers[0]) & (tp.layer <= layers[1])
+    idx = np.flatnonzero(keep)
+    data = {"layer": tp.layer[idx], "thickness": tp.thickness[idx], "extrusion": tp.extrusion[idx]}
+    tr = np.asarray(tp.travel, bool)[idx].copy()
+    if len(idx):
+        tr[1:] |= np.diff(idx) != 1  # a gap between kept points is no move
+    poly = toolpath_polydata(tp.points[idx], tr, data)
+    if mesh is not None:
+        p.add_mesh(surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.1)
+    if poly.n_cells:
+        shown = poly.tube(radius=0.3) if tube else poly
+        p.add_mesh(
+            shown, scalars=color, cmap="viridis", line_width=2, scalar_bar_args={"title": color}
+        )
+    up = mesh.up if mesh is not None else np.array([0, 0, 1.0])
+    _camera_for(p, up)
+    return p
+
+
+def _arrow_glyphs(P, D, scale):
+    pv = _pv()
+    pts = pv.PolyData(np.asarray(P, dtype=float))
+    pts["d"] = np.asarray(D, dtype=float)
+    return pts.glyph(
+        orient="d",
+        scale=False,
+        factor=scale,
+        geom=pv.Arrow(shaft_radius=0.04, tip_radius=0.1, tip_length=0.3),
+    )
+
+
+def _layer_choices(layer_ids):
+    ids = np.unique(np.asarray(layer_ids))
+    return [int(i) for i in ids]
+
+
+def nozzle_browser(geom, *, params=None, layer=None, layers=None, mesh=None, every=4, scale=4.0):
+    """Alpha/beta sliders (Eq. 12, ``P_V = normalise(alpha P_avg + beta P_N)``) re-drawing the
+    nozzle vectors along one layer's path; a layer slider picks the layer.
+
+    Parameters
+    ----------
+    geom : PathGeometry (``curvelab.toolpath.plan_geometry``)
+    params : ToolpathParams (initial alpha, beta)
+    layers, mesh : the layers ``geom`` was planned on and their TetMesh: the overhang check of
+        the nozzle vectors at the layer boundaries (``curvelab.toolpath.overhang_check``) is
+        reported for every alpha/beta, its violations drawn in red
+    every : draw every ``every``-th vector; scale : arrow length, mm
+
+    Returns
+    -------
+    (plotter, controls)
+    """
+    import ipywidgets as widgets
+
+    from curvelab.toolpath import ToolpathParams, nozzle_directions, overhang_check
+
+    params = params or ToolpathParams()
+    ids = _layer_choices(geom.layer)
+    if not ids:
+        raise ValueError("nozzle_browser: the path geometry is empty")
+    start = ids[len(ids) // 2] if layer is None else int(layer)
+    p = _plotter()
+    if mesh is not None:
+        p.add_mesh(surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.12)
+    state = {}
+    k_slider = widgets.SelectionSlider(
+        options=ids, value=start, description="layer", continuous_update=False
+    )
+    a_slider = widgets.FloatSlider(
+        value=params.alpha,
+        min=0.0,
+        max=1.0,
+        step=0.01,
+        description="alpha",
+        continuous_update=False,
+    )
+    b_slider = widgets.FloatSlider(
+        value=params.beta, min=0.0, max=1.0, step=0.01, description="beta", continuous_update=False
+    )
+    info = widgets.HTML()
+
+    def draw(*_):
+        k = k_slider.value
+        a, b = a_slider.value, b_slider.value
+        m = np.flatnonzero(geom.layer == k)
+        P = geom.points[m]
+        if a + b <= 0:
+            info.value = "alpha and beta are both 0: no direction"
+            return
+        D = nozzle_directions(geom.normals[m], geom.mean_normals[m], a, b)
+        path = toolpath_polydata(P, geom.travel[m], {"level": geom.level[m]})
+        _replace(p, state, "path", p.add_mesh(path, color="black", line_width=2, name="nz-path"))
+        pick = np.arange(0, len(m), max(1, int(every)))
+        _replace(
+            p,
+            state,
+            "arrows",
+            p.add_mesh(_arrow_glyphs(P[pick], D[pick], scale), color="teal", name="nz-arrows"),
+        )
+        tilt = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", D, geom.normals[m]), -1, 1)))
+        text = (
+            f"layer {k}: {len(m)} points; nozzle tilt from the layer normal "
+            f"median {np.median(tilt):.1f} deg, max {tilt.max():.1f} deg"
+        )
+        bad = None
+        if layers is not None and mesh is not None:
+            rep = overhang_check(
+                layers, mesh, alpha=a, beta=b, mean_normal_scope=params.mean_normal
+            )
+            here = rep.layer == k
+            text += (
+                f"; overhang check (P_V vs the outward normal > {rep.threshold_deg:g} deg): "
+                f"{rep.violations} violations in all layers, {int(here.sum())} on this one"
+            )
+            if here.any():
+                bad = p.add_points(
+                    rep.points[here],
+                    color="red",
+                    point_size=10,
+                    render_points_as_spheres=True,
+                    name="nz-overhang",
+                )
+        if bad is None:
+            p.remove_actor("nz-overhang")
+        _replace(p, state, "bad", bad)
+        info.value = text
+        _refresh(p)
+
+    draw()
+    up = mesh.up if mesh is not None else np.array([0, 0, 1.0])
+    _camera_for(p, up)
+    _frame(p, geom.points[geom.layer == start], 1.6)
+    for w in (k_slider, a_slider, b_slider):
+        w.observe(draw, names="value")
+    return p, widgets.VBox([k_slider, widgets.HBox([a_slider, b_slider]), info])
+
+
+def _nozzle_mesh(nozzle, tip, axis):
+    """The nozzle solid (cone and holder) at ``tip`` along ``axis`` as PolyData."""
+    pv = _pv()
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    r0 = nozzle.tip_diameter / 2
+    r1 = float(nozzle.radius(nozzle.cone_height))
+    h = nozzle.cone_height
+    # a truncated cone as a surface of revolution of its profile
+    prof = np.array([[0.0, 0.0], [r0, 0.0], [r1, h], [0.0, h]])
+    cone = _revolve(prof, tip, axis)
+    holder = pv.Cylinder(
+        center=tuple(tip + axis * (h + nozzle.holder_height / 2)),
+        direction=tuple(axis),
+        radius=nozzle.holder_diameter / 2,
+        height=max(nozzle.holder_height, 1e-3),
+        resolution=32,
+    )
+    return cone.merge(holder)
+
+
+def _revolve(profile, origin, axis, n=32):
+    pv = _pv()
+    e1 = np.cross(axis, [1.0, 0, 0])
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = np.cross(axis, [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2
+    pts = np.concatenate([origin + r * ring + a * axis for r, a in profile])
+    faces = []
+    for i in range(len(profile) - 1):
+        for j in range(n):
+            a0, a1 = i * n + j, i * n + (j + 1) % n
+            b0, b1 = a0 + n, a1 + n
+            faces += [4, a0, a1, b1, b0]
+    return pv.PolyData(pts, faces=np.array(faces))
+
+
+def collision_browser(
+    geom, part, nozzle=None, *, params=None, mesh=None, layers=None, show_nozzle=True
+):
+    """Alpha/beta sliders re-checking the whole toolpath for nozzle collisions
+    (``curvelab.collision.check_collisions``) and drawing the hits: orange where the cone
+    gouges, red where the holder collides, blue on the platform; the nozzle drawn at the first
+    hit of the worst layer.
+
+    Parameters
+    ----------
+    geom : PathGeometry; part : PrintedPart of that path; nozzle : Nozzle (default)
+    params : ToolpathParams (initial alpha, beta, travel lifts)
+    mesh : TetMesh (drawn faintly); layers : with ``mesh``, the overhang check is reported too
+
+    Returns
+    -------
+    (plotter, controls); ``controls.report`` holds the last CollisionReport.
+    """
+    import ipywidgets as widgets
+
+    from curvelab.collision import KIND_NAMES, Nozzle, check_collisions
+    from curvelab.toolpath import ToolpathParams, build_toolpath, overhang_check
+
+    nozzle = nozzle or Nozzle()
+    params = params or ToolpathParams()
+    p = _plotter()
+    if mesh is not None:
+        p.add_mesh(surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.1)
+    state = {}
+    a_slider = widgets.FloatSlider(
+        value=params.alpha,
+        min=0.0,
+        max=1.0,
+        step=0.01,
+        description="alpha",
+        continuous_update=False,
+    )
+    b_slider = widgets.FloatSlider(
+        value=params.beta, min=0.0, max=1.0, step=0.01, description="beta", continuous_update=False
+    )
+    info = widgets.HTML()
+    box = widgets.VBox([widgets.HBox([a_slider, b_slider]), info])
+
+    def draw(*_):
+        a, b = a_slider.value, b_slider.value
+        if a + b <= 0:
+            info.value = "alpha and beta are both 0: no direction"
+            return
+        tp = build_toolpath(geom, params, alpha=a, beta=b)
+        rep = check_collisions(tp, part, nozzle)
+        box.report = rep
+        kinds = np.asarray(rep.kind)
+        path = toolpath_polydata(tp.points, tp.travel, {"layer": tp.layer})
+        _replace(
+            p,
+            state,
+            "path",
+            p.add_mesh(path, color="gray", opacity=0.35, line_width=1, name="col-path"),
+        )
+        for kind in (1, 2, 3):
+            sel = kinds == kind
+            act = None
+            if sel.any():
+                act = p.add_points(
+                    tp.points[sel],
+                    color=_HIT_COLOURS[kind],
+                    point_size=9,
+                    render_points_as_spheres=True,
+                    name=f"col-hit{kind}",
+                )
+            else:
+                p.remove_actor(f"col-hit{kind}")
+            _replace(p, state, f"hit{kind}", act)
+        noz = None
+        if show_nozzle and rep.hits:
+            worst = max(rep.per_layer, key=rep.per_layer.get)
+            i = int(np.flatnonzero((kinds > 0) & (tp.layer == worst))[0])
+            noz = p.add_mesh(
+                _nozzle_mesh(nozzle, tp.points[i], tp.directions[i]),
+                color="gold",
+                opacity=0.45,
+                name="col-nozzle",
+            )
+        else:
+            p.remove_actor("col-nozzle")
+        _replace(p, state, "nozzle", noz)
+        counts = ", ".join(f"{KIND_NAMES[k]} {int((kinds == k).sum())}" for k in (1, 2, 3))
+        text = (
+            f"alpha {a:.2f}, beta {b:.2f}: {rep.hits} of {rep.checked} checked points hit "
+            f"({counts}) in {len(rep.per_layer)} layers"
+        )
+        if rep.per_layer:
+            worst = max(rep.per_layer, key=rep.per_layer.get)
+            text += f"; worst layer {worst} ({rep.per_layer[worst]} points, nozzle drawn there)"
+        if layers is not None and mesh is not None:
+            ov = overhang_check(layers, mesh, alpha=a, beta=b, mean_normal_scope=params.mean_normal)
+            text += f"; overhang violations {ov.violations}"
+        info.value = text
+        _refresh(p)
+
+    draw()
+    up = mesh.up if mesh is not None else np.array([0, 0, 1.0])
+    _camera_for(p, up)
+    for w in (a_slider, b_slider):
+        w.observe(draw, names="value")
+    return p, box
+
+
+def plot_orient_search(result, *, ax=None):
+    """Collision hits and overhang violations against alpha (beta = 1 - alpha) as evaluated
+    by ``curvelab.collision.auto_orient``; the chosen alpha marked."""
+    import matplotlib.pyplot as plt
+
+    ev = sorted(result.evaluated, key=lambda e: e[0])
+    a = np.array([e[0] for e in ev], dtype=float)
+    hits = np.array([np.nan if e[1] is None else e[1] for e in ev], dtype=float)
+    viol = np.array([e[2] for e in ev], dtype=float)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
+    ax.plot(a, hits, "o-", color="crimson", label="collision hits")
+    ax.set_xlabel("alpha (beta = 1 - alpha)")
+    ax.set_ylabel("toolpath points with a hit")
+    ax2 = ax.twinx()
+    ax2.plot(a, viol, "s--", color="steelblue", label="overhang violations")
+    ax2.axhline(result.baseline_violations, color="steelblue", lw=0.8, ls=":")
+    ax2.set_ylabel("overhang violations")
+    ax.axvline(result.alpha, color="k", lw=1)
+    ax.set_title(
+        f"chosen alpha {result.alpha:.3f}, beta {result.beta:.3f}: {result.hits} hits, "
+        f"{result.overhang_violations} overhang violations",
+        fontsize=10,
+    )
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="best")
+    return ax
+
+
+def plot_collisions_per_layer(reports: dict, *, ax=None):
+    """Hits per layer for several CollisionReports (``{label: report}``)."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 3.5), constrained_layout=True)
+    for label, rep in reports.items():
+        ks = sorted(rep.per_layer)
+        ax.plot(ks, [rep.per_layer[k] for k in ks], "o-", ms=3, label=f"{label}: {rep.hits}")
+    ax.set_xlabel("layer")
+    ax.set_ylabel("points with a hit")
+    ax.legend(fontsize=8)
+    return ax
+
+
+# ---------------------------------------------------------------------------------------------
+# Robot (the UR cell holding the workpiece, paper §4.1)
+
+__all__ += ["plot_robot_plan", "robot_browser"]
+
+
+def plot_robot_plan(plan, *, title=None):
+    """Joint angles, joint speeds and singularity margins over time (grey: extruding); the
+    figure of :func:`curvelab.machine.plots.plot_joints`."""
+    from curvelab.machine.plots import plot_joints
+
+    return plot_joints(plan, title=title)
+
+
+def robot_browser(plan, *, every=None):
+    """A time slider moving the UR arm along a plan: links as tubes, the fixed nozzle, the
+    plate and the path printed so far (in the robot base frame, mm)."""
+    import ipywidgets as widgets
+
+    from curvelab.machine.ur import fk_frames
+
+    pv = _pv()
+    cell = plan.cell
+    n = len(plan.q)
+    every = every or max(1, n // 400)
+    p = _plotter()
+    state = {}
+    tip, axis = cell.p_N, cell.u_N
+    p.add_mesh(
+        pv.Cylinder(center=tuple(tip + axis * 20), direction=tuple(axis), radius=6, height=40),
+        color="gold",
+    )
+    p.add_mesh(
+        pv.Plane(center=(0, 0, 0), direction=(0, 0, 1), i_size=300, j_size=300),
+        color="lightgray",
+        opacity=0.4,
+    )
+    T_FW = cell.T_FW
+    pts_w = np.asarray(plan.points, dtype=float)
+    seg_done = np.asarray(plan.segment)
+    k_slider = widgets.IntSlider(
+        value=n // 2, min=0, max=n - 1, step=every, description="sample", continuous_update=False
+    )
+    info = widgets.HTML()
+
+    def draw(*_):
+        k = k_slider.value
+        q = np.asarray(plan.q[k], dtype=float)
+        if not np.all(np.isfinite(q)):
+            info.value = f"sample {k}: no joint solution"
+            return
+        F = fk_frames(q, cell.robot)
+        joints = np.vstack([[0, 0, 0], F[:, :3, 3]])
+        arm = pv.lines_from_points(joints).tube(radius=25)
+        _replace(p, state, "arm", p.add_mesh(arm, color="steelblue", name="rb-arm"))
+        _replace(
+            p,
+            state,
+            "joints",
+            p.add_points(
+                joints,
+                color="black",
+                point_size=12,
+                render_points_as_spheres=True,
+                name="rb-joints",
+            ),
+        )
+        T_BW = F[5] @ T_FW
+        done = pts_w[: int(seg_done[k]) + 2]
+        P = done @ T_BW[:3, :3].T + T_BW[:3, 3]
+        plate = pv.Disc(
+            center=tuple(T_BW[:3, 3]), normal=tuple(T_BW[:3, 2]), inner=0, outer=60, c_res=32
+        )
+        _replace(p, state, "plate", p.add_mesh(plate, color="tan", opacity=0.8, name="rb-plate"))
+        act = None
+        if len(P) > 1:
+            act = p.add_mesh(pv.lines_from_points(P), color="crimson", line_width=2, name="rb-path")
+        _replace(p, state, "path", act)
+        m = plan.margins[k]
+        info.value = (
+            f"t = {plan.times[k]:.2f} s of {plan.duration:.1f} s; joints "
+            f"[{', '.join(f'{np.degrees(x):.0f}' for x in q)}] deg; margins wrist {m[0]:.2f}, "
+            f"elbow {m[1]:.2f}, shoulder {m[2]:.2f}; extruder "
+            f"{'on' if plan.extruder_on[k] else 'off'}"
+        )
+        _refresh(p)
+
+    draw()
+    p.camera_position = "iso"
+    p.camera.up = (0, 0, 1)
+    p.reset_camera()
+    k_slider.observe(draw, names="value")
+    return p, widgets.VBox([k_slider, info])

@@ -101,7 +101,7 @@ notebook(
     "UP = '+z'\nN_B = 4  # active centres, 1..10\n"
     "VALUES = [1.8, 0.7, 1.3, 0.8, 1.5, 1.0, 0.6, 1.2, 0.9, 1.1]  # f_k per centre (1 everywhere: geodesic)\n"
     "EPS = 10.0  # multiquadric shape parameter on bbox-diagonal coordinates (see curvelab.rbf)\n"
-    "LAYER_HEIGHT = 0.8  # dF, mm; must lie in [h_min, h_max] = [0.1, 0.9]",
+    "LAYER_HEIGHT = 0.5  # dF, mm, in [h_min, h_max] = [0.1, 0.9]; R is clamped to [dF/h_max, dF/h_min]",
     "from curvelab import viz\nfrom curvelab.field import FieldSolver\nfrom curvelab.io import load_model\n"
     "from curvelab.layers import layer_values, slice_field\n"
     "from curvelab.rbf import RBFDesign, RBFParams, uniform_design, weight_field\n"
