@@ -80,7 +80,7 @@ def bench_eval(n: int = 20) -> None:
     )
 
 
-def bench_run(pop: int = 16, gens: int = 4) -> None:
+def bench_run(pop: int = 40, gens: int = 6) -> None:
     """A small full run on kitten_tet.mesh: 1 worker and 2 workers, same seed, side by side."""
     from curvelab.io import load_model
     from curvelab.optimize import Evaluator, OptimizeParams, optimize
@@ -97,6 +97,12 @@ def bench_run(pop: int = 16, gens: int = 4) -> None:
         res[workers] = (time.perf_counter() - t, r)
     t1, r1 = res[1]
     t2, r2 = res[2]
+
+    def steady(r):  # seconds per generation after the first (no start-up)
+        h = r.history
+        return (h[-1]["s"] - h[0]["s"]) / (len(h) - 1)
+
+    g1, g2 = steady(r1), steady(r2)
     _emit(
         {
             "bench": "run",
@@ -109,8 +115,13 @@ def bench_run(pop: int = 16, gens: int = 4) -> None:
             "run_1_worker_s": round(t1, 2),
             "run_2_workers_s": round(t2, 2),
             "speedup_2_workers": round(t1 / t2, 2),
+            "gen_1_worker_s": round(g1, 2),
+            "gen_2_workers_s": round(g2, 2),
+            "speedup_2_workers_steady": round(g1 / g2, 2),
+            "load_average_1min": round(os.getloadavg()[0], 2),
             "same_pareto_set": bool(np.array_equal(r1.X, r2.X)),
-            "note": "2-worker time includes spawning the workers and building their evaluators",
+            "note": "run_*: whole call incl. spawning workers and building their evaluators; "
+            "gen_*: per generation after the first",
         }
     )
 

@@ -387,3 +387,17 @@ def test_tables_quick_on_one_model(tmp_path, capsys):
     nb = [int(r[f"rbf N_B {a}-{b}"]["N_B"]) for a, b in ((2, 3), (4, 6), (8, 10))]
     assert 2 <= nb[0] <= 3 and 4 <= nb[1] <= 6 and 8 <= nb[2] <= 10
     assert json.loads((out / "tables.json").read_text())["mode"] == "quick"
+
+
+def test_optimize_rbf_returns_design_field_and_result(part):
+    """The entry point for `curvelab compare`: the field is the design's own field."""
+    from curvelab.metrics import MetricParams
+    from curvelab.optimize import optimize_rbf
+
+    params = OptimizeParams(**{**SMALL, "n_gen": 2, "rbf": RBFParams(layer_height=0.8)})
+    mp = MetricParams(remesh=False)
+    design, fld, result = optimize_rbf(part, params, metric_params=mp, rerank=1, progress=False)
+    assert design is result.best_design and fld.method == "rbf"
+    e = Evaluator(part, params)
+    np.testing.assert_allclose(fld.phi, e.field_of(design).phi, rtol=1e-9, atol=1e-9)
+    assert fld.phi.max() == pytest.approx(e.geodesic.phi.max(), rel=1e-9)  # layer budget
