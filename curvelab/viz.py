@@ -199,7 +199,9 @@ def show_field(
     """The field on a clipped view of the part, with the unit direction field as arrows.
 
     ``scalars`` is ``"phi"`` (per vertex), ``"weight"`` (the RBF weight R per tet) or
-    ``"height"``.
+    ``"height"``. With ``clip`` the half of the part facing the camera is cut away (a plane
+    through the centre, containing the build direction) and the arrows are drawn in the kept
+    half only, on the cut.
     """
     pv = _pv()
     p = _plotter(plotter)
@@ -207,20 +209,31 @@ def show_field(
         mesh, {"phi": field.phi, "height": mesh.height}, {"weight": field.weight, "H": field.H}
     )
     shown = grid
+    origin = mesh.V.mean(0)
+    normal = _cut_normal(mesh.up)
     if clip:
-        side = np.cross(mesh.up, [0, 0, 1.0]) if abs(mesh.up[2]) < 0.9 else np.array([1.0, 0, 0])
-        shown = grid.clip(normal=side / np.linalg.norm(side), origin=mesh.V.mean(0), crinkle=True)
+        shown = grid.clip(normal=normal, origin=origin)
     p.add_mesh(
         shown,
         scalars=scalars,
         cmap="turbo",
+        ambient=0.3,
+        diffuse=0.7,
         show_scalar_bar=True,
         scalar_bar_args={"title": scalars},
     )
     if arrows:
         rng = np.random.default_rng(seed)
-        pick = rng.choice(mesh.n_tets, size=min(n_arrows, mesh.n_tets), replace=False)
-        pts = pv.PolyData(mesh.centroids[pick])
+        cand = np.arange(mesh.n_tets)
+        C = mesh.centroids
+        if clip:  # tets near the cut, arrows drawn on it (just in front, towards the camera)
+            h = mesh.mean_edge_length
+            d = (C - origin) @ normal
+            cand = cand[(d < 0) & (d > -2 * h)]
+            C = C - np.outer(d - 0.3 * h, normal)
+        w = mesh.volumes[cand]  # by volume: evenly spread where tets are graded
+        pick = rng.choice(cand, size=min(n_arrows, len(cand)), replace=False, p=w / w.sum())
+        pts = pv.PolyData(C[pick])
         pts["H"] = field.direction[pick]
         glyphs = pts.glyph(orient="H", scale=False, factor=0.03 * mesh.bbox_diagonal())
         p.add_mesh(glyphs, color="black")
@@ -1117,8 +1130,10 @@ def plot_tables(result, *, figsize=(12, 4.2)):
         ax.axhline(1.0, color="k", lw=1, ls="--")
         ax.set_xticks(x, labels, fontsize=8)
         ax.set_title(title)
-        ax.legend(fontsize=8, loc="best")
-    fig.suptitle("Table 1 as ratios (below the dashed line: better than the reference)")
+        ax.set_ylim(0, max(1.15, float(np.nanmax(ours + paper)) * 1.1))
+    h, lab = axes[0].get_legend_handles_labels()
+    fig.legend(h, lab, loc="upper right", fontsize=9, ncols=2)
+    fig.suptitle("Table 1 as ratios (below the dashed line: better than the reference)", x=0.35)
     return fig
 
 
@@ -1203,6 +1218,8 @@ def nozzle_browser(geom, *, params=None, layer=None, layers=None, mesh=None, eve
     ----------
     geom : PathGeometry (``curvelab.toolpath.plan_geometry``)
     params : ToolpathParams (initial alpha, beta)
+    layer : initial layer index (default: the one with the most overhang violations when
+        ``layers`` and ``mesh`` are given, else the middle one)
     layers, mesh : the layers ``geom`` was planned on and their TetMesh: the overhang check of
         the nozzle vectors at the layer boundaries (``curvelab.toolpath.overhang_check``) is
         reported for every alpha/beta, its violations drawn in red
@@ -1221,6 +1238,14 @@ def nozzle_browser(geom, *, params=None, layer=None, layers=None, mesh=None, eve
     if not ids:
         raise ValueError("nozzle_browser: the path geometry is empty")
     start = ids[len(ids) // 2] if layer is None else int(layer)
+    if layer is None and layers is not None and mesh is not None:
+        # start on the layer with the most overhang violations at the initial weights
+        rep0 = overhang_check(
+            layers, mesh, alpha=params.alpha, beta=params.beta, mean_normal_scope=params.mean_normal
+        )
+        if rep0.per_layer:
+            start = max(rep0.per_layer, key=rep0.per_layer.get)
+            start = start if start in ids else ids[len(ids) // 2]
     p = _plotter()
     if mesh is not None:
         p.add_mesh(surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.12)

@@ -86,7 +86,7 @@ notebook(
     "mesh = load_model(MODEL, up=UP)\nsolver = FieldSolver(mesh, find_base(mesh), t_factor=T_FACTOR)\n"
     "field = solver.field()\nprint(f'heat time step t = {solver.t:.2f} mm^2, phi max = {field.phi.max():.1f} mm')",
     "viz.plot_distance_vs_height(mesh, field);",
-    fig("viz.show_field(mesh, field, scalars='phi').show()"),
+    fig("viz.show_field(mesh, field, scalars='phi', n_arrows=800).show()"),
 )
 
 notebook(
@@ -175,6 +175,98 @@ notebook(
     "geo_layers = slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT)).layers\n"
     "rbf_layers = slice_field(mesh, field.phi, layer_values(field.phi, LAYER_HEIGHT), grad=field.grad)\n"
     "viz.compare_layers([geo_layers, rbf_layers], ['geodesic', 'optimised RBF'], up=mesh.up, every=2).show()",
+)
+
+notebook(
+    "06_toolpath",
+    "# 06 · Toolpath and nozzle orientation\nParallel contours on each remeshed layer (paper §3.2: exact "
+    "surface geodesic distance from the layer boundary, iso-lines one line width apart, joined into one "
+    "path per island) and the nozzle vectors of Eq. 12, `P_V = normalise(alpha * P_avg + beta * P_N)` "
+    "(P_N the layer normal, P_avg the layer's mean normal). Move alpha and beta: the vectors are redrawn "
+    "and checked against the overhang criterion at the layer boundaries (red: violations).",
+    "# Parameters\nMODEL = '../data/ring_genus1.tet'\nUP = '+z'\nLAYER_HEIGHT = 1.5  # mm (coarse, for speed)\n"
+    "CONTOURS = 2  # g parallel contours per island (paper: 5)\nLINE_WIDTH = 1.0  # mm\n"
+    "ALPHA, BETA = 0.35, 0.65  # Eq. 12 (paper, kitten)",
+    "from curvelab import viz\nfrom curvelab.io import load_model\nfrom curvelab.pipeline import SliceParams, slice_model\n"
+    "from curvelab.remesh import remesh_layers\n"
+    "from curvelab.toolpath import ToolpathParams, build_toolpath, overhang_check, plan_geometry, print_time\n\n"
+    "viz.setup_notebook()",
+    "mesh = load_model(MODEL, up=UP)\nresult = slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT))\n"
+    "layers, degenerate = remesh_layers(result.layers, LINE_WIDTH)\n"
+    "params = ToolpathParams(line_width=LINE_WIDTH, contours=CONTOURS, alpha=ALPHA, beta=BETA)\n"
+    "geom, report = plan_geometry(layers, params)\ntoolpath = build_toolpath(geom, params)\n"
+    "print(len(layers), 'layers,', len(toolpath), 'toolpath points;', report)\nprint_time(toolpath, params)",
+    "# alpha, beta and the layer: nozzle vectors along the path, overhang violations in red\n"
+    "plotter, controls = viz.nozzle_browser(geom, params=params, layers=layers, mesh=mesh)\ncontrols",
+    fig("plotter.show()"),
+    "plain = overhang_check(layers, mesh, alpha=0.0, beta=1.0)\n"
+    "blended = overhang_check(layers, mesh, alpha=ALPHA, beta=BETA)\n"
+    "print('overhang violations: plain normals', plain.violations, '| alpha/beta', blended.violations, "
+    "'of', blended.checked, 'boundary points')",
+    "viz.show_toolpath(toolpath, mesh=mesh, color='layer').show()",
+)
+
+notebook(
+    "07_collision",
+    "# 07 · Collision\nThe nozzle (flat tip, cone, cylindrical holder) placed at every toolpath point and tested "
+    "against what is printed before it (`curvelab.collision`): orange where the cone gouges, red where the "
+    "holder collides, blue on the platform. Move alpha/beta to see the hits change (each move re-checks "
+    "the whole path: a few seconds); below, the automatic search for alpha (beta = 1 - alpha) with the "
+    "fewest hits under the overhang criterion.",
+    "# Parameters\nMODEL = '../data/ring_genus1.tet'\nUP = '+z'\nLAYER_HEIGHT = 1.5  # mm (coarse, for speed)\n"
+    "CONTOURS = 2\nLINE_WIDTH = 1.0  # mm\nALPHA, BETA = 0.35, 0.65\n"
+    "MAX_VIOLATIONS = None  # overhang violations allowed in the search (None: those of plain normals)",
+    "from curvelab import viz\nfrom curvelab.collision import Nozzle, PrintedPart, auto_orient, check_collisions\n"
+    "from curvelab.io import load_model\nfrom curvelab.pipeline import SliceParams, slice_model\n"
+    "from curvelab.remesh import remesh_layers\nfrom curvelab.toolpath import ToolpathParams, build_toolpath, plan_geometry\n\n"
+    "viz.setup_notebook()",
+    "mesh = load_model(MODEL, up=UP)\nresult = slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT))\n"
+    "layers, degenerate = remesh_layers(result.layers, LINE_WIDTH)\n"
+    "params = ToolpathParams(line_width=LINE_WIDTH, contours=CONTOURS, alpha=ALPHA, beta=BETA)\n"
+    "geom, report = plan_geometry(layers, params)\nnozzle = Nozzle()\n"
+    "part = PrintedPart(build_toolpath(geom, params), up=mesh.up)\nprint(len(geom), 'points;', nozzle)",
+    "# alpha and beta: the whole path re-checked, hits drawn, the nozzle shown at the worst layer\n"
+    "plotter, controls = viz.collision_browser(geom, part, nozzle, params=params, mesh=mesh, layers=layers)\n"
+    "controls",
+    fig("plotter.show()"),
+    "orient = auto_orient(geom, nozzle, layers=layers, mesh=mesh, params=params, part=part, "
+    "max_violations=MAX_VIOLATIONS)\n"
+    "print(f'chosen alpha {orient.alpha:.3f}, beta {orient.beta:.3f}: {orient.hits} hits, '\n"
+    "      f'{orient.overhang_violations} overhang violations (plain normals: {orient.baseline_violations})')",
+    "viz.plot_orient_search(orient);",
+    "given = check_collisions(build_toolpath(geom, params), part, nozzle)\n"
+    "viz.plot_collisions_per_layer({f'alpha {ALPHA}': given, f'auto alpha {orient.alpha:.3f}': orient.report});",
+)
+
+notebook(
+    "08_robot",
+    "# 08 · Robot\nThe UR5 cell holding the workpiece under a fixed nozzle (paper §4.1): plan the first layers' "
+    "toolpath for the default cell (psi about the nozzle axis and the IK branch chosen along the path, a "
+    "dense servo trajectory timed from the feed rate), validate it, and rehearse the run on a recording "
+    "executor — nothing moves. A real run needs both `ROBOT_HOST` and `LIVE = True` (and a valid plan); "
+    "it moves the robot.",
+    "# Parameters\nMODEL = '../data/ring_genus1.tet'\nUP = '+z'\nLAYER_HEIGHT = 1.5  # mm\n"
+    "FIRST_LAYERS = 3  # layers planned (a short demonstration path)\nCONTOURS = 2\nALPHA, BETA = 0.35, 0.65\n"
+    "ROBOT_HOST = None  # controller address (RTDE port 30004), e.g. '192.168.1.10'\n"
+    "LIVE = False  # True and a ROBOT_HOST: the robot really moves",
+    "from curvelab import viz\nfrom curvelab.io import load_model\n"
+    "from curvelab.machine import RecordingExecutor, RobotSession, RtdeExecutor, default_cell, format_report, plan_robot\n"
+    "from curvelab.pipeline import SliceParams, slice_model\nfrom curvelab.remesh import remesh_layers\n"
+    "from curvelab.toolpath import ToolpathParams, plan_toolpath\n\nviz.setup_notebook()",
+    "mesh = load_model(MODEL, up=UP)\nresult = slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT))\n"
+    "layers, degenerate = remesh_layers(result.layers[:FIRST_LAYERS])\n"
+    "toolpath = plan_toolpath(layers, ToolpathParams(contours=CONTOURS, alpha=ALPHA, beta=BETA))\n"
+    "print(len(toolpath), 'toolpath points in', FIRST_LAYERS, 'layers')",
+    "cell = default_cell()\nplan = plan_robot(toolpath, cell, up=mesh.up)\nprint(format_report(plan.report))",
+    fig("viz.plot_robot_plan(plan);"),
+    "# the time slider moves the arm along the plan (base frame, mm)\nplotter, controls = viz.robot_browser(plan)\ncontrols",
+    "plotter.show()",
+    "# rehearsal: the whole run sent to a recording executor (nothing moves)\n"
+    "rehearsal = RobotSession(plan, RecordingExecutor(plan.start_q), live=True).run()\nrehearsal.summary()",
+    "# the real run: only with LIVE = True and a ROBOT_HOST (RobotSession refuses an invalid plan)\n"
+    "executor = RtdeExecutor.from_cell(ROBOT_HOST, cell).connect(control=True) if LIVE else None\n"
+    "live_log = RobotSession(plan, executor, live=True).run() if LIVE else None\n"
+    "executor.close() if LIVE else print('dry run only: set ROBOT_HOST and LIVE = True to move the robot')",
 )
 
 notebook(

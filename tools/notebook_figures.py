@@ -62,12 +62,13 @@ def main(argv=None) -> int:
     ap.add_argument("names", nargs="*", help="notebook names (default: all), e.g. 04_layers")
     ap.add_argument("--out", default=str(ROOT / "out" / "figures"), help="folder for the PNGs")
     ap.add_argument("--timeout", type=int, default=900, help="seconds per cell")
+    ap.add_argument("--notebooks", default=str(NOTEBOOKS), help="folder of the notebooks")
     args = ap.parse_args(argv)
     os.environ["CURVELAB_NOTEBOOK_BACKEND"] = "static"
     # the kernel's own inline backend, so that matplotlib figures become image outputs
     os.environ.pop("MPLBACKEND", None)
     os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
-    paths = sorted(NOTEBOOKS.glob("*.ipynb"))
+    paths = sorted(Path(args.notebooks).glob("*.ipynb"))
     if args.names:
         want = {n.removesuffix(".ipynb") for n in args.names}
         paths = [p for p in paths if p.stem in want]
