@@ -1,0 +1,374 @@
+"""5-axis G-code for a table–table printer: XYZ + B (tilt) + C (rotation) (DESIGN.md "Machines").
+
+Takes a :class:`~curvelab.toolpath.Toolpath` (part frame, mm, unit nozzle vectors) and a
+:class:`TableTable` machine; gives G-code text, and reads it back.
+
+Kinematics. The nozzle is fixed and points along machine +z; the table turns the part so that
+the nozzle vector n of each point comes to +z. A part point p goes to machine coordinates
+``X = R(B, C) (p - c) + c`` with ``R(B, C) = R_y(B) R_z(C)`` (C turns the part about its own z,
+then B tilts the C table about machine y; both right-handed, degrees in the G-code) and ``c``
+the rotation centre, the point where the two axes meet (part frame = machine frame at
+B = C = 0). ``R(B, C) n = +z`` for ``B = -acos(n_z)``, ``C = -atan2(n_y, n_x)``, and for the
+second solution ``(-B, C + 180 deg)``. Along the path the solution nearer the previous one is
+taken, C is unwrapped (never jumps by 360 deg), and where n is within ``singular_deg`` of +z
+(C undefined) C keeps its previous value. That threshold trades accuracy for rotary motion: a
+path passing at 0.01 deg from +z still swings C by up to 180 deg in a few points; with
+``singular_deg = 0.05`` it does not, at a nozzle-vector error of at most 0.05 deg there.
+
+Feed. The deposition rate is set by the tip's speed over the part, so the time of a move is its
+tip path length over the feed rate. ``feed_mode``: ``"inverse_time"`` writes G93 and
+``F = 1 / minutes`` per move; ``"effective"`` writes, per move, the feed that makes a
+controller which spreads F over all five axes (mm and degrees together, as Marlin and
+RepRapFirmware do) take that time; ``"plain"`` writes the feed as is. Rotary moves with (almost)
+no tip motion get the time their largest angle needs at ``rotary_feed`` deg/min.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from curvelab.errors import InputError
+
+__all__ = [
+    "TableTable",
+    "part_to_table",
+    "rotation",
+    "inverse_kinematics",
+    "forward_kinematics",
+    "toolpath_gcode",
+    "parse_gcode",
+    "gcode_to_toolpath",
+    "FEED_MODES",
+]
+
+FEED_MODES = ("inverse_time", "effective", "plain")
+_INF = (-math.inf, math.inf)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TableTable:
+    """A table–table 5-axis machine. Lengths mm, angles degrees, feeds mm/min or deg/min.
+
+    ``axes`` are the letters of X, Y, Z, tilt, rotation (Open5x-style machines: ``U``/``V`` for
+    the rotary axes); ``limits`` the (low, high) travel of each, in that order.
+    """
+
+    axes: tuple = ("X", "Y", "Z", "B", "C")
+    extruder: str = "E"
+    rotation_centre: tuple = (0.0, 0.0, 0.0)  # where the B and C axes meet, mm
+    limits: tuple = (_INF, _INF, _INF, (-120.0, 120.0), _INF)
+    singular_deg: float = 1e-6  # n within this of +z: C keeps its value (see the docstring)
+    feed_mode: str = "effective"
+    rotary_feed: float = 3600.0  # deg/min, for moves that are (almost) rotation only
+    relative_e: bool = False  # M83 (relative E) instead of M82 (absolute)
+    decimals: int = 6  # mm digits
+    angle_decimals: int = 7  # degree digits
+
+    def __post_init__(self):
+        if len(self.axes) != 5 or not all(
+            isinstance(a, str) and re.fullmatch(r"[A-Z]", a) for a in self.axes
+        ):
+            raise InputError(f"axes: expected 5 single capital letters, got {self.axes!r}")
+        if len(set(self.axes) | {self.extruder}) != 6 or not re.fullmatch(r"[A-Z]", self.extruder):
+            raise InputError(
+                f"extruder: expected a capital letter not among the axes, got {self.extruder!r}"
+            )
+        if set(self.axes + (self.extruder,)) & {"G", "M", "F", "N", "T", "S", "P"}:
+            raise InputError(f"axes: letters G M F N T S P are taken, got {self.axes!r}")
+        c = np.asarray(self.rotation_centre, dtype=float)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise InputError(
+                f"rotation_centre: expected 3 finite numbers, got {self.rotation_centre!r}"
+            )
+        if len(self.limits) != 5 or any(
+            len(lim) != 2 or not lim[0] < lim[1] for lim in self.limits
+        ):
+            raise InputError(
+                f"limits: expected 5 (low, high) pairs with low < high, got {self.limits!r}"
+            )
+        if self.feed_mode not in FEED_MODES:
+            raise InputError(
+                f"feed_mode: expected one of {', '.join(FEED_MODES)}, got {self.feed_mode!r}"
+            )
+        if not (self.rotary_feed > 0 and 0 < self.singular_deg < 90):
+            raise InputError("rotary_feed must be > 0 and singular_deg in (0, 90)")
+        if not (0 <= self.decimals <= 12 and 0 <= self.angle_decimals <= 12):
+            raise InputError("decimals, angle_decimals: expected 0..12")
+
+    @property
+    def centre(self) -> np.ndarray:
+        return np.asarray(self.rotation_centre, dtype=float)
+
+
+def part_to_table(up=(0.0, 0.0, 1.0), floor: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid map ``q = R p + t`` from the part frame to the table frame: the smallest
+    rotation taking the build direction ``up`` to +z, and the platform (height ``floor`` along
+    ``up``) to z = 0."""
+    u = np.asarray(up, dtype=float)
+    u = u / np.linalg.norm(u)
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(u, z)
+    c = float(u @ z)
+    if np.linalg.norm(v) < 1e-12:
+        R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        R = np.eye(3) + K + K @ K / (1 + c)
+    return R, np.array([0.0, 0.0, -float(floor)])
+
+
+def rotation(B, C) -> np.ndarray:
+    """``R_y(B) R_z(C)`` for angles in degrees; ``(..., 3, 3)``."""
+    b, c = np.radians(np.asarray(B, float)), np.radians(np.asarray(C, float))
+    cb, sb, cc, sc = np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    z, o = np.zeros_like(cb), np.ones_like(cb)
+    Ry = np.stack(
+        [np.stack([cb, z, sb], -1), np.stack([z, o, z], -1), np.stack([-sb, z, cb], -1)], -2
+    )
+    Rz = np.stack(
+        [np.stack([cc, -sc, z], -1), np.stack([sc, cc, z], -1), np.stack([z, z, o], -1)], -2
+    )
+    return Ry @ Rz
+
+
+def inverse_kinematics(
+    points,
+    directions,
+    machine: TableTable = TableTable(),
+    *,
+    start_c: float = 0.0,
+    check_limits: bool = True,
+) -> np.ndarray:
+    """Machine coordinates ``(n,5)`` = X, Y, Z (mm), B, C (deg) for each point and direction.
+
+    Of the two solutions the one closer (|dB| + |dC|) to the previous point's is taken, within
+    the B limits when one of them is; C is unwrapped. Raises :class:`InputError` naming the
+    first point outside the limits.
+    """
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    N = np.asarray(directions, dtype=float).reshape(-1, 3)
+    if len(P) != len(N):
+        raise InputError(f"directions: {len(N)} rows for {len(P)} points")
+    nn = np.linalg.norm(N, axis=1)
+    if len(N) and (not np.all(np.isfinite(N)) or nn.min() < 1e-9):
+        bad = int(np.flatnonzero(~np.isfinite(nn) | (nn < 1e-9))[0])
+        raise InputError(f"directions: point {bad} has no usable direction")
+    N = N / nn[:, None] if len(N) else N
+    tilt = np.degrees(np.arccos(np.clip(N[:, 2], -1.0, 1.0)))
+    c1 = -np.degrees(np.arctan2(N[:, 1], N[:, 0]))
+    blo, bhi = machine.limits[3]
+    singular = tilt < machine.singular_deg
+    B = np.empty(len(P))
+    C = np.empty(len(P))
+    pb, pc = 0.0, float(start_c)
+    # the choice depends on the previous point: a short scalar loop
+    for i in range(len(P)):
+        if singular[i]:
+            b, c = 0.0, pc
+        else:
+            best = None
+            for bb, cc in ((-tilt[i], c1[i]), (tilt[i], c1[i] + 180.0)):
+                cc = cc + 360.0 * round((pc - cc) / 360.0)  # unwrap next to the previous C
+                ok = blo <= bb <= bhi
+                cost = (0 if ok else 1, abs(bb - pb) + abs(cc - pc))
+                if best is None or cost < best[0]:
+                    best = (cost, bb, cc)
+            _, b, c = best
+        B[i], C[i] = b, c
+        pb, pc = b, c
+    R = rotation(B, C)
+    cen = machine.centre
+    X = np.einsum("nij,nj->ni", R, P - cen) + cen
+    M = np.column_stack([X, B, C])
+    if check_limits:
+        _check_limits(M, machine)
+    return M
+
+
+def _check_limits(M: np.ndarray, machine: TableTable) -> None:
+    for k, (lo, hi) in enumerate(machine.limits):
+        out = np.flatnonzero((M[:, k] < lo - 1e-9) | (M[:, k] > hi + 1e-9))
+        if len(out):
+            i = int(out[0])
+            raise InputError(
+                f"machine limits: {len(out)} points outside {machine.axes[k]} "
+                f"[{lo:g}, {hi:g}] (first: point {i}, {machine.axes[k]}={M[i, k]:.4f})"
+            )
+
+
+def forward_kinematics(M, machine: TableTable = TableTable()) -> tuple[np.ndarray, np.ndarray]:
+    """Part-frame points and nozzle vectors ``(n,3)`` from machine coordinates ``(n,5)``."""
+    M = np.asarray(M, dtype=float).reshape(-1, 5)
+    R = rotation(M[:, 3], M[:, 4])
+    cen = machine.centre
+    P = np.einsum("nji,nj->ni", R, M[:, :3] - cen) + cen  # R^T (X - c) + c
+    N = R[:, 2, :]  # R^T z: the third row of R
+    return P, N
+
+
+def toolpath_gcode(
+    tp,
+    machine: TableTable = TableTable(),
+    *,
+    print_feed: float = 1200.0,
+    travel_feed: float = 3600.0,
+    up=(0.0, 0.0, 1.0),
+    floor: float = 0.0,
+    header: str = "",
+) -> str:
+    """G-code for a :class:`~curvelab.toolpath.Toolpath`.
+
+    Parameters
+    ----------
+    tp : Toolpath (part frame)
+    machine : TableTable
+    print_feed, travel_feed : float, tip speed over the part, mm/min
+    up, floor : the part's build direction and platform height along it; the part is set on the
+        table with :func:`part_to_table` (up -> +z, platform at z = 0) before the kinematics
+    header : str, extra comment lines (without the leading ``;``)
+
+    Returns
+    -------
+    str: ``G21 G90``, ``M82``/``M83``, ``G93``/``G94``, then one ``G0`` (travel) or ``G1``
+    (printing) per point; the first point is reached with ``G0``.
+    """
+    if not (print_feed > 0 and travel_feed > 0):
+        raise InputError(f"feeds must be > 0 mm/min, got {print_feed}, {travel_feed}")
+    R, t = part_to_table(up, floor)
+    M = inverse_kinematics(tp.points @ R.T + t, tp.directions @ R.T, machine)
+    n = len(M)
+    E = np.asarray(tp.extrusion, dtype=float)
+    tr = np.asarray(tp.travel, bool).copy()
+    if n:
+        tr[0] = True
+    ax = machine.axes
+    fx, fa = f"{{:.{machine.decimals}f}}", f"{{:.{machine.angle_decimals}f}}"
+    lines = [
+        f"; {line}"
+        for line in (f"curvelab 5-axis G-code, table-table {''.join(ax)}", *header.splitlines())
+        if line is not None
+    ]
+    lines += [
+        f"; part frame -> table frame: up {tuple(round(float(v), 9) for v in np.asarray(up))}"
+        " -> +z, "
+        f"platform {float(floor):.6g} mm -> z = 0",
+        f"; rotation centre {tuple(float(v) for v in machine.rotation_centre)} mm; "
+        f"feed mode {machine.feed_mode}",
+        "G21 ; millimetres",
+        "G90 ; absolute axes",
+        "M83 ; relative extrusion" if machine.relative_e else "M82 ; absolute extrusion",
+        "G93 ; inverse-time feed"
+        if machine.feed_mode == "inverse_time"
+        else "G94 ; feed per minute",
+    ]
+    if n == 0:
+        return "\n".join(lines) + "\n"
+    lines.append(f"G92 {machine.extruder}{E[0]:.6f}")
+    tip = np.r_[0.0, np.linalg.norm(np.diff(tp.points, axis=0), axis=1)]
+    dM = np.vstack([np.zeros(5), np.diff(M, axis=0)])
+    dE = np.r_[0.0, np.diff(E)]
+    for i in range(n):
+        coords = " ".join(f"{ax[k]}{(fx if k < 3 else fa).format(M[i, k])}" for k in range(5))
+        if tr[i]:
+            # rapids need no feed in G93; elsewhere the compensated travel feed
+            f = ""
+            if i > 0 and machine.feed_mode != "inverse_time":
+                f = f" F{_feed(machine, travel_feed, tip[i], dM[i]):.7g}"
+            lines.append(f"G0 {coords}{f}")
+        else:
+            e = dE[i] if machine.relative_e else E[i]
+            feed = _feed(machine, print_feed, tip[i], dM[i])
+            lines.append(f"G1 {coords} {machine.extruder}{e:.6f} F{feed:.7g}")
+    return "\n".join(lines) + "\n"
+
+
+def _feed(machine: TableTable, feed: float, tip_len: float, dM: np.ndarray) -> float:
+    """The F word for one move (see the module docstring)."""
+    rot = float(np.max(np.abs(dM[3:])))
+    minutes = max(tip_len / feed, rot / machine.rotary_feed)
+    if machine.feed_mode == "plain":
+        return feed
+    if minutes <= 0:
+        return feed if machine.feed_mode != "inverse_time" else 1e9
+    if machine.feed_mode == "inverse_time":
+        return 1.0 / minutes
+    return float(np.linalg.norm(dM)) / minutes
+
+
+_WORD = re.compile(r"([A-Z])\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)")
+
+
+def parse_gcode(text: str, machine: TableTable = TableTable()) -> dict:
+    """Read back the moves of G-code written by :func:`toolpath_gcode` (or similar).
+
+    Modal: a word missing from a line keeps its last value. Comments (``;`` and ``( )``) are
+    skipped. Returns arrays ``M (n,5)`` machine coordinates, ``E (n,)`` accumulated extrusion
+    (relative E summed), ``rapid (n,)`` bool (G0) and ``F (n,)``.
+    """
+    ax = machine.axes
+    cur = dict.fromkeys(ax, 0.0)
+    e_abs, relative = 0.0, machine.relative_e
+    rows, Es, rapid, feeds = [], [], [], []
+    f = math.nan
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        line = re.sub(r"\(.*?\)", "", raw.split(";", 1)[0]).strip().upper()
+        if not line:
+            continue
+        words = _WORD.findall(line)
+        codes = [f"{w}{int(float(v))}" for w, v in words if w in "GM"]
+        if "M82" in codes:
+            relative = False
+        if "M83" in codes:
+            relative = True
+        if "G92" in codes:
+            for w, v in words:
+                if w == machine.extruder:
+                    e_abs = float(v)
+            continue
+        move = [c for c in codes if c in ("G0", "G1")]
+        if not move:
+            continue
+        for w, v in words:
+            if w in cur:
+                cur[w] = float(v)
+            elif w == machine.extruder:
+                e_abs = e_abs + float(v) if relative else float(v)
+            elif w == "F":
+                f = float(v)
+        if not all(math.isfinite(cur[a]) for a in ax):
+            raise InputError(f"line {lineno}: non-finite coordinate")
+        rows.append([cur[a] for a in ax])
+        Es.append(e_abs)
+        rapid.append(move[0] == "G0")
+        feeds.append(f)
+    return {
+        "M": np.array(rows, dtype=float).reshape(-1, 5),
+        "E": np.array(Es, dtype=float),
+        "rapid": np.array(rapid, dtype=bool),
+        "F": np.array(feeds, dtype=float),
+    }
+
+
+def gcode_to_toolpath(
+    text: str, machine: TableTable = TableTable(), *, up=(0.0, 0.0, 1.0), floor: float = 0.0
+) -> dict:
+    """Points, nozzle vectors (part frame), accumulated E and travel flags from G-code.
+
+    The inverse of :func:`toolpath_gcode` through :func:`forward_kinematics` and
+    :func:`part_to_table` (give the same ``up`` and ``floor``); used for the round-trip test
+    (points and vectors come back to the written precision).
+    """
+    g = parse_gcode(text, machine)
+    P, N = forward_kinematics(g["M"], machine)
+    R, t = part_to_table(up, floor)
+    return {
+        "points": (P - t) @ R,
+        "directions": N @ R,
+        "extrusion": g["E"],
+        "travel": g["rapid"],
+        "M": g["M"],
+    }
