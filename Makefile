@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SHARED := ../shared/data
 
-.PHONY: setup demo test data lint bench lab clean
+.PHONY: setup demo test data lint bench browser-trial lab clean
 
 $(STAMP): pyproject.toml scripts/system-deps.sh
 	bash scripts/system-deps.sh
@@ -31,6 +31,10 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_foundation.py
 	$(BIN)/python bench/bench_metrics.py
+
+# opt-in: JupyterLab + headless Chromium (needs: apt-get install -y chromium; npm)
+browser-trial: $(STAMP)
+	bash tools/browser_trial.sh $(BROWSER_TRIAL_ARGS)
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab notebooks

@@ -29,4 +29,6 @@ dependencies:
       - pymeshlab>=2023.12
       - pymoo>=0.6.1
       - ur-rtde>=1.5
+      - trame-pyvista>=0.3
+      - anywidget>=0.9
       - -e .
