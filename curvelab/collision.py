@@ -1,30 +1,29 @@
 """Nozzle gouging and collision against the part printed so far (DESIGN.md "Collision").
 
 Takes a :class:`~curvelab.toolpath.Toolpath` (points and nozzle vectors P_V, part frame, mm), a
-:class:`Nozzle` (tip, cone, cylindrical holder) and a :class:`PrintedPart` built once from the
-layers (and, when given, the tet mesh with its field phi); gives, per toolpath point, whether
-the nozzle solid placed there contains printed material, what part of the nozzle (cone:
-*gouging*; holder: *collision*; or the platform) and one witness point.
+:class:`Nozzle` (flat tip, cone, cylindrical holder) and a :class:`PrintedPart` built once from
+the toolpath; gives, per toolpath point, whether the nozzle solid placed there (tip on the
+point, axis along P_V) meets material printed before it, which part of the nozzle does (the
+cone: *gouging*; the holder: *collision*; or the platform plane), and one witness point.
 
-The part printed before point i of layer k is
+What is printed before point i is what the path has laid down before it: the beads of every
+printing move up to i, earlier layers and the same layer alike (the printed shell of g
+contours, or the full layer with ``fill``; never material not yet printed). Each bead is its
+top centre line (where the tip passed, the side a nozzle meets first), a segment tested
+*exactly*: in the nozzle frame its height along the axis is linear and its squared distance
+from the axis quadratic in the segment parameter, so "deeper than ``tolerance`` inside the cone
+or the holder" is the minimum of a quadratic over an interval. Beads less than ``ignore``
+(default: the local layer thickness) above the tip plane do not count: that is the layer being
+laid, which the flat tip face irons, and what lies under it.
 
-* the finished layers: the solid ``phi <= value(k-1)``, represented by its boundary (a solid
-  that meets the nozzle but does not swallow it has its boundary inside the nozzle), i.e. the
-  surface of layer k-1 and the model's outer surface where ``phi <= value(k-1)``. Without a
-  mesh, every earlier layer's surface is used instead (stacked sheets; slower, same answer for
-  sheets closer than the nozzle tip);
-* the beads of layer k laid before point i (the toolpath points themselves);
-* the platform, a plane at the lowest point along ``up``.
-
-Surfaces are sampled at ``spacing`` (default 0.75 mm). A sample is a hit when it lies deeper
-than ``tolerance`` inside the nozzle solid and farther than ``ignore`` (default: the local layer
-thickness) from the tip: that is the bead being laid and the material just under it.
-The search is a KD-tree (``scipy.spatial.cKDTree``) pair query between the samples and balls
-that bound pieces of the nozzle, then an exact point-in-solid test in the nozzle frame.
+Candidates come from KD-trees (``scipy.spatial.cKDTree``) over bead midpoints, queried with
+balls that bound pieces of the nozzle (all but the one at the tip lie above the tip plane, so
+the bulk of the part never becomes a candidate), over prefixes of the print order (Fenwick
+blocks), in batches of whole layers. Results do not depend on those search settings.
 
 :func:`auto_orient` searches alpha (beta = 1 - alpha) of Eq. 12 per model for the fewest hits,
-preferring the smallest alpha, under the overhang criterion (no more violations than
-plain normals give).
+preferring the smallest alpha, under the overhang criterion (by default no more violations
+than plain normals give).
 """
 
 from __future__ import annotations

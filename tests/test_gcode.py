@@ -191,3 +191,25 @@ def test_feed_compensation():
 def test_bad_machine_settings_name_the_argument(kw, needle):
     with pytest.raises(InputError, match=needle):
         TableTable(**kw)
+
+
+def test_vectorised_branch_choice_matches_the_point_by_point_one():
+    from curvelab.machine.gcode import _branches_within
+
+    tp = _toolpath(n=3000, seed=3)
+    N = tp.directions
+    tilt = np.degrees(np.arccos(np.clip(N[:, 2], -1, 1)))
+    c1 = -np.degrees(np.arctan2(N[:, 1], N[:, 0]))
+    M = inverse_kinematics(tp.points, N, TableTable())
+    B, C = _branches_within(tilt, c1, tilt < 1e-6, 0.0, -120.0, 120.0)
+    assert np.abs(M[:, 3] - B).max() < 1e-6 and np.abs(M[:, 4] - C).max() < 1e-6
+
+
+def test_tilt_limits_pick_the_other_solution():
+    tp = _toolpath(n=500, seed=4)
+    m = TableTable(limits=((-1e9, 1e9),) * 3 + ((0.0, 120.0), (-1e9, 1e9)))
+    M = inverse_kinematics(tp.points, tp.directions, m)
+    assert M[:, 3].min() >= 0
+    R = rotation(M[:, 3], M[:, 4])
+    assert np.allclose(np.einsum("nij,nj->ni", R, tp.directions), [0, 0, 1], atol=1e-9)
+    assert np.abs(np.diff(M[:, 4])).max() < 180

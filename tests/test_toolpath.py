@@ -357,3 +357,9 @@ def test_cli_toolpath_writes_the_outputs(tmp_path, capsys):
     )
     assert "--beta" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+    # the automatic search: flat layers collide nowhere, so plain normals (alpha 0) win
+    auto = tmp_path / "auto"
+    assert main(["toolpath", str(run), "--auto-orient", "--no-remesh", "--out", str(auto)]) == 0
+    s2 = json.loads((auto / "summary.json").read_text())
+    assert s2["alpha"] == 0.0 and s2["collision"]["hits"] == 0
+    assert s2["auto_orient"]["evaluated"][0][:2] == [0.0, 0]

@@ -9,6 +9,8 @@ at the line width, plans the toolpath and writes into ``DIR`` (atomically):
 - ``toolpath.csv`` — ``x,y,z,nx,ny,nz,E,h,layer,island,travel`` (read by ``curvelab robot``);
 - ``toolpath.vtp`` — the printing runs as polylines with the nozzle vectors (ParaView);
 - ``collisions.csv`` — the points where the nozzle meets printed material, and where;
+- ``overhang.csv`` — layer-boundary points where P_V is more than 135 deg from the outward
+  surface normal (Eq. 11 applied to Eq. 12);
 - ``summary.json`` — parameters, alpha/beta, counts, print time, overhang and collision
   reports, timings; ``model.up`` for the robot planner.
 
@@ -43,6 +45,12 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--beta", type=float, default=None, help="weight of the local normal (default 1 - alpha)"
+    )
+    p.add_argument(
+        "--max-violations",
+        type=int,
+        default=None,
+        help="auto-orient: overhang violations allowed (default: as many as plain normals give)",
     )
     c = p.add_mutually_exclusive_group()
     c.add_argument("--contours", type=int, default=5, help="contours per island (paper g = 5)")
@@ -108,6 +116,8 @@ def cmd_toolpath(args) -> int:
 
     if args.auto_orient and args.beta is not None:
         raise InputError("--beta: goes with --alpha, not with --auto-orient")
+    if args.max_violations is not None and not args.auto_orient:
+        raise InputError("--max-violations: goes with --auto-orient")
     alpha = 0.0 if args.auto_orient else float(args.alpha)
     beta = (1.0 - alpha if args.beta is None else float(args.beta)) if not args.auto_orient else 1.0
     params = ToolpathParams(
@@ -177,6 +187,7 @@ def cmd_toolpath(args) -> int:
             layers=layers,
             mesh=mesh,
             params=params,
+            max_violations=args.max_violations,
             progress=lambda it, desc: progress(it, desc=desc),
         )
         alpha, beta = orient.alpha, orient.beta
@@ -252,6 +263,11 @@ def cmd_toolpath(args) -> int:
         inside = gpath is not None and gpath.resolve().parent == out.resolve()
         if inside:
             atomic_write(tmp / gpath.name, gcode)
+        rows = ["layer,x,y,z,angle_deg\n"] + [
+            f"{int(k)},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{a:.3f}\n"
+            for k, p, a in zip(over.layer, over.points, over.angles_deg, strict=True)
+        ]
+        atomic_write(tmp / "overhang.csv", "".join(rows))
         atomic_write(tmp / "summary.json", json.dumps(result, indent=2, default=_json))
     if gpath is not None and not inside:
         atomic_write(gpath, gcode)

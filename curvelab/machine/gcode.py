@@ -160,26 +160,11 @@ def inverse_kinematics(
     N = N / nn[:, None] if len(N) else N
     tilt = np.degrees(np.arccos(np.clip(N[:, 2], -1.0, 1.0)))
     c1 = -np.degrees(np.arctan2(N[:, 1], N[:, 0]))
-    blo, bhi = machine.limits[3]
     singular = tilt < machine.singular_deg
-    B = np.empty(len(P))
-    C = np.empty(len(P))
-    pb, pc = 0.0, float(start_c)
-    # the choice depends on the previous point: a short scalar loop
-    for i in range(len(P)):
-        if singular[i]:
-            b, c = 0.0, pc
-        else:
-            best = None
-            for bb, cc in ((-tilt[i], c1[i]), (tilt[i], c1[i] + 180.0)):
-                cc = cc + 360.0 * round((pc - cc) / 360.0)  # unwrap next to the previous C
-                ok = blo <= bb <= bhi
-                cost = (0 if ok else 1, abs(bb - pb) + abs(cc - pc))
-                if best is None or cost < best[0]:
-                    best = (cost, bb, cc)
-            _, b, c = best
-        B[i], C[i] = b, c
-        pb, pc = b, c
+    B, C = _branches(tilt, c1, singular, float(start_c))
+    blo, bhi = machine.limits[3]
+    if len(B) and (B.min() < blo - 1e-9 or B.max() > bhi + 1e-9):
+        B, C = _branches_within(tilt, c1, singular, float(start_c), blo, bhi)
     R = rotation(B, C)
     cen = machine.centre
     X = np.einsum("nij,nj->ni", R, P - cen) + cen
@@ -187,6 +172,59 @@ def inverse_kinematics(
     if check_limits:
         _check_limits(M, machine)
     return M
+
+
+def _wrap(x):
+    return (np.asarray(x) + 180.0) % 360.0 - 180.0
+
+
+def _branches(tilt, c1, singular, start_c):
+    """Both-solution choice by continuity, vectorised: between consecutive points the branch
+    flips where ``|dB| + |dC|`` is smaller on the other branch (a pass near +z); then C is
+    unwrapped next to ``start_c``. Singular points (C undefined) hold the previous C, B = 0."""
+    n = len(tilt)
+    if n == 0:
+        return np.zeros(0), np.zeros(0)
+    c1 = np.where(singular, np.nan, c1)
+    idx = np.where(~singular, np.arange(n), -1)
+    np.maximum.accumulate(idx, out=idx)
+    first = int(np.argmax(~singular)) if (~singular).any() else n
+    held = np.where(idx >= 0, c1[np.maximum(idx, 0)], start_c)  # singular: previous C
+    held = np.where(np.arange(n) < first, c1[first] if first < n else start_c, held)
+    t = np.where(singular, 0.0, tilt)
+    same = np.abs(np.diff(t)) + np.abs(_wrap(np.diff(held)))
+    flip = (t[1:] + t[:-1]) + np.abs(_wrap(np.diff(held) + 180.0))
+    toggle = np.r_[False, flip < same - 1e-12]
+    p0 = abs(t[0]) + abs(_wrap(held[0] + 180.0 - start_c)) < abs(t[0]) + abs(
+        _wrap(held[0] - start_c)
+    )
+    parity = (np.cumsum(toggle) + int(p0)) % 2
+    B = np.where(parity == 1, t, -t)
+    C = held + 180.0 * parity
+    C = start_c + _wrap(C[0] - start_c) + np.r_[0.0, np.cumsum(_wrap(np.diff(C)))]
+    return B, C
+
+
+def _branches_within(tilt, c1, singular, start_c, blo, bhi):
+    """The same choice point by point, preferring the solution inside the tilt limits."""
+    n = len(tilt)
+    B = np.empty(n)
+    C = np.empty(n)
+    pb, pc = 0.0, start_c
+    for i in range(n):  # the choice depends on the previous point
+        if singular[i]:
+            b, c = 0.0, pc
+        else:
+            best = None
+            for bb, cc in ((-tilt[i], c1[i]), (tilt[i], c1[i] + 180.0)):
+                cc = cc + 360.0 * round((pc - cc) / 360.0)  # unwrap next to the previous C
+                cost = (0 if blo <= bb <= bhi else 1, abs(bb - pb) + abs(cc - pc))
+                if best is None or cost < best[0]:
+                    best = (cost, bb, cc)
+            _, b, c = best
+        B[i], C[i] = b, c
+        pb, pc = b, c
+    return B, C
 
 
 def _check_limits(M: np.ndarray, machine: TableTable) -> None:
@@ -271,32 +309,33 @@ def toolpath_gcode(
     tip = np.r_[0.0, np.linalg.norm(np.diff(tp.points, axis=0), axis=1)]
     dM = np.vstack([np.zeros(5), np.diff(M, axis=0)])
     dE = np.r_[0.0, np.diff(E)]
+    F = np.where(tr, _feeds(machine, travel_feed, tip, dM), _feeds(machine, print_feed, tip, dM))
+    Ew = dE if machine.relative_e else E
+    fmt = " ".join(f"{a}{fx if k < 3 else fa}" for k, a in enumerate(ax))
+    ex = machine.extruder
+    inv = machine.feed_mode == "inverse_time"
+    rows = M.tolist()
     for i in range(n):
-        coords = " ".join(f"{ax[k]}{(fx if k < 3 else fa).format(M[i, k])}" for k in range(5))
+        coords = fmt.format(*rows[i])
         if tr[i]:
             # rapids need no feed in G93; elsewhere the compensated travel feed
-            f = ""
-            if i > 0 and machine.feed_mode != "inverse_time":
-                f = f" F{_feed(machine, travel_feed, tip[i], dM[i]):.7g}"
-            lines.append(f"G0 {coords}{f}")
+            lines.append(f"G0 {coords}" if i == 0 or inv else f"G0 {coords} F{F[i]:.7g}")
         else:
-            e = dE[i] if machine.relative_e else E[i]
-            feed = _feed(machine, print_feed, tip[i], dM[i])
-            lines.append(f"G1 {coords} {machine.extruder}{e:.6f} F{feed:.7g}")
+            lines.append(f"G1 {coords} {ex}{Ew[i]:.6f} F{F[i]:.7g}")
     return "\n".join(lines) + "\n"
 
 
-def _feed(machine: TableTable, feed: float, tip_len: float, dM: np.ndarray) -> float:
-    """The F word for one move (see the module docstring)."""
-    rot = float(np.max(np.abs(dM[3:])))
-    minutes = max(tip_len / feed, rot / machine.rotary_feed)
+def _feeds(machine: TableTable, feed: float, tip_len: np.ndarray, dM: np.ndarray) -> np.ndarray:
+    """The F word of each move (see the module docstring)."""
+    rot = np.abs(dM[:, 3:]).max(axis=1)
+    minutes = np.maximum(tip_len / feed, rot / machine.rotary_feed)
     if machine.feed_mode == "plain":
-        return feed
-    if minutes <= 0:
-        return feed if machine.feed_mode != "inverse_time" else 1e9
+        return np.full(len(tip_len), float(feed))
+    moving = minutes > 0
+    safe = np.where(moving, minutes, 1.0)
     if machine.feed_mode == "inverse_time":
-        return 1.0 / minutes
-    return float(np.linalg.norm(dM)) / minutes
+        return np.where(moving, 1.0 / safe, 1e9)
+    return np.where(moving, np.linalg.norm(dM, axis=1) / safe, float(feed))
 
 
 _WORD = re.compile(r"([A-Z])\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)")
