@@ -309,7 +309,7 @@ def layer_browser(
         draw(change["new"])
         p.render()
 
-    slider.observe(on_change, names="value")
+    slider.observe(_on_main_thread(on_change), names="value")
     return p, slider
 
 
@@ -392,7 +392,7 @@ def base_slider(mesh, base_tol=0.5, *, max_tol=None):
         continuous_update=False,
     )
     draw(base_tol)
-    slider.observe(lambda ch: (draw(ch["new"]), p.render()), names="value")
+    slider.observe(_on_main_thread(lambda ch: (draw(ch["new"]), _refresh(p))), names="value")
     return widgets.VBox(
         [slider, label, p.show(return_viewer=True) if _live() else widgets.Label("")]
     )
@@ -442,6 +442,32 @@ def _refresh(p) -> None:
         except Exception:  # noqa: BLE001 — no view attached yet: nothing to push
             pass
         return
+
+
+def _on_main_thread(fn):
+    """``fn`` as a widget callback that always runs on the thread that built the scene.
+
+    JupyterLab >= 4.4 sends widget messages to a kernel subshell (a second thread in
+    ipykernel >= 7); VTK must render on the thread that owns its OpenGL context, or the trame
+    view turns black. A callback arriving on another thread is handed to the kernel's main
+    event loop (it runs as soon as the kernel is idle); outside a kernel it runs directly.
+    """
+    import asyncio
+    import threading
+
+    owner = threading.current_thread()
+    try:
+        loop = asyncio.get_running_loop()
+    except RuntimeError:
+        loop = None
+
+    def call(*args, **kw):
+        if threading.current_thread() is owner or loop is None or not loop.is_running():
+            return fn(*args, **kw)
+        loop.call_soon_threadsafe(lambda: fn(*args, **kw))
+        return None
+
+    return call
 
 
 def _plotter(plotter=None, window_size=None, **kw):
@@ -663,9 +689,10 @@ def rbf_browser(mesh, centres, values=None, *, n_centres=None, params=None, eps=
 
     draw()
     _camera_for(p, mesh.up)
-    nb.observe(draw, names="value")
+    draw_main = _on_main_thread(draw)
+    nb.observe(draw_main, names="value")
     for s in sliders:
-        s.observe(draw, names="value")
+        s.observe(draw_main, names="value")
     rows = [widgets.HBox(sliders[i : i + 5]) for i in range(0, len(sliders), 5)]
     return p, widgets.VBox([nb, *rows, info])
 
@@ -844,7 +871,7 @@ def metrics_browser(lm, *, scalars="S_V", layer=None, mesh=None, up=None):
     # frame the first layer shown (with some of the part around it); later moves keep the view
     _frame(p, lm.layers[k_slider.value].V, 2.2)
     for w in (k_slider, which, sv, cv):
-        w.observe(draw, names="value")
+        w.observe(_on_main_thread(draw), names="value")
     return p, widgets.VBox([widgets.HBox([k_slider, which]), widgets.HBox([sv, cv]), info])
 
 
@@ -1318,7 +1345,7 @@ def nozzle_browser(geom, *, params=None, layer=None, layers=None, mesh=None, eve
     _camera_for(p, up)
     _frame(p, geom.points[geom.layer == start], 1.6)
     for w in (k_slider, a_slider, b_slider):
-        w.observe(draw, names="value")
+        w.observe(_on_main_thread(draw), names="value")
     return p, widgets.VBox([k_slider, widgets.HBox([a_slider, b_slider]), info])
 
 
@@ -1465,22 +1492,49 @@ def collision_browser(
     up = mesh.up if mesh is not None else np.array([0, 0, 1.0])
     _camera_for(p, up)
     for w in (a_slider, b_slider):
-        w.observe(draw, names="value")
+        w.observe(_on_main_thread(draw), names="value")
     return p, box
 
 
 def plot_orient_search(result, *, ax=None):
     """Collision hits and overhang violations against alpha (beta = 1 - alpha) as evaluated
-    by ``curvelab.collision.auto_orient``; the chosen alpha marked."""
+    by ``curvelab.collision.auto_orient``; the chosen alpha marked.
+
+    Hits are as the search counted them (it may count a subset of the points and stop early:
+    those values are drawn as triangles at the top); values that the overhang bound ruled out
+    (not collision-checked) as grey crosses at the bottom.
+    """
     import matplotlib.pyplot as plt
 
     ev = sorted(result.evaluated, key=lambda e: e[0])
     a = np.array([e[0] for e in ev], dtype=float)
-    hits = np.array([np.nan if e[1] is None else e[1] for e in ev], dtype=float)
+    hits = np.array([np.nan if e[1] is None else float(e[1]) for e in ev])
+    ruled_out = np.array([e[1] is None for e in ev])
     viol = np.array([e[2] for e in ev], dtype=float)
     if ax is None:
         _, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
-    ax.plot(a, hits, "o-", color="crimson", label="collision hits")
+    fin = np.isfinite(hits)
+    ax.plot(a[fin], hits[fin], "o-", color="crimson", label="collision hits (as searched)")
+    top = float(np.nanmax(hits[fin])) * 1.1 if fin.any() else 1.0
+    stopped = np.isinf(hits)
+    if stopped.any():
+        ax.plot(
+            a[stopped],
+            np.full(stopped.sum(), top),
+            "^",
+            color="crimson",
+            mfc="none",
+            label="stopped early (more hits)",
+        )
+    if ruled_out.any():
+        ax.plot(
+            a[ruled_out],
+            np.zeros(ruled_out.sum()),
+            "x",
+            color="0.5",
+            label="ruled out by the overhang bound",
+        )
+    ax.set_ylim(bottom=-0.05 * top, top=top * 1.08)
     ax.set_xlabel("alpha (beta = 1 - alpha)")
     ax.set_ylabel("toolpath points with a hit")
     ax2 = ax.twinx()
@@ -1489,8 +1543,8 @@ def plot_orient_search(result, *, ax=None):
     ax2.set_ylabel("overhang violations")
     ax.axvline(result.alpha, color="k", lw=1)
     ax.set_title(
-        f"chosen alpha {result.alpha:.3f}, beta {result.beta:.3f}: {result.hits} hits, "
-        f"{result.overhang_violations} overhang violations",
+        f"chosen alpha {result.alpha:.3f}, beta {result.beta:.3f}: {result.hits} hits (all "
+        f"points), {result.overhang_violations} overhang violations",
         fontsize=10,
     )
     h1, l1 = ax.get_legend_handles_labels()
@@ -1605,5 +1659,5 @@ def robot_browser(plan, *, every=None):
     p.camera_position = "iso"
     p.camera.up = (0, 0, 1)
     p.reset_camera()
-    k_slider.observe(draw, names="value")
+    k_slider.observe(_on_main_thread(draw), names="value")
     return p, widgets.VBox([k_slider, info])

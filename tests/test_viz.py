@@ -13,8 +13,6 @@ from curvelab.metrics import MetricParams, evaluate_layers
 from curvelab.rbf import RBFDesign, RBFParams, weight_field
 from curvelab.tetmesh import TetMesh, find_base
 
-pytest.importorskip("pyvista")
-
 
 def _image(png):
     import matplotlib.image as mpimg
@@ -211,3 +209,127 @@ def test_table_helpers_report_the_orderings_given(tmp_path):
     assert "| Kitten | 100 | Geodesic | 115 | 1539 | 3.4 | 115 | 1539 | 3.42 |" in md
     assert "| Kitten | 8-10 | 3 | 86 | 900 | 2.1 | 86 | 900 | 2.11 |" in md
     _assert_picture(viz.save(viz.plot_tables(good), tmp_path / "tables.png"))
+
+
+def _square_toolpath(side=20.0, step=1.0, height=0.3, layers=2):
+    """Square perimeters stacked ``height`` apart, nozzle vertical; a travel between layers."""
+    from curvelab.toolpath import Toolpath
+
+    t = np.arange(0.0, 4 * side, step)
+    u, k = t % side, (t // side).astype(int)
+    x = np.select([k == 0, k == 1, k == 2, k == 3], [u, side + 0 * u, side - u, 0 * u])
+    y = np.select([k == 0, k == 1, k == 2, k == 3], [0 * u, u, side + 0 * u, side - u])
+    P = np.concatenate(
+        [np.column_stack([x - side / 2, y - side / 2, np.full(len(t), (j + 1) * height)])
+         for j in range(layers)]
+    )  # fmt: skip
+    n = len(P)
+    travel = np.zeros(n, bool)
+    travel[:: len(t)] = True
+    seg = np.linalg.norm(np.diff(P, axis=0), axis=1) * ~travel[1:]
+    E = np.concatenate([[0.0], np.cumsum(seg * 0.7 * height / (np.pi * 0.875**2))])
+    return Toolpath(
+        points=P,
+        directions=np.tile([0.0, 0.0, 1.0], (n, 1)),
+        thickness=np.full(n, height),
+        extrusion=E,
+        layer=np.repeat(np.arange(layers), len(t)),
+        island=np.zeros(n, np.int64),
+        travel=travel,
+    )
+
+
+def test_robot_plan_figure_and_arm_browser(tmp_path):
+    from curvelab.machine import default_cell, plan_robot
+
+    plan = plan_robot(_square_toolpath(), default_cell())
+    assert plan.valid, plan.problems
+    _assert_picture(viz.save(viz.plot_robot_plan(plan), tmp_path / "joints.png"))
+    p, controls = viz.robot_browser(plan)
+    slider, info = controls.children
+    viz.save(p, tmp_path / "arm0.png")
+    _assert_picture(tmp_path / "arm0.png")
+    before = info.value
+    slider.value = slider.max  # the last sample: another pose, the whole path printed
+    assert info.value != before and f"t = {plan.times[-1]:.2f} s" in info.value
+    viz.save(p, tmp_path / "arm1.png")
+    assert np.abs(_image(tmp_path / "arm0.png") - _image(tmp_path / "arm1.png")).max() > 0.1
+
+
+def _square_geometry(side_normal=(1.0, 0.0, 0.0)):
+    """Two stacked square perimeters whose layer normal P_N lies sideways (``side_normal``) and
+    whose mean normal P_avg is vertical: alpha = 1 gives a vertical nozzle, beta = 1 a sideways
+    one that lies in the beads printed before."""
+    from curvelab.toolpath import PathGeometry
+
+    tp = _square_toolpath()
+    n = len(tp)
+    return PathGeometry(
+        points=tp.points,
+        normals=np.tile(side_normal, (n, 1)),
+        mean_normals=np.tile([0.0, 0.0, 1.0], (n, 1)),
+        thickness=tp.thickness,
+        layer=tp.layer,
+        island=tp.island,
+        travel=tp.travel,
+        level=np.zeros(n, np.int64),
+        loop=tp.layer.copy(),
+    )
+
+
+def test_nozzle_browser_follows_alpha_and_beta(tmp_path):
+    from curvelab.toolpath import ToolpathParams
+
+    geom = _square_geometry()
+    p, controls = viz.nozzle_browser(geom, params=ToolpathParams(alpha=1.0, beta=0.0), layer=1)
+    k, (a, b), info = controls.children[0], controls.children[1].children, controls.children[2]
+    assert "median 90.0 deg" in info.value  # P_V = P_avg: vertical, 90 deg from the side normal
+    _assert_picture(viz.save(p, tmp_path / "n0.png"))
+    a.value, b.value = 0.0, 1.0  # P_V = P_N
+    assert "median 0.0 deg" in info.value and "max 0.0 deg" in info.value
+    a.value = 1.0  # equal weights: 45 deg between the two
+    assert "median 45.0 deg" in info.value
+    k.value = 0
+    assert info.value.startswith("layer 0:")
+
+
+def test_collision_browser_hits_follow_the_orientation(tmp_path):
+    from curvelab.collision import PrintedPart
+    from curvelab.toolpath import ToolpathParams, build_toolpath
+
+    geom = _square_geometry()
+    params = ToolpathParams(alpha=1.0, beta=0.0, travel_lift=0.0)
+    part = PrintedPart(build_toolpath(geom, params), up=(0, 0, 1))
+    p, controls = viz.collision_browser(geom, part, params=params)
+    (a, b), info = controls.children[0].children, controls.children[1]
+    assert controls.report.hits == 0 and ": 0 of" in info.value  # vertical nozzle: clear
+    a.value, b.value = 0.0, 1.0  # sideways nozzle: through the beads below and the platform
+    assert controls.report.hits > 0 and "worst layer" in info.value
+    _assert_picture(viz.save(p, tmp_path / "c1.png"))
+
+
+def test_widget_callbacks_run_on_the_thread_that_built_the_scene():
+    """A callback fired from another thread (a kernel subshell) waits for the owner's event
+    loop; without a running loop it runs at once."""
+    import asyncio
+    import threading
+
+    seen = []
+
+    async def kernel_like():
+        cb = viz._on_main_thread(lambda: seen.append(threading.current_thread()))
+        t = threading.Thread(target=cb)
+        t.start()
+        t.join()
+        assert seen == []  # handed over, not run on the other thread
+        await asyncio.sleep(0.05)
+
+    asyncio.run(kernel_like())
+    assert seen == [threading.main_thread()]
+    direct = viz._on_main_thread(lambda: seen.append("direct"))
+    threading.Thread(target=direct).start()
+    for _ in range(100):
+        if "direct" in seen:
+            break
+        threading.Event().wait(0.01)
+    assert seen[-1] == "direct"
