@@ -63,7 +63,25 @@ from the field itself in milliseconds:
   vertices off the platform whose printing direction (unit per-tet ``grad phi``,
   volume-averaged into the vertex) makes more than 135 deg with the outward vertex normal.
 
-Reported numbers come from the full metric (:func:`full_scores`, ``curvelab.metrics``).
+How well the estimate ranks candidates like the full metric (``bench/bench_optimize.py rank``:
+the geodesic field and 20 random N_B = 8 designs per model, log centre values uniform in
+``[-s, s]``, s = 0.15/0.3/0.6, at the geodesic layer budget; Spearman rank correlation of
+estimate and full metric over the 21 fields):
+
+============  ========  ========  ========  =============================
+model         VE        V_U       V_O       VE/VE_geo + V_U/V_U_geo
+============  ========  ========  ========  =============================
+kitten        0.91      0.98      1.00      0.76
+2-genus       1.00      0.97      (equal)   0.94
+3-genus       0.98      0.96      1.00      0.80
+============  ========  ========  ========  =============================
+
+The curvature settings (no Hessian smoothing, ``curvature_gain`` 1.3) were picked on the kitten
+and the 2-genus model among smoothing 0/1/2 and gain 1/1.3 (V_U: 0.74 and 0.28 with one
+smoothing pass and no gain) and confirmed on the 3-genus model (0.96; 0.90 before). The
+estimated V_U is then of the full metric's size (full / estimate 0.7–1.1). One estimate takes
+0.08–0.15 s on these ~52k-tet models against 27–69 s for the full metric (0.11 s CPU at
+97k tets). Reported numbers come from the full metric (:func:`full_metrics`, ``curvelab.metrics``).
 
 Parallel evaluation: one :class:`Evaluator` per process (built once per worker by an initializer,
 never pickled per task), local processes (``workers``, started with "spawn": a script that
@@ -141,6 +159,10 @@ class EstimateParams:
     base_band : float, mm: surface within this height of the platform is the base (no overhang,
         no staircase)
     smoothing : int, Hessian averaging passes of the curvature estimate
+    curvature_gain : float, factor on the estimated principal curvatures before ``C_V`` is
+        formed. The field's Hessian, differentiated on ~2 mm tets, sees less curvature than
+        the metric's quadric fit on layers remeshed at 1 mm; see the module notes for how 0
+        smoothing passes and a gain of 1.3 were chosen against the full metric.
     """
 
     sv_max: float = 0.2  # Eq. 8
@@ -151,7 +173,8 @@ class EstimateParams:
     k2_ve: float = 200.0  # mm^3, §3.1.3 (DESIGN's K2)
     overhang_deg: float = 135.0  # §2.5.3
     base_band: float = 0.5  # mm, DESIGN base_tol
-    smoothing: int = 1  # Hessian averaging passes (level_set_curvatures)
+    smoothing: int = 0  # Hessian averaging passes (level_set_curvatures); see the notes
+    curvature_gain: float = 1.3  # estimated curvature x this before the C_V test; see the notes
 
     @classmethod
     def from_metric_params(cls, mp, **kw) -> EstimateParams:
@@ -169,7 +192,13 @@ class EstimateParams:
         )
 
     def __post_init__(self):
-        for name in ("cv_min", "cv_length", "remesh_edge", "k1_vu", "k2_ve"):
+        if (
+            isinstance(self.smoothing, bool)
+            or int(self.smoothing) != self.smoothing
+            or not (0 <= self.smoothing <= 5)
+        ):
+            raise InputError(f"smoothing: expected an integer in [0, 5], got {self.smoothing!r}")
+        for name in ("cv_min", "cv_length", "remesh_edge", "k1_vu", "k2_ve", "curvature_gain"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise InputError(f"{name}: must be finite and > 0, got {v!r}")
@@ -455,7 +484,7 @@ def estimate_scores(ev: Evaluator, fld: Field) -> Scores:
     k1, k2 = level_set_curvatures(ev.solver.G, geo.avg, ev.mesh.T, g, e.smoothing)
     with np.errstate(invalid="ignore", divide="ignore"):
         sv = (2 / np.pi) * np.arctan2(k1 + k2, k2 - k1)
-        cv = np.sqrt(0.5 * (k1**2 + k2**2)) * e.cv_length
+        cv = np.sqrt(0.5 * (k1**2 + k2**2)) * (e.cv_length * e.curvature_gain)
     risk = (sv < e.sv_max) & (cv > e.cv_min) & np.isfinite(sv)
     a_vertex = np.sqrt(3) / 2 * e.remesh_edge**2
     vu_tet = np.where(risk, geo.vol * gn / (dF * a_vertex), 0.0)

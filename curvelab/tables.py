@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import io as _io
+import logging
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -56,6 +57,7 @@ __all__ = [
     "to_csv",
 ]
 
+log = logging.getLogger(__name__)
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 NB_RANGES = ((2, 3), (4, 6), (8, 10))  # paper Table 2
 
@@ -230,6 +232,7 @@ def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None) -> dict:
     planar = planar_field(mesh, ev0.base)
     s_pl = full_metrics(ev0, planar, workers=cfg.workers)[0]
     s_geo = full_metrics(ev0, ev0.geodesic, workers=cfg.workers)[0]
+    log.info("tables: %s planar %s, geodesic %s", spec.name, s_pl, s_geo)
     rows1.append(_row(spec.label, "planar", s_pl))
     rows1.append(_row(spec.label, "geodesic", s_geo))
     rng = np.random.default_rng(cfg.seed)
@@ -255,6 +258,7 @@ def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None) -> dict:
             if full_rank_key(s_seed, s_geo) < full_rank_key(s, s_geo):
                 s, chosen = s_seed, ev.decode(x_seed)
         prev = chosen
+        log.info("tables: %s N_B %d-%d: %s", spec.name, lo, hi, s)
         rows2.append(
             _row(spec.label, f"rbf N_B {lo}-{hi}", s,
                  {"N_B": prev.n_centres, "evals": res.n_evals,
@@ -281,9 +285,12 @@ def run_tables(models=None, *, quick: bool = True, progress=None, **kw) -> dict:
     for n in names:
         if n not in MODELS:
             raise InputError(f"model: expected one of {sorted(MODELS)}, got {n!r}")
+    from curvelab.progress import progress as bar
+
     out = {"mode": "quick" if quick else "full", "models": []}
-    for n in names:
+    for n in bar(names, total=len(names), desc="tables", enabled=progress):
         out["models"].append(run_model(MODELS[n], cfg, progress=progress))
+        log.info("tables: %s done in %.0f s", n, out["models"][-1]["seconds"])
     return out
 
 

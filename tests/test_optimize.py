@@ -296,6 +296,10 @@ def test_bad_estimate_parameters_raise():
         EstimateParams(cv_length=0)
     with pytest.raises(InputError, match="overhang_deg"):
         EstimateParams(overhang_deg=45)
+    with pytest.raises(InputError, match="smoothing: expected an integer"):
+        EstimateParams(smoothing=-1)
+    with pytest.raises(InputError, match="curvature_gain"):
+        EstimateParams(curvature_gain=0.0)
 
 
 def test_bad_run_arguments_raise(ev):
