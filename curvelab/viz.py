@@ -427,21 +427,10 @@ def plot_distance_vs_height(mesh, field, *, ax=None):
 
 
 def _refresh(p) -> None:
-    """Re-render ``p`` after a widget changed it; with the trame backend also push the new
-    scene to the browser views (pyvista's trame viewer keeps its own copy)."""
+    """Re-render ``p`` after a widget changed it. The trame views register a render callback on
+    the plotter, so this also pushes the new scene to the browser. (Do not create a trame
+    viewer here: one made before ``show()`` leaves the view blank.)"""
     p.render()
-    if not _live():
-        return
-    for mod in ("trame_pyvista.ui", "pyvista.trame.ui"):
-        try:
-            get_viewer = __import__(mod, fromlist=["get_viewer"]).get_viewer
-        except Exception:  # noqa: BLE001 — the trame pieces are optional
-            continue
-        try:
-            get_viewer(p).update()
-        except Exception:  # noqa: BLE001 — no view attached yet: nothing to push
-            pass
-        return
 
 
 def _on_main_thread(fn):
