@@ -31,6 +31,8 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_foundation.py
 	$(BIN)/python bench/bench_metrics.py
+	$(BIN)/python bench/bench_toolpath.py
+	$(BIN)/python bench/bench_optimize.py
 
 # opt-in: JupyterLab + headless Chromium (needs: apt-get install -y chromium; npm)
 browser-trial: $(STAMP)
