@@ -1334,9 +1334,14 @@ def choose_by_full_metric(
     workers: int = 1,
     baseline: Scores | None = None,
 ) -> FullChoice:
-    """Score the ``k`` Pareto designs with the smallest normalised objective sum by the full
-    metric and choose one: first those that beat the geodesic field's full scores on VE and
-    V_U with V_O no worse, then the smallest ``VE / VE_geo + V_U / V_U_geo``.
+    """Score ``k`` Pareto designs by the full metric and choose one.
+
+    Candidates: the feasible Pareto designs with the smallest worst normalised objective
+    ``max(VE / VE_geo, V_U / V_U_geo)`` (in-loop values), i.e. those that improve on the
+    geodesic field in both objectives by the largest common margin; the sum would favour
+    lopsided designs that trade one objective for the other. Choice among them: first those
+    that beat the geodesic field's full scores on VE and V_U with V_O no worse, then the
+    smallest ``VE / VE_geo + V_U / V_U_geo`` (:func:`full_rank_key`).
 
     ``baseline``: the geodesic field's full scores when already known (else computed).
     """
@@ -1344,7 +1349,7 @@ def choose_by_full_metric(
         baseline if baseline is not None else full_metrics(ev, ev.geodesic, workers=workers)[0]
     )
     F = result.F
-    s = F.sum(axis=1)
+    s = F.max(axis=1)
     s = np.where(result.feasible, s, np.inf) if result.feasible.any() else s
     cand = [int(i) for i in np.argsort(s, kind="stable")[: max(1, k)]]
     full, detail = {}, {}

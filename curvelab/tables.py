@@ -19,7 +19,7 @@ Modes:
   a GA of 8 x 3 per N_B range, no re-ranking. It exercises the whole path quickly; its numbers
   are not results.
 * ``full`` (the real run): the models as stored (3holes at ~60k tets), remeshed layers,
-  NSGA-II 40 x 25 per N_B range, the 3 best Pareto designs re-scored by the full metric.
+  NSGA-II 40 x 25 per N_B range, 4 Pareto designs re-scored by the full metric.
 
 Table 2 runs the N_B ranges in increasing order and seeds each larger range with the best design
 of the smaller one, padded with extra centres whose values are the smaller design's weight at
@@ -108,7 +108,7 @@ def table_config(quick: bool, **kw) -> TableConfig:
     if quick:
         base = TableConfig(quick=True, pop_size=8, n_gen=3, rerank=0, layer_height=0.8)
     else:
-        base = TableConfig(quick=False, pop_size=40, n_gen=25, rerank=3)
+        base = TableConfig(quick=False, pop_size=40, n_gen=25, rerank=4)
     return replace(base, **kw)
 
 
