@@ -296,8 +296,9 @@ notebook(
     ),
     md(
         "The RBF orderings (RBF no worse than Geodesic on V_O, better on V_U and VE; Table 2: better with "
-        "more centres) are printed, not checked: in quick mode (a GA of 8 x 3 on coarse copies, scored by "
-        "its estimates) they do not hold; they are what the full run is for."
+        "more centres) are printed, not checked: in quick mode (a GA of 8 x 3 on coarse copies) they are "
+        "not reliable — some hold, some do not, and small margins move when the optimiser is tuned. "
+        "They are what the full run (`QUICK = False`) is for."
     ),
     "print(viz.table_orderings(result, 'rbf_vs_geodesic'))\nprint(viz.table_orderings(result, 'nb'))",
 )
