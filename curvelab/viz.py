@@ -143,12 +143,22 @@ def setup_notebook(backend: str | None = None) -> str:
     ``CURVELAB_NOTEBOOK_BACKEND`` overrides (the test command sets it to ``static``).
     """
     import os
+    import warnings
 
     pv = _pv()
     backend = backend or os.environ.get("CURVELAB_NOTEBOOK_BACKEND") or "trame"
+    if backend != "static" and "VTK_WASM_DIR_OVERRIDE" not in os.environ:
+        # The server-rendered trame view needs no VTK.wasm, but trame-vtklocal (pulled in by
+        # trame-pyvista) downloads it when its server starts unless pointed at a local folder;
+        # offline that download fails with a traceback in the first 3D cell's output.
+        wasm = Path.home() / ".cache" / "curvelab" / "vtk-wasm-none"
+        wasm.mkdir(parents=True, exist_ok=True)
+        os.environ["VTK_WASM_DIR_OVERRIDE"] = str(wasm)
     try:
         pv.set_jupyter_backend(backend)
-    except Exception:  # trame pieces missing: fall back rather than fail the notebook
+    except ImportError as exc:  # trame pieces missing: say so, then fall back to static
+        msg = f"pyvista backend {backend!r} unavailable ({exc}); using 'static'"
+        warnings.warn(msg, stacklevel=2)
         backend = "static"
         pv.set_jupyter_backend(backend)
     pv.global_theme.window_size = [900, 700]
