@@ -137,6 +137,19 @@ __all__ += [
 ]
 
 
+def _alpha_beta_sliders(params):
+    """The Eq. 12 alpha and beta sliders, starting at ``params.alpha`` / ``params.beta``."""
+    import ipywidgets as widgets
+
+    return tuple(
+        widgets.FloatSlider(
+            value=getattr(params, name), min=0.0, max=1.0, step=0.01, description=name,
+            continuous_update=False,
+        )
+        for name in ("alpha", "beta")
+    )
+
+
 def setup_notebook(backend: str | None = None) -> str:
     """Pick pyvista's Jupyter backend: ``trame`` live, ``static`` under tests or when asked.
 
@@ -1279,17 +1292,7 @@ def nozzle_browser(geom, *, params=None, layer=None, layers=None, mesh=None, eve
     k_slider = widgets.SelectionSlider(
         options=ids, value=start, description="layer", continuous_update=False
     )
-    a_slider = widgets.FloatSlider(
-        value=params.alpha,
-        min=0.0,
-        max=1.0,
-        step=0.01,
-        description="alpha",
-        continuous_update=False,
-    )
-    b_slider = widgets.FloatSlider(
-        value=params.beta, min=0.0, max=1.0, step=0.01, description="beta", continuous_update=False
-    )
+    a_slider, b_slider = _alpha_beta_sliders(params)
     info = widgets.HTML()
 
     def draw(*_):
@@ -1416,17 +1419,7 @@ def collision_browser(
     if mesh is not None:
         p.add_mesh(surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.1)
     state = {}
-    a_slider = widgets.FloatSlider(
-        value=params.alpha,
-        min=0.0,
-        max=1.0,
-        step=0.01,
-        description="alpha",
-        continuous_update=False,
-    )
-    b_slider = widgets.FloatSlider(
-        value=params.beta, min=0.0, max=1.0, step=0.01, description="beta", continuous_update=False
-    )
+    a_slider, b_slider = _alpha_beta_sliders(params)
     info = widgets.HTML()
     box = widgets.VBox([widgets.HBox([a_slider, b_slider]), info])
 
