@@ -195,3 +195,14 @@ def test_model_command_writes_a_tet_file(tmp_path, capsys):
     assert mesh.n_tets > 500 and mesh.height.max() > 20
     assert main(["model", "pretzel", "--out", str(out)]) == 2
     assert "unknown name" in capsys.readouterr().err
+
+
+def test_compare_adds_an_rbf_column(slab, tmp_path, capsys):
+    out = tmp_path / "cmp"
+    args = ["compare", str(slab), "--methods", "geodesic,rbf", "--nb", "2", "--pop", "4",
+            "--gens", "1", "--out", str(out)]
+    assert main(args) == 0
+    table = (out / "compare.md").read_text()
+    assert "| geodesic |" in table and "| rbf |" in table
+    assert main(["compare", str(slab), "--methods", "rbf,voronoi", "--out", str(out)]) == 2
+    assert "unknown method 'voronoi'" in capsys.readouterr().err

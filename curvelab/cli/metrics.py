@@ -128,8 +128,12 @@ def register(sub) -> None:
     p.add_argument(
         "--methods",
         default="planar,geodesic",
-        help="comma-separated methods (default planar,geodesic)",
+        help="comma-separated methods: planar, geodesic, rbf (default planar,geodesic)",
     )
+    p.add_argument("--nb", type=int, default=8, help="rbf: number of RBF centres (default 8)")
+    p.add_argument("--pop", type=int, default=40, help="rbf: GA population (default 40)")
+    p.add_argument("--gens", type=int, default=25, help="rbf: GA generations (default 25)")
+    p.add_argument("--seed", type=int, default=0, help="rbf: GA seed (default 0)")
     p.add_argument(
         "--out",
         default=None,
@@ -287,6 +291,26 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _rbf_field_and_layers(mesh, slice_params, args, metric_params):
+    """The RBF column: a seeded NSGA-II run (curvelab.optimize), its chosen field and layers."""
+    from curvelab.layers import layer_values, slice_field
+    from curvelab.optimize import OptimizeParams, optimize_rbf
+    from curvelab.rbf import RBFParams
+
+    params = OptimizeParams(
+        rbf=RBFParams(layer_height=slice_params.layer_height),
+        nb=(args.nb, args.nb),
+        pop_size=args.pop,
+        n_gen=args.gens,
+        seed=args.seed,
+        base_tol=slice_params.base_tol,
+        t_factor=slice_params.t_factor,
+    )
+    _, field, _ = optimize_rbf(mesh, params, metric_params=metric_params, rerank=3)
+    values = layer_values(field.phi, slice_params.layer_height)
+    return field, slice_field(mesh, field.phi, values, grad=field.grad)
+
+
 def cmd_compare(args) -> int:
     from curvelab.io import atomic_dir, atomic_write
     from curvelab.pipeline import METHODS, slice_model
@@ -294,21 +318,28 @@ def cmd_compare(args) -> int:
     methods = [m.strip() for m in str(args.methods).split(",") if m.strip()]
     if not methods:
         raise InputError("--methods: give at least one method, e.g. planar,geodesic")
-    bad = [m for m in methods if m not in METHODS]
+    known = (*METHODS, "rbf")
+    bad = [m for m in methods if m not in known]
     if bad:
-        raise InputError(f"--methods: unknown method {bad[0]!r} (known: {', '.join(METHODS)})")
+        raise InputError(f"--methods: unknown method {bad[0]!r} (known: {', '.join(known)})")
     if len(set(methods)) != len(methods):
         raise InputError(f"--methods: {args.methods!r} names a method twice")
     params = _params(args)
-    slice_params = {m: _slice_params(m, args.layer_height) for m in methods}
+    slice_params = {
+        m: _slice_params("geodesic" if m == "rbf" else m, args.layer_height) for m in methods
+    }
     out = Path(args.out) if args.out else Path("out") / f"compare_{Path(args.model).stem}"
     mesh = load_model_from_args(args)
     results, tables, timings = {}, {}, {}
     for method in methods:
         t0 = time.perf_counter()
-        res = slice_model(mesh, slice_params[method])
+        if method == "rbf":
+            field, layers = _rbf_field_and_layers(mesh, slice_params[method], args, params)
+        else:
+            res = slice_model(mesh, slice_params[method])
+            field, layers = res.field, res.layers
         t1 = time.perf_counter()
-        m = _evaluate(mesh, res.field, res.layers, params, args)
+        m = _evaluate(mesh, field, layers, params, args)
         results[method] = m.totals()
         tables[method] = m.to_rows()
         timings[method] = {
