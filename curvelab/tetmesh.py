@@ -233,6 +233,16 @@ def _first_pairs(E: np.ndarray, k: int = 3) -> str:
     return ", ".join(f"({int(a)}, {int(b)})" for a, b in E[:k])
 
 
+def _check_finite(V: np.ndarray, name: str, src) -> None:
+    bad = ~np.all(np.isfinite(V), axis=1)
+    if bad.any():
+        raise InputError(
+            f"{name}: {int(bad.sum())} vertices have non-finite coordinates "
+            f"(first: {int(np.flatnonzero(bad)[0])})",
+            src,
+        )
+
+
 def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
     """Check that a triangle surface can be tetrahedralised: finite, in range, closed, manifold.
 
@@ -275,13 +285,7 @@ def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
         raise InputError(f"surface triangles: expected shape (k,3), got {F.shape}", src)
     if len(V) == 0 or len(F) == 0:
         raise InputError(f"surface is empty ({len(V)} vertices, {len(F)} triangles)", src)
-    bad = ~np.all(np.isfinite(V), axis=1)
-    if bad.any():
-        raise InputError(
-            f"surface: {int(bad.sum())} vertices have non-finite coordinates "
-            f"(first: {int(np.flatnonzero(bad)[0])})",
-            src,
-        )
+    _check_finite(V, "surface", src)
     bad = np.any((F < 0) | (F >= len(V)), axis=1)
     if bad.any():
         raise InputError(
@@ -520,13 +524,7 @@ def validate(V, T, *, source: str = "", return_map: bool = False):
         raise InputError("V: mesh has no vertices", src)
     if len(T) == 0:
         raise InputError("T: mesh has no tetrahedra", src)
-    bad = ~np.all(np.isfinite(V), axis=1)
-    if bad.any():
-        raise InputError(
-            f"V: {int(bad.sum())} vertices have non-finite coordinates "
-            f"(first: {int(np.flatnonzero(bad)[0])})",
-            src,
-        )
+    _check_finite(V, "V", src)
     n = len(V)
     bad = np.any((T < 0) | (T >= n), axis=1)
     if bad.any():

@@ -9,6 +9,18 @@ import pytest
 
 from curvelab.tetmesh import TetMesh, tet_volumes
 
+# Unit cube surface, outward triangles.
+CUBE_V = np.array(
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
+    dtype=float,
+)
+CUBE_F = np.array(
+    [
+        [0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+        [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7],
+    ]
+)  # fmt: skip
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 # Kuhn subdivision of the unit cube into 6 positively oriented tets along the 0-7 diagonal.

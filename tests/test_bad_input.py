@@ -14,22 +14,11 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
-from conftest import box_mesh
 
+from conftest import CUBE_F, CUBE_V, box_mesh
 from curvelab.errors import InputError
 from curvelab.io import atomic_dir, atomic_write, load_model, write_tet
 from curvelab.tetmesh import TetMesh, find_base
-
-CUBE_V = np.array(
-    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
-    dtype=float,
-)
-CUBE_F = np.array(
-    [
-        [0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-        [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7],
-    ]
-)  # fmt: skip
 
 GOOD_TET = "4 vertices\n1 tets\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n4 0 1 2 3\n"
 

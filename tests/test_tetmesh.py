@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import box_mesh
 
+from conftest import CUBE_F, CUBE_V, box_mesh
 from curvelab.errors import InputError
 from curvelab.tetmesh import (
     TetMesh,
@@ -17,18 +17,6 @@ from curvelab.tetmesh import (
     tetrahedralize,
     validate,
 )
-
-# Unit cube surface, outward triangles.
-CUBE_V = np.array(
-    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
-    dtype=float,
-)
-CUBE_F = np.array(
-    [
-        [0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-        [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7],
-    ]
-)  # fmt: skip
 
 # One positively oriented tet and a spare point.
 TET_V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
