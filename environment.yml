@@ -18,6 +18,7 @@ dependencies:
   - dask>=2024.1
   - distributed>=2024.1
   - pytest>=8
+  - hypothesis>=6.100
   - ruff>=0.4
   - nbval>=0.11
   - nbformat>=5.9
