@@ -9,15 +9,17 @@ SIGTERM or SIGHUP leaves neither a half-written file nor a temporary folder behi
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import tempfile
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 from curvelab.errors import InputError
 
-__all__ = ["atomic_dir", "atomic_write"]
+__all__ = ["MARKER", "atomic_dir", "atomic_write", "check_output_path", "folder_kind"]
 
 
 def _umask() -> int:
@@ -57,41 +59,110 @@ def _remove_empty(dirs: list[Path]) -> None:
             d.rmdir()
 
 
-@contextlib.contextmanager
-def atomic_dir(path) -> Iterator[Path]:
-    """Create the output folder ``path`` atomically.
+MARKER = ".curvelab"  # JSON {"kind": ...} in every folder curvelab writes
 
-    Yields a fresh temporary folder beside ``path`` (same parent, named ``.<name>.tmp-XXXX``).
-    When the ``with`` block ends normally the temporary folder is renamed to ``path``; an
-    existing folder at ``path`` is replaced (moved aside, the new one moved in, the old one
-    deleted). When the block raises, the temporary folder (and any parent folders this call
-    created) is removed and the exception propagates, so no partial output is left.
+
+def folder_kind(path) -> str | None:
+    """The kind a curvelab-written folder declares in its marker, or ``None``."""
+    marker = Path(path) / MARKER
+    try:
+        data = json.loads(marker.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    kind = data.get("kind") if isinstance(data, dict) else None
+    return kind if isinstance(kind, str) else None
+
+
+def _refuse_replace(path: Path, kind: str | None, inputs, overwrite: bool) -> None:
+    """Raise unless replacing the existing folder ``path`` loses nothing the user owns."""
+    real = path.resolve()
+    for src in inputs:
+        if src is None:
+            continue
+        s = Path(src).resolve()
+        if real == s or real in s.parents:
+            raise InputError(
+                f"output folder {str(path)!r} holds this command's input {str(src)!r}; "
+                "choose another --out"
+            )
+    cwd = Path.cwd().resolve()
+    if real == cwd or real in cwd.parents or real == Path.home().resolve():
+        raise InputError(f"output folder {str(path)!r} is the current or home folder or above it")
+    if overwrite:
+        return
+    found = folder_kind(path)
+    if found is None:
+        raise InputError(
+            f"output folder {str(path)!r} exists and was not written by curvelab; "
+            "choose a new folder (or pass --overwrite to replace it)"
+        )
+    if kind is not None and found != kind:
+        raise InputError(
+            f"output folder {str(path)!r} holds a curvelab {found} folder, not a {kind} folder; "
+            "choose another --out (or pass --overwrite)"
+        )
+
+
+def check_output_path(path) -> Path:
+    """Refuse output names that normalise to something else (``X/.``, ``..``, ``''``)."""
+    text = os.fspath(path)
+    if not isinstance(text, str):
+        text = os.fsdecode(text)
+    stripped = text.rstrip("/")
+    last = stripped.rsplit("/", 1)[-1] if stripped else ""
+    if last in ("", ".", ".."):
+        raise InputError(f"output folder {text!r}: give a folder name, not {last or text!r}")
+    return Path(text)
+
+
+@contextlib.contextmanager
+def atomic_dir(
+    path, *, kind: str | None = None, inputs=(), overwrite: bool = False
+) -> Iterator[Path]:
+    """Create the output folder ``path`` atomically, replacing only what curvelab wrote.
+
+    Yields a fresh temporary folder beside ``path`` (same parent, named ``.<name>.tmp-XXXX``)
+    that already holds the marker file :data:`MARKER` with ``kind``. When the ``with`` block
+    ends normally the temporary folder is renamed to ``path``. An existing folder at ``path`` is
+    replaced only when its marker says curvelab wrote it (and, with ``kind``, the same kind of
+    folder), or with ``overwrite``; never when it is or contains one of ``inputs``, the current
+    folder or the home folder. When the block raises (or the process gets SIGINT/SIGTERM/SIGHUP,
+    which the CLI turns into exceptions), the temporary folder and any parent folders this call
+    created are removed and the exception propagates, so no partial output is left and the old
+    folder is untouched.
 
     Parameters
     ----------
     path : str or os.PathLike
         The folder to create or replace.
+    kind : str, optional
+        What the folder is (``"run"``, ``"toolpath"``, ``"plan"``, ...), written to the marker.
+    inputs : iterable of paths
+        The command's input files and folders; the output may not be or contain any of them.
+    overwrite : bool
+        Replace an existing folder even when curvelab did not write it (never an input).
 
     Raises
     ------
     InputError
-        When the parent cannot be created or written (checked with ``os.access`` and by creating
-        the temporary folder, since ``os.access`` says yes to root), or ``path`` exists and is
-        not a folder.
+        When the name normalises away (``X/.``), the folder exists and may not be replaced, the
+        parent cannot be created or written (checked with ``os.access`` and by creating the
+        temporary folder, since ``os.access`` says yes to root), or ``path`` exists and is not
+        a folder.
 
     Examples
     --------
-    >>> with atomic_dir("out/kitten") as tmp:  # doctest: +SKIP
+    >>> with atomic_dir("out/kitten", kind="run") as tmp:  # doctest: +SKIP
     ...     (tmp / "summary.json").write_text("{}")
     """
-    path = Path(path)
-    if path.name in ("", ".", ".."):
-        raise InputError(f"output folder {str(path)!r}: give a folder name, not {path.name!r}")
+    path = check_output_path(path)
     parent = path.parent
-    if path.exists() and not path.is_dir():
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
         raise InputError(f"output folder {str(path)!r} exists and is not a folder")
     if parent.exists() and not parent.is_dir():
         raise InputError(f"output folder {str(parent)!r} is not a folder")
+    if path.exists():
+        _refuse_replace(path, kind, inputs, overwrite)
     created = _make_parents(parent)
     if not os.access(parent, os.W_OK | os.X_OK):
         _remove_empty(created)
@@ -101,8 +172,9 @@ def atomic_dir(path) -> Iterator[Path]:
     except OSError as exc:
         _remove_empty(created)
         raise _parent_error(parent, exc) from None
-    os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private (0700)
     try:
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private (0700)
+        (tmp / MARKER).write_text(json.dumps({"kind": kind or "output"}) + "\n")
         yield tmp
         _move_into_place(tmp, path)
     except BaseException:
@@ -117,13 +189,13 @@ def _move_into_place(tmp: Path, path: Path) -> None:
     if not path.exists():
         os.rename(tmp, path)
         return
-    old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-    os.rename(path, old / path.name)
+    # move the old folder aside under a fresh name (no placeholder folder to leave behind)
+    old = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:12]}"
+    os.rename(path, old)
     try:
         os.rename(tmp, path)
     except OSError:
-        os.rename(old / path.name, path)  # put the old folder back
-        old.rmdir()
+        os.rename(old, path)  # put the old folder back
         raise
     shutil.rmtree(old, ignore_errors=True)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
 
 from curvelab import __version__
@@ -40,7 +41,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum, frame):
+    # SIGTERM (timeout, kill) and SIGHUP (closed terminal) unwind like Ctrl-C, so every
+    # ``with atomic_dir(...)`` removes its temporary folder on the way out.
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            signal.signal(sig, _terminate)
+        except (ValueError, OSError):  # not the main thread (tests calling main() in a thread)
+            pass
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(
@@ -55,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, IsADirectoryError, PermissionError, NotADirectoryError) as exc:
         name = exc.filename or ""
         print(f"curvelab: error: {name}: {exc.strerror}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:  # e.g. a file name too long for the file system
+        name = exc.filename or ""
+        print(f"curvelab: error: {name}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("curvelab: interrupted", file=sys.stderr)
