@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from curvelab.errors import InputError
+from curvelab.meshops import boundary_loops, tet_gradient, vertex_normals
 
 __all__ = ["Layer"]
 
@@ -59,7 +60,7 @@ class Layer:
         return np.concatenate(self.boundary_loops)
 
 
-__all__ += ["layer_values", "extract_isosurface", "slice_field", "boundary_loops", "vertex_normals"]
+__all__ += ["layer_values", "extract_isosurface", "slice_field"]
 
 _EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 _EDGE_ID = {tuple(e): i for i, e in enumerate(_EDGES.tolist())}
@@ -163,7 +164,7 @@ def _march(V, T, phi, values, TE=None, grad=None):
     inv, ft, fk = inv[ok], ft[ok], fk[ok]
     # orient along grad phi
     nrm = np.cross(P[inv[:, 1]] - P[inv[:, 0]], P[inv[:, 2]] - P[inv[:, 0]])
-    g = grad[ft] if grad is not None else _tet_grad(V, T, phi, ft)
+    g = grad[ft] if grad is not None else tet_gradient(V, T, phi, ft)
     flip = np.einsum("ij,ij->i", nrm, g) < 0
     inv[flip] = inv[flip][:, [0, 2, 1]]
     # split into layers: points are sorted by key, hence by layer
@@ -193,13 +194,6 @@ def _dedupe_faces(F, ft):
     return F[idx], ft[idx]
 
 
-def _tet_grad(V, T, phi, tets):
-    x0 = V[T[tets, 0]]
-    D = np.stack([V[T[tets, i]] - x0 for i in (1, 2, 3)], axis=1)
-    d = np.stack([phi[T[tets, i]] - phi[T[tets, 0]] for i in (1, 2, 3)], axis=1)
-    return np.linalg.solve(D, d[..., None])[..., 0]
-
-
 def extract_isosurface(V: np.ndarray, T: np.ndarray, phi: np.ndarray, value: float):
     """Welded iso-surface ``phi = value`` of a piecewise-linear field by marching tetrahedra.
 
@@ -217,54 +211,6 @@ def extract_isosurface(V: np.ndarray, T: np.ndarray, phi: np.ndarray, value: flo
     used[F.ravel()] = True
     remap = np.cumsum(used) - 1
     return P[used], remap[F]
-
-
-def vertex_normals(P: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(k,3)`` (zero rows for unused vertices)."""
-    fn = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
-    N = np.zeros_like(P)
-    for i in range(3):
-        np.add.at(N, F[:, i], fn)
-    norm = np.linalg.norm(N, axis=1, keepdims=True)
-    return N / np.where(norm > 0, norm, 1.0)
-
-
-def boundary_loops(F: np.ndarray) -> tuple:
-    """Closed boundary loops of a triangle mesh, each an int64 array of vertex ids.
-
-    Boundary edges are those used by one triangle; they are followed in the faces' direction.
-    A vertex where two loops touch is visited once per loop.
-    """
-    if len(F) == 0:
-        return ()
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    n = int(F.max()) + 1
-    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    b = he[cnt[inv.ravel()] == 1]
-    if len(b) == 0:
-        return ()
-    order = np.argsort(b[:, 0], kind="stable")
-    b = b[order]
-    starts = {}
-    for i, v in enumerate(b[:, 0].tolist()):
-        starts.setdefault(v, []).append(i)
-    used = np.zeros(len(b), bool)
-    loops = []
-    ends = b[:, 1].tolist()
-    for e0 in range(len(b)):
-        if used[e0]:
-            continue
-        loop, e = [], e0
-        while not used[e]:
-            used[e] = True
-            loop.append(int(b[e, 0]))
-            nxt = [c for c in starts.get(ends[e], ()) if not used[c]]
-            if not nxt:
-                break
-            e = nxt[0]
-        loops.append(np.array(loop, dtype=np.int64))
-    return tuple(loops)
 
 
 def _compact(P, F):

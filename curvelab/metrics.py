@@ -54,14 +54,8 @@ from scipy.spatial import cKDTree
 
 from curvelab.errors import InputError
 from curvelab.layers import Layer
-from curvelab.remesh import (
-    FEATURE_DEG,
-    ITERATIONS,
-    MIN_FACES,
-    boundary_edges,
-    canonical_layer,
-    vertex_normals,
-)
+from curvelab.meshops import boundary_edges, face_islands, tet_gradient, vertex_normals
+from curvelab.remesh import FEATURE_DEG, ITERATIONS, MIN_FACES, canonical_layer
 from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = [
@@ -77,7 +71,6 @@ __all__ = [
     "volumetric_error",
     "volumetric_error_detail",
     "VolumeErrorDetail",
-    "tet_gradient",
     "vertex_directions",
     "surface_normals",
     "overhang",
@@ -606,17 +599,6 @@ def volumetric_error(
 # Overhang (Eq. 11)
 
 
-def tet_gradient(V: np.ndarray, T: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """Per-tet gradient ``(m,3)`` of the piecewise-linear vertex function ``phi (n,)``."""
-    x0 = V[T[:, 0]]
-    D = np.stack([V[T[:, 1]] - x0, V[T[:, 2]] - x0, V[T[:, 3]] - x0], axis=1)
-    rhs = np.stack(
-        [phi[T[:, 1]] - phi[T[:, 0]], phi[T[:, 2]] - phi[T[:, 0]], phi[T[:, 3]] - phi[T[:, 0]]],
-        axis=1,
-    )
-    return np.linalg.solve(D, rhs[..., None])[..., 0]
-
-
 def vertex_directions(mesh: TetMesh, direction: np.ndarray) -> np.ndarray:
     """Unit printing direction per vertex ``(n,3)`` from a per-tet or per-vertex field.
 
@@ -1045,8 +1027,6 @@ def evaluate_layers(
     )
     timings["overhang"] = time.process_time() - t
 
-    import igl
-
     rows = []
     for k, part in enumerate(parts):
         lay = part.layer
@@ -1069,7 +1049,7 @@ def evaluate_layers(
             )
             if on
         ]
-        n_isl = int(igl.facet_components(F)[0]) if len(F) else 0
+        n_isl = int(face_islands(F).max()) + 1 if len(F) else 0
         rows.append(
             LayerRow(
                 index=int(lay.index),

@@ -489,7 +489,7 @@ def _collapse_short_loop_edges(P, F, min_len: float, sdf, edge: float):
     edge is collapsed only when its end points share exactly one neighbour (the link condition,
     so the surface stays manifold) and its loop keeps at least four points.
     """
-    from curvelab.layers import boundary_loops
+    from curvelab.meshops import boundary_loops
 
     rejected: set[tuple[int, int]] = set()
     while True:
@@ -531,7 +531,7 @@ def _cut_and_cap(P, F, sdf, edge: float, depth: float, source: str):
     """
     import igl.triangle
 
-    from curvelab.layers import boundary_loops
+    from curvelab.meshops import boundary_loops
 
     P = P.copy()
     P[np.abs(P[:, 2]) < min(_SNAP * edge, 0.5 * depth), 2] = 0.0

@@ -27,6 +27,13 @@ import numpy as np
 
 from curvelab.errors import InputError
 from curvelab.layers import Layer
+from curvelab.meshops import (
+    boundary_edges,
+    boundary_loops,
+    face_islands,
+    face_normals,
+    vertex_normals,
+)
 
 __all__ = [
     "MIN_FACES",
@@ -36,10 +43,6 @@ __all__ = [
     "remesh_layers",
     "remesh_status",
     "canonical_layer",
-    "boundary_loops",
-    "boundary_edges",
-    "vertex_normals",
-    "face_normals",
     "boundary_deviation",
 ]
 
@@ -57,132 +60,6 @@ FEATURE_DEG = 60.0
 # remesher would collapse it to nothing.
 _MIN_TRIANGLES_OF_AREA = 2.0
 _EQUILATERAL = np.sqrt(3.0) / 4.0
-
-
-def face_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit face normals and face areas.
-
-    Parameters
-    ----------
-    V : (k,3) float64 vertices, mm
-    F : (f,3) int64 triangles
-
-    Returns
-    -------
-    N : (f,3) unit normals (zero rows for zero-area faces)
-    A : (f,) areas, mm^2
-    """
-    if len(F) == 0:
-        return np.zeros((0, 3)), np.zeros(0)
-    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    d = np.linalg.norm(c, axis=1)
-    N = np.divide(c, d[:, None], out=np.zeros_like(c), where=d[:, None] > 0)
-    return N, 0.5 * d
-
-
-def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(k,3)``; vertices with no area get ``(0,0,0)``."""
-    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]) if len(F) else np.zeros((0, 3))
-    N = np.zeros((len(V), 3))
-    for i in range(3):
-        np.add.at(N, F[:, i], c)
-    d = np.linalg.norm(N, axis=1)
-    return np.divide(N, d[:, None], out=np.zeros_like(N), where=d[:, None] > 0)
-
-
-def boundary_loops(F: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Closed boundary loops of a triangle mesh, robust to non-manifold and badly oriented input.
-
-    Boundary edges are the undirected edges used by exactly one triangle. They are chained by an
-    undirected walk, so a pinch vertex (two loops touching) or an inconsistently oriented face
-    never stalls it; a chain that cannot close (only on non-manifold input) is returned as it is.
-    Each loop runs the way its edges run in their triangles (counter-clockwise seen from the
-    normal side) by majority, starts at its smallest vertex id, and loops are sorted by that id,
-    so the result does not depend on face order.
-
-    Parameters
-    ----------
-    F : (f,3) int64 triangles
-
-    Returns
-    -------
-    tuple of (l,) int64 arrays of vertex ids, first != last.
-    """
-    B = boundary_edges(F)
-    if len(B) == 0:
-        return ()
-    out_deg = np.bincount(B[:, 0])
-    in_deg = np.bincount(B[:, 1])
-    if out_deg.max() == 1 and in_deg.max() == 1:
-        # Consistently oriented, no pinch vertex: the boundary is a permutation of its vertices.
-        nxt = dict(zip(B[:, 0].tolist(), B[:, 1].tolist(), strict=True))
-        seen = set()
-        loops = []
-        for v0 in sorted(nxt):
-            if v0 in seen:
-                continue
-            loop = [v0]
-            seen.add(v0)
-            v = nxt[v0]
-            while v != v0 and v in nxt and v not in seen:
-                loop.append(v)
-                seen.add(v)
-                v = nxt[v]
-            loops.append(np.asarray(loop, dtype=np.int64))
-        return tuple(loops)
-    directed = {(int(u), int(v)) for u, v in B}
-    adj: dict[int, list[int]] = {}
-    for e, (u, v) in enumerate(B):
-        adj.setdefault(int(u), []).append(e)
-        adj.setdefault(int(v), []).append(e)
-    used = np.zeros(len(B), dtype=bool)
-    loops = []
-    # Start walks at the smallest unused vertex, so loops are reproducible.
-    order = np.argsort(np.minimum(B[:, 0], B[:, 1]), kind="stable")
-    for e0 in order:
-        if used[e0]:
-            continue
-        u0, v0 = int(B[e0, 0]), int(B[e0, 1])
-        start = min(u0, v0)
-        loop = [start]
-        used[e0] = True
-        cur = v0 if start == u0 else u0
-        while cur != start:
-            loop.append(cur)
-            nxt = None
-            for e in adj[cur]:
-                if not used[e]:
-                    nxt = e
-                    break
-            if nxt is None:
-                break  # open chain (non-manifold input)
-            used[nxt] = True
-            a, b = int(B[nxt, 0]), int(B[nxt, 1])
-            cur = b if a == cur else a
-        lp = np.asarray(loop, dtype=np.int64)
-        if len(lp) >= 2:
-            fwd = sum(
-                (int(a), int(b)) in directed for a, b in zip(lp, np.roll(lp, -1), strict=True)
-            )
-            if fwd < len(lp) - fwd:
-                lp = np.concatenate([lp[:1], lp[1:][::-1]])
-        loops.append(lp)
-    loops.sort(key=lambda lp: int(lp[0]))
-    return tuple(loops)
-
-
-def boundary_edges(F: np.ndarray) -> np.ndarray:
-    """Directed boundary half-edges ``(b,2)``: edges used by exactly one triangle, as they run in
-    that triangle (degenerate edges with equal ends are ignored)."""
-    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
-    if len(F) == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    H = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    H = H[H[:, 0] != H[:, 1]]
-    n = int(F.max()) + 1
-    key = np.minimum(H[:, 0], H[:, 1]) * n + np.maximum(H[:, 0], H[:, 1])
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    return H[cnt[inv] == 1]
 
 
 def boundary_deviation(original: Layer, remeshed: Layer) -> float:
@@ -290,9 +167,8 @@ def _orient_like(V2, F2, N_orig_at_face):
     """Flip whole connected components of (V2,F2) whose area-weighted normals disagree with the
     original normals sampled at their faces (the remesher keeps a consistent orientation within
     a component; which way it points is checked here)."""
-    import igl
 
-    _, comp = igl.facet_components(F2)
+    comp = face_islands(F2)
     c = np.cross(V2[F2[:, 1]] - V2[F2[:, 0]], V2[F2[:, 2]] - V2[F2[:, 0]])
     vote = np.bincount(comp, weights=np.einsum("ij,ij->i", c, N_orig_at_face))
     flip = vote[comp] < 0

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from curvelab.errors import InputError
+from curvelab.meshops import boundary_edges, boundary_vertices, islands
 
 __all__ = [
     "Toolpath",
@@ -43,7 +44,6 @@ __all__ = [
     "PathGeometry",
     "Contour",
     "OverhangReport",
-    "layer_islands",
     "boundary_distance",
     "iso_contours",
     "contour_values",
@@ -202,56 +202,6 @@ class ToolpathParams:
 # Islands and the boundary distance
 
 
-def layer_islands(F: np.ndarray, n_vertices: int | None = None) -> list[np.ndarray]:
-    """Connected components of a triangle mesh (faces sharing a vertex), largest first.
-
-    Parameters
-    ----------
-    F : (f,3) int64 triangles
-    n_vertices : int, optional (default ``F.max() + 1``)
-
-    Returns
-    -------
-    list of (f_i,) int64 face-id arrays, sorted by decreasing face count.
-    """
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
-    F = np.asarray(F, dtype=np.int64)
-    if len(F) == 0:
-        return []
-    n = int(F.max()) + 1 if n_vertices is None else int(n_vertices)
-    rows = np.repeat(np.arange(len(F)), 3)
-    inc = sp.csr_matrix((np.ones(3 * len(F)), (rows, F.ravel())), shape=(len(F), n))
-    # vertex graph through the faces: v - f - v; components of the bipartite graph
-    A = sp.bmat([[None, inc], [inc.T, None]], format="csr")
-    _, lab = connected_components(A, directed=False)
-    flab = lab[: len(F)]
-    _, flab = np.unique(flab, return_inverse=True)
-    order = np.argsort(flab, kind="stable")
-    starts = np.searchsorted(flab[order], np.arange(flab.max() + 2))
-    comps = [order[starts[i] : starts[i + 1]] for i in range(flab.max() + 1)]
-    comps.sort(key=len, reverse=True)
-    return comps
-
-
-def _boundary_vertices(F: np.ndarray) -> np.ndarray:
-    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    key, cnt = np.unique(E[:, 0] * (int(F.max()) + 1) + E[:, 1], return_counts=True)
-    b = key[cnt == 1]
-    n = int(F.max()) + 1
-    return np.unique(np.concatenate([b // n, b % n])) if len(b) else np.zeros(0, np.int64)
-
-
-def _boundary_edges(F: np.ndarray) -> np.ndarray:
-    """Undirected edges used by exactly one triangle, ``(e,2)``."""
-    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    n = int(F.max()) + 1
-    key, cnt = np.unique(E[:, 0] * n + E[:, 1], return_counts=True)
-    b = key[cnt == 1]
-    return np.stack([b // n, b % n], axis=1)
-
-
 def _distance_to_segments(X, A, B, k: int = 8):
     """Euclidean distance from each row of X to the nearest of the segments A[i]-B[i]."""
     from scipy.spatial import cKDTree
@@ -294,7 +244,7 @@ def boundary_distance(
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
     if sources is None:
-        sources = _boundary_vertices(F)
+        sources = boundary_vertices(F)
     sources = np.ascontiguousarray(sources, dtype=np.int64)
     if len(sources) == 0:
         return np.full(len(V), np.inf)
@@ -305,7 +255,7 @@ def boundary_distance(
     if bad.any():
         D[bad] = _edge_distance(V, F, sources)[bad]
     if band > 0:
-        E = _boundary_edges(F)
+        E = np.sort(boundary_edges(F), axis=1)
         if len(E):
             A, B = V[E[:, 0]], V[E[:, 1]]
             half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
@@ -842,7 +792,7 @@ def layer_paths(layer, params: ToolpathParams, *, seam_index: int | None = None)
         )
     }
     skipped = 0
-    comps = layer_islands(F, len(V))
+    comps = islands(F)
     end = None
     order = []
     paths = []
@@ -1175,7 +1125,7 @@ def overhang_check(
         F = np.asarray(layer.F, np.int64)
         if mean_normal_scope == "island":
             avg = np.zeros((len(layer.V), 3))
-            for comp in layer_islands(F, len(layer.V)):
+            for comp in islands(F):
                 Fi = F[comp]
                 avg[np.unique(Fi)] = mean_normal(layer.V, Fi)
             A = avg[bv]

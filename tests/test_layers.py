@@ -7,7 +7,8 @@ import pytest
 from conftest import box_mesh
 from curvelab.errors import InputError
 from curvelab.field import geodesic_field, planar_field
-from curvelab.layers import boundary_loops, extract_isosurface, layer_values, slice_field
+from curvelab.layers import extract_isosurface, layer_values, slice_field
+from curvelab.meshops import boundary_loops
 from curvelab.tetmesh import TetMesh
 
 

@@ -17,6 +17,7 @@ from scipy.spatial import Delaunay
 
 from curvelab.errors import InputError
 from curvelab.layers import Layer
+from curvelab.meshops import boundary_loops, tet_gradient, vertex_normals
 from curvelab.metrics import (
     MetricParams,
     curvedness,
@@ -27,13 +28,11 @@ from curvelab.metrics import (
     resample_loop,
     row_fields,
     shape_index,
-    tet_gradient,
     thickness_stats,
     vertex_directions,
     volumetric_error,
     volumetric_error_detail,
 )
-from curvelab.remesh import boundary_loops, vertex_normals
 from curvelab.tetmesh import TetMesh, tet_volumes
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"

@@ -8,13 +8,11 @@ from test_metrics import cap, disk, graph_layer, make_layer
 
 from curvelab.errors import InputError
 from curvelab.layers import Layer
+from curvelab.meshops import boundary_edges, boundary_loops, face_islands, face_normals
 from curvelab.remesh import (
     MIN_FACES,
     boundary_deviation,
-    boundary_edges,
-    boundary_loops,
     canonical_layer,
-    face_normals,
     remesh_layer,
     remesh_layers,
     remesh_status,
@@ -141,9 +139,8 @@ def test_remesh_islands_and_tiny_layers():
     two = make_layer(np.concatenate([a.V, b.V]), np.concatenate([a.F, b.F + len(a.V)]))
     out = remesh_layer(two, 1.0)
     assert len(out.boundary_loops) == 2
-    import igl
 
-    assert igl.facet_components(out.F)[0] == 2
+    assert face_islands(out.F).max() + 1 == 2
     tiny = make_layer([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
     small = disk(0.0, 0.45, 0.2)  # ~0.6 mm^2: under two target triangles (0.87 mm^2)
     empty = make_layer(np.zeros((0, 3)), np.zeros((0, 3), int))

@@ -13,7 +13,8 @@ from scipy.spatial import Delaunay
 
 from conftest import box_mesh
 from curvelab.errors import InputError
-from curvelab.layers import Layer, boundary_loops, vertex_normals
+from curvelab.layers import Layer
+from curvelab.meshops import boundary_loops, islands, vertex_normals
 from curvelab.toolpath import (
     Toolpath,
     ToolpathParams,
@@ -21,7 +22,6 @@ from curvelab.toolpath import (
     contour_values,
     extrusion,
     iso_contours,
-    layer_islands,
     layer_paths,
     mean_normal,
     nozzle_directions,
@@ -125,7 +125,7 @@ def test_islands_are_separate_and_each_starts_with_a_travel():
     V = np.vstack([a.V, b.V])
     F = np.vstack([a.F, b.F + len(a.V)])
     L = _layer(V, F)
-    assert len(layer_islands(L.F)) == 2
+    assert len(islands(L.F)) == 2
     g, rep = plan_geometry([L], ToolpathParams())
     assert rep["islands"] == 2
     assert set(np.unique(g.island).tolist()) == {0, 1}
