@@ -19,6 +19,7 @@ import base64
 import contextlib
 import os
 import re
+import stat
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,7 +29,17 @@ import numpy as np
 
 from curvelab.errors import InputError
 from curvelab.outputs import _atomic_path, atomic_dir, atomic_write  # re-exported
-from curvelab.tetmesh import TetMesh, parse_up, tetrahedralize, validate
+from curvelab.tetmesh import (
+    MAX_COORD_MM,
+    MAX_TARGET_TETS,
+    MIN_EXTENT_MM,
+    TetMesh,
+    check_scale,
+    check_target_tets,
+    parse_up,
+    tetrahedralize,
+    validate,
+)
 
 __all__ = [
     "VOLUME_EXTENSIONS",
@@ -62,22 +73,58 @@ _MESHIO_FORMATS = {
 # Reading
 
 
-def _input_file(path) -> Path:
-    """Check that ``path`` names an existing, non-empty regular file."""
+def _one_line(text: str, limit: int = 120) -> str:
+    """First line of ``text``, printable characters only, at most ``limit`` characters."""
+    lines = str(text).strip().splitlines()
+    line = lines[0].strip() if lines else ""
+    return "".join(c if c.isprintable() else "?" for c in line)[:limit]
+
+
+def _input_file(path, what: str = "path") -> Path:
+    """Check that ``path`` names an existing, non-empty regular file that can be opened.
+
+    Every problem (a name that is not a path, too long for the file system, missing, a folder,
+    unreadable) is one :class:`InputError` naming the file, never an ``OSError``.
+    """
+    if isinstance(path, bytes):
+        path = os.fsdecode(path)
+    if not isinstance(path, str | os.PathLike):
+        raise InputError(f"{what}: expected a file name, got {type(path).__name__}")
+    src = str(path)
+    if not src:
+        raise InputError(f"{what}: expected a file name, got an empty string")
     p = Path(path)
-    if not p.exists():
-        raise InputError("file not found", str(path))
-    if p.is_dir():
-        raise InputError("is a folder, not a mesh file", str(path))
-    if not p.is_file():
-        raise InputError("is not a regular file", str(path))
-    if p.stat().st_size == 0:
-        raise InputError("file is empty", str(path))
+    try:
+        st = p.stat()
+    except (FileNotFoundError, NotADirectoryError):
+        raise InputError("file not found", src) from None
+    except ValueError:  # an embedded NUL byte
+        raise InputError("the file name holds a NUL byte", src) from None
+    except OSError as exc:  # ENAMETOOLONG, EACCES on a parent folder, ELOOP, ...
+        raise InputError(f"cannot open ({exc.strerror or type(exc).__name__})", src) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError("is a folder, not a mesh file", src)
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError("is not a regular file", src)
+    if st.st_size == 0:
+        raise InputError("file is empty", src)
+    try:
+        with open(p, "rb"):
+            pass
+    except OSError as exc:
+        raise InputError(f"cannot open ({exc.strerror or type(exc).__name__})", src) from None
     return p
 
 
+def _read_bytes(p: Path, src: str) -> bytes:
+    try:
+        return p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read ({exc.strerror or type(exc).__name__})", src) from None
+
+
 def _read_text(p: Path, src: str) -> list[str]:
-    raw = p.read_bytes()
+    raw = _read_bytes(p, src)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -194,13 +241,18 @@ def read_tet(path) -> tuple[np.ndarray, np.ndarray]:
     return V, T
 
 
-def _meshio_read(p: Path, src: str):
-    """Read with meshio's reader for the extension; its messages become one InputError line."""
+def _meshio_read(p: Path, src: str, fmt: str | None = None):
+    """Read with meshio's reader for the extension (or ``fmt``); any failure is one InputError.
+
+    meshio's printing (rich console on stderr), its warnings and its exceptions stay inside:
+    the message keeps at most the first line of a ``ReadError`` (meshio's explanation) and
+    otherwise says what kind of damage the parser hit.
+    """
     import io as _io
 
     import meshio
 
-    fmt = _MESHIO_FORMATS[p.suffix.lower()]
+    fmt = fmt or _MESHIO_FORMATS[p.suffix.lower()]
     # The format's own reader raises ReadError; meshio.read would print it and sys.exit(1).
     reader = getattr(meshio, fmt).read
     noise = _io.StringIO()
@@ -209,13 +261,40 @@ def _meshio_read(p: Path, src: str):
             warnings.catch_warnings(),
             contextlib.redirect_stdout(noise),
             contextlib.redirect_stderr(noise),
+            np.errstate(all="ignore"),
         ):
             warnings.simplefilter("ignore")
             return reader(str(p))
     except (Exception, SystemExit) as exc:  # ReadError, ValueError, IndexError, struct.error...
-        detail = str(exc).strip().splitlines() or noise.getvalue().strip().splitlines()
-        detail = detail[0][:120] if detail else type(exc).__name__
+        if isinstance(exc, meshio.ReadError) and _one_line(exc):
+            detail = _one_line(exc)
+        elif isinstance(exc, MemoryError):
+            detail = "its counts need more memory than there is; corrupt header?"
+        elif isinstance(exc, KeyError | IndexError | EOFError):
+            detail = f"truncated or corrupt: missing data ({type(exc).__name__})"
+        else:
+            msg = _one_line(exc, 80)
+            detail = f"truncated or corrupt: {msg}" if msg else "truncated or corrupt"
         raise InputError(f"cannot read as a {fmt} file ({detail})", src) from None
+
+
+def _index_block(data, k: int, what: str, src: str) -> np.ndarray:
+    """A meshio cell block as ``(c,k)`` int64 (the first ``k`` columns), or InputError."""
+    a = np.asarray(data)
+    if a.ndim != 2 or a.shape[1] < max(k, 3) or a.dtype.kind not in "iu":
+        raise InputError(
+            f"{what} cells: expected integer rows of {k}, got {a.dtype} {a.shape}", src
+        )
+    return a[:, :k].astype(np.int64)
+
+
+def _points(mesh, src: str) -> np.ndarray:
+    V = np.asarray(mesh.points)
+    if V.ndim == 2 and V.shape[1] == 2:
+        raise InputError("points are 2-D; a tetrahedral mesh needs x y z", src)
+    if V.ndim != 2 or V.shape[1] != 3 or V.dtype.kind not in "iuf":
+        raise InputError(f"points: expected (n,3) numbers, got {V.dtype} {V.shape}", src)
+    return V.astype(np.float64)
 
 
 def _cell_summary(mesh) -> str:
@@ -242,13 +321,11 @@ def read_volume(path) -> tuple[np.ndarray, np.ndarray]:
             src,
         )
     mesh = _meshio_read(p, src)
-    blocks = [c.data[:, :4] for c in mesh.cells if c.type in ("tetra", "tetra10")]
+    blocks = [c for c in mesh.cells if c.type in ("tetra", "tetra10")]
     if not blocks:
         raise InputError(f"no tetrahedra in the file (found: {_cell_summary(mesh)})", src)
-    V = np.asarray(mesh.points, dtype=np.float64)
-    if V.ndim == 2 and V.shape[1] == 2:
-        raise InputError("points are 2-D; a tetrahedral mesh needs x y z", src)
-    return V, np.concatenate(blocks).astype(np.int64)
+    V = _points(mesh, src)
+    return V, np.concatenate([_index_block(c.data, 4, c.type, src) for c in blocks])
 
 
 def _polygons_to_triangles(polys: list[list[int]]) -> np.ndarray:
@@ -263,6 +340,8 @@ def _read_off(p: Path, src: str) -> tuple[np.ndarray, np.ndarray]:
         t = line.split("#", 1)[0].split()
         if t:
             items.append((no, t))
+    if not items:
+        raise InputError("file has no data (only comments and white space)", src)
     head = items[0][1]
     if not head[0].upper().endswith("OFF"):
         raise InputError(f"line {items[0][0]}: expected 'OFF', got {head[0][:20]!r}", src)
@@ -391,13 +470,14 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
         if ext == ".stl":
             _check_stl(p, src)
         mesh = _meshio_read(p, src)
-        V = np.asarray(mesh.points, dtype=np.float64)
+        V = _points(mesh, src)
         blocks = []
         for c in mesh.cells:
             if c.type == "triangle":
-                blocks.append(c.data.astype(np.int64))
+                blocks.append(_index_block(c.data, 3, c.type, src))
             elif c.type == "quad" or c.type.startswith("polygon"):
-                blocks.append(_polygons_to_triangles(c.data.tolist()))
+                k = np.asarray(c.data).shape[-1] if np.ndim(c.data) == 2 else 3
+                blocks.append(_polygons_to_triangles(_index_block(c.data, k, c.type, src).tolist()))
         if not blocks:
             raise InputError(f"no triangles in the file (found: {_cell_summary(mesh)})", src)
         F = np.concatenate(blocks)
@@ -409,7 +489,14 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
         )
     if len(F) == 0:
         raise InputError("the surface has no faces", src)
-    if V.ndim == 2 and V.shape[1] == 3 and len(V):
+    bad = np.any((F < 0) | (F >= len(V)), axis=1)
+    if bad.any():
+        raise InputError(
+            f"surface: {int(bad.sum())} triangles have vertex indices outside 0..{len(V) - 1} "
+            f"(first: triangle {int(np.flatnonzero(bad)[0])})",
+            src,
+        )
+    if len(V):
         U, first, inv = np.unique(V, axis=0, return_index=True, return_inverse=True)
         if len(U) < len(V):  # weld, keeping the first occurrence's order
             order = np.argsort(first)
@@ -420,7 +507,44 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def load_model(path, *, up="+z", scale: float = 1.0, target_tets: int | None = None) -> TetMesh:
+def _apply_scale(V: np.ndarray, scale: float, src: str) -> np.ndarray:
+    """``V * scale`` (mm) within ``MAX_COORD_MM`` and at least ``MIN_EXTENT_MM`` across.
+
+    Rows that are already non-finite in the file are left for :func:`validate` to report (a file
+    problem, not a scale problem); no numpy warning escapes.
+    """
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        W = V * scale
+        finite = np.all(np.isfinite(V), axis=1)
+        if not finite.any():
+            return W
+        Vf, Wf = V[finite], W[finite]
+        big = float(np.abs(Wf).max())  # inf when the product overflowed
+        raw_extent = float(np.linalg.norm(Vf.max(0) - Vf.min(0)))
+        extent = float(np.linalg.norm(Wf.max(0) - Wf.min(0)))
+    if not big <= MAX_COORD_MM:
+        raise InputError(
+            f"scale: {scale:g} makes the coordinates reach {big:.3g} mm, beyond the limit of "
+            f"{MAX_COORD_MM:g} mm (1 km); is the model in other units?",
+            src,
+        )
+    if raw_extent > 0 and not extent >= MIN_EXTENT_MM:
+        raise InputError(
+            f"scale: {scale:g} makes the model {extent:.3g} mm across, below the limit of "
+            f"{MIN_EXTENT_MM:g} mm; is the model in other units?",
+            src,
+        )
+    return W
+
+
+def load_model(
+    path,
+    *,
+    up="+z",
+    scale: float = 1.0,
+    target_tets: int | None = None,
+    max_tets: int = MAX_TARGET_TETS,
+) -> TetMesh:
     """Read a model file into a validated :class:`TetMesh`.
 
     Volume meshes (``.tet .mesh .msh .vtu .vtk``) are read as they are; surfaces
@@ -435,34 +559,40 @@ def load_model(path, *, up="+z", scale: float = 1.0, target_tets: int | None = N
     up : str or (3,) array_like
         Build direction, e.g. ``"+y"`` (see :func:`curvelab.tetmesh.parse_up`).
     scale : float
-        Factor applied to the file's coordinates, > 0.
+        Factor applied to the file's coordinates, > 0. The scaled model must lie within
+        ``MAX_COORD_MM`` (1e6 mm = 1 km) of the origin and be at least ``MIN_EXTENT_MM``
+        (1e-6 mm) across.
     target_tets : int, optional
-        Approximate tet count when tetrahedralising a surface; ignored (with a finding) for
-        volume meshes.
+        Approximate tet count when tetrahedralising a surface, 1 .. ``max_tets``; ignored (with
+        a finding) for volume meshes.
+    max_tets : int
+        Bound on work for TetGen (default ``MAX_TARGET_TETS`` = 5e6); raise it explicitly for
+        larger meshes.
 
     Raises
     ------
     InputError
-        Missing file, folder, empty file, unknown extension, malformed content, unusable mesh;
-        the message starts with the file name.
+        Missing file, folder, empty file, unknown extension, malformed content, unusable mesh,
+        a bad ``up``, ``scale`` or ``target_tets``; the message names the file or argument.
     """
-    src = str(path)
     up_vec = parse_up(up)
-    if isinstance(scale, bool) or not isinstance(scale, int | float | np.floating | np.integer):
-        raise InputError(f"scale: expected a number, got {scale!r}")
-    if not (np.isfinite(scale) and scale > 0):
-        raise InputError(f"scale: expected a finite factor > 0, got {scale!r}")
+    scale = check_scale(scale)
+    if isinstance(max_tets, bool) or not isinstance(max_tets, int | np.integer) or max_tets < 1:
+        raise InputError(f"max_tets: expected a positive integer, got {repr(max_tets)[:40]}")
+    target_tets = check_target_tets(target_tets, int(max_tets))
     p = _input_file(path)
+    src = str(path)
     ext = p.suffix.lower()
     notes = []
     if ext in VOLUME_EXTENSIONS:
         V, T = read_volume(path)
         if target_tets is not None:
             notes.append(f"target_tets={target_tets} ignored: {p.name} is already a volume mesh")
-        V = V * scale
+        V = _apply_scale(V, scale, src)
     elif ext in SURFACE_EXTENSIONS:
         Vs, Fs = read_surface(path)
-        V, T = tetrahedralize(Vs * scale, Fs, target_tets=target_tets, source=src)
+        Vs = _apply_scale(Vs, scale, src)
+        V, T = tetrahedralize(Vs, Fs, target_tets=target_tets, source=src, max_tets=int(max_tets))
         notes.append(
             f"tetrahedralised {len(Fs)} surface triangles into {len(T)} tets (TetGen"
             + (f", target {target_tets})" if target_tets else ")")
@@ -474,7 +604,7 @@ def load_model(path, *, up="+z", scale: float = 1.0, target_tets: int | None = N
             src,
         )
     V, T, findings = validate(V, T, source=src)
-    mesh = TetMesh(V=V, T=T, up=up_vec, scale=float(scale), source=p.name)
+    mesh = TetMesh(V=V, T=T, up=up_vec, scale=scale, source=p.name)
     mesh._cache["findings"] = tuple(notes + findings)
     return mesh
 

@@ -8,6 +8,7 @@ The build direction ``up`` is a unit vector; the platform is the lowest point al
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 import threading
 from dataclasses import dataclass, field
@@ -24,7 +25,13 @@ _TETGEN_LOCK = threading.Lock()  # tetrahedralize changes the working folder aro
 
 __all__ = [
     "TetMesh",
+    "MAX_COORD_MM",
+    "MIN_EXTENT_MM",
+    "MAX_TARGET_TETS",
     "parse_up",
+    "check_scale",
+    "check_target_tets",
+    "check_extent",
     "tet_volumes",
     "boundary_faces",
     "mean_edge_length",
@@ -36,32 +43,144 @@ __all__ = [
 ]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
+_AXIS_RE = re.compile(r"^([+-]?)([xyz])$")
+
+# Bounds on a model's coordinates once scaled to mm (checked by load_model and validate). Beyond
+# 1 km a printer has no use for the model and tet volumes (d^3) lose their meaning; below 1 nm
+# across, volumes approach round-off and every tet would look degenerate.
+MAX_COORD_MM = 1e6
+MIN_EXTENT_MM = 1e-6
+# Largest tet count TetGen is asked for unless the caller raises ``max_tets`` explicitly:
+# ~5e6 tets take several GiB through the field and slicing stages.
+MAX_TARGET_TETS = 5_000_000
+
+
+def _real_array(x, name: str, src=None) -> np.ndarray:
+    """``x`` as a float64 array; bools, strings, complex, ragged lists and other objects refused."""
+    try:
+        a = np.asarray(x)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name}: expected a rectangular array of numbers", src) from None
+    if a.dtype.kind == "O":  # a list holding Python objects: keep it only if it is all numbers
+        try:
+            a = np.array(a.tolist())
+        except (TypeError, ValueError, OverflowError):
+            raise InputError(f"{name}: expected a rectangular array of numbers", src) from None
+    if a.dtype.kind not in "iuf":
+        what = {"b": "bool", "c": "complex", "U": "strings", "S": "bytes", "O": "objects"}
+        got = what.get(a.dtype.kind, str(a.dtype))
+        raise InputError(f"{name}: expected real coordinates, got {got}", src)
+    with np.errstate(over="ignore"):
+        return np.array(a, dtype=np.float64)
 
 
 def parse_up(up) -> np.ndarray:
     """Build direction from an axis name (``"+y"``, ``"-z"``, ``"y"``) or a 3-vector.
 
-    Returns a unit ``(3,)`` float64 vector; raises :class:`InputError` naming ``up``.
+    Parameters
+    ----------
+    up : str or (3,) array_like
+        An axis with an optional sign, a vector written ``"x,y,z"`` (commas or spaces), or
+        three numbers; any finite non-zero length (it is normalised by its largest component
+        first, so ``"1e200,1e200,0"`` gives ``[0.707, 0.707, 0]`` without overflow).
+
+    Returns
+    -------
+    (3,) float64 unit vector.
+
+    Raises
+    ------
+    InputError
+        Naming ``up``: not an axis or three numbers, a zero, NaN or infinite component.
+
+    Examples
+    --------
+    >>> parse_up("-y").tolist()
+    [0.0, -1.0, 0.0]
+    >>> parse_up("0,3,4").tolist()
+    [0.0, 0.6, 0.8]
     """
+    shown = repr(up)[:60]
     if isinstance(up, str):
         s = up.strip().lower()
-        sign = -1.0 if s.startswith("-") else 1.0
-        s = s.lstrip("+-")
-        if s in _AXES:
+        m = _AXIS_RE.match(s)
+        if m:
             v = np.zeros(3)
-            v[_AXES[s]] = sign
+            v[_AXES[m.group(2)]] = -1.0 if m.group(1) == "-" else 1.0
             return v
         try:
-            up = [float(c) for c in s.replace(" ", "").split(",")]
-            up = [sign * c for c in up[:1]] + up[1:]
+            up = [float(c) for c in re.split(r"[\s,]+", s) if c]
         except ValueError:
             raise InputError(
-                f"up: expected an axis like +z or -y, or 'x,y,z', got {up!r}"
+                f"up: expected an axis like +z or -y, or 'x,y,z', got {shown}"
             ) from None
-    v = np.asarray(up, dtype=float).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
-        raise InputError(f"up: expected a non-zero finite 3-vector, got {up!r}")
+    v = _real_array(up, "up").reshape(-1)
+    if v.shape != (3,):
+        raise InputError(f"up: expected 3 components, got {v.size} ({shown})")
+    if not np.all(np.isfinite(v)):
+        raise InputError(f"up: expected finite components, got {shown}")
+    big = float(np.abs(v).max())
+    if big == 0.0:
+        raise InputError(f"up: the build direction is the zero vector ({shown})")
+    v = v / big  # largest component +-1: the norm below cannot overflow or underflow
     return v / np.linalg.norm(v)
+
+
+def check_scale(scale) -> float:
+    """``scale`` as a finite float > 0, or :class:`InputError` naming ``scale``."""
+    if isinstance(scale, bool | np.bool_) or not isinstance(
+        scale, int | float | np.floating | np.integer
+    ):
+        raise InputError(f"scale: expected a number, got {repr(scale)[:40]}")
+    try:
+        value = float(scale)
+    except OverflowError:  # an int beyond float range
+        value = float("inf")
+    if not (np.isfinite(value) and value > 0):
+        raise InputError(f"scale: expected a finite factor > 0, got {repr(scale)[:40]}")
+    return value
+
+
+def check_target_tets(target_tets, max_tets: int = MAX_TARGET_TETS) -> int | None:
+    """``target_tets`` as an int in ``1..max_tets`` (``None`` passes through).
+
+    Raises :class:`InputError` naming ``target_tets``; above ``max_tets`` the message says how
+    to raise the limit (``max_tets``), which is a bound on work, not on validity.
+    """
+    if target_tets is None:
+        return None
+    ok = not isinstance(target_tets, bool | np.bool_) and isinstance(
+        target_tets, int | float | np.integer | np.floating
+    )
+    if ok and isinstance(target_tets, float | np.floating):
+        ok = bool(np.isfinite(target_tets)) and float(target_tets).is_integer()
+    if not ok or target_tets < 1:
+        raise InputError(f"target_tets: expected a positive integer, got {repr(target_tets)[:40]}")
+    n = int(target_tets)
+    if n > max_tets:
+        raise InputError(
+            f"target_tets: {n} is above the limit of {max_tets} tetrahedra "
+            "(raise max_tets explicitly to allow it)"
+        )
+    return n
+
+
+def check_extent(V: np.ndarray, *, name: str = "V", src=None) -> None:
+    """Refuse coordinates beyond :data:`MAX_COORD_MM` (and, with them, any overflow).
+
+    ``V (n,3)`` float64, mm, already finite. The message names ``name`` (``scale=...`` when the
+    caller scaled the model) and the largest coordinate.
+    """
+    if len(V) == 0:
+        return
+    big = np.abs(V).max(axis=1)
+    i = int(np.argmax(big))
+    if big[i] > MAX_COORD_MM:
+        raise InputError(
+            f"{name}: coordinates reach {big[i]:.3g} mm (vertex {i}), beyond the limit of "
+            f"{MAX_COORD_MM:.0e} mm (1 km); is the model in other units?",
+            src,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,10 +210,10 @@ class TetMesh:
         ``V`` is taken as already scaled (``scale`` is only recorded). Raises
         :class:`InputError` for unusable meshes.
         """
-        if not (np.isfinite(scale) and scale > 0):
-            raise InputError(f"scale: expected a finite factor > 0, got {scale!r}")
+        scale = check_scale(scale)
+        up = parse_up(up)
         V, T, findings = validate(V, T, source=source)
-        mesh = cls(V=V, T=T, up=parse_up(up), scale=float(scale), source=source)
+        mesh = cls(V=V, T=T, up=up, scale=scale, source=source)
         mesh._cache["findings"] = tuple(findings)
         return mesh
 
@@ -265,20 +384,8 @@ def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
         the message gives the count, the first few edges as vertex pairs and what to do.
     """
     src = source or None
-    try:
-        V = np.array(Vs, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError("surface vertices: not convertible to float64", src) from None
-    try:
-        F = np.array(Fs)
-        if F.dtype.kind == "f":
-            if F.size and not (np.all(np.isfinite(F)) and np.all(F == np.round(F))):
-                raise ValueError
-        elif F.dtype.kind not in "iu":
-            raise ValueError
-        F = F.astype(np.int64)
-    except (TypeError, ValueError):
-        raise InputError("surface triangles: not convertible to int64 indices", src) from None
+    V = _real_array(Vs, "surface vertices", src)
+    F = _as_index_array(Fs, "surface triangles", src)
     if V.ndim != 2 or V.shape[1] != 3:
         raise InputError(f"surface vertices: expected shape (n,3), got {V.shape}", src)
     if F.ndim != 2 or F.shape[1] != 3:
@@ -332,6 +439,7 @@ def tetrahedralize(
     max_volume: float | None = None,
     quality: bool = True,
     source: str = "",
+    max_tets: int = MAX_TARGET_TETS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fill a closed, manifold triangle surface with tetrahedra (TetGen).
 
@@ -351,6 +459,9 @@ def tetrahedralize(
         TetGen's ``-q`` refinement (radius-edge ratio <= 1.5).
     source : str
         Name for error messages.
+    max_tets : int
+        Bound on work: ``target_tets`` above it, or a ``max_volume`` that would need more
+        tets than this (enclosed volume / ``max_volume``), is refused before TetGen runs.
 
     Returns
     -------
@@ -364,12 +475,21 @@ def tetrahedralize(
     """
     src = source or None
     V, F = check_surface(Vs, Fs, source=source)
-    if target_tets is not None:
-        if isinstance(target_tets, bool) or int(target_tets) != target_tets or target_tets < 1:
-            raise InputError(f"target_tets: expected a positive integer, got {target_tets!r}")
-        target_tets = int(target_tets)
-    elif max_volume is not None and not (np.isfinite(max_volume) and max_volume > 0):
-        raise InputError(f"max_volume: expected a finite volume > 0, got {max_volume!r}")
+    target_tets = check_target_tets(target_tets, max_tets)
+    if target_tets is None and max_volume is not None:
+        ok = isinstance(max_volume, int | float | np.integer | np.floating) and not isinstance(
+            max_volume, bool | np.bool_
+        )
+        if not (ok and np.isfinite(max_volume) and max_volume > 0):
+            raise InputError(
+                f"max_volume: expected a finite volume > 0, got {repr(max_volume)[:40]}"
+            )
+        enclosed = abs(np.einsum("ij,ij->", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]]))) / 6
+        if enclosed / max_volume > max_tets:
+            raise InputError(
+                f"max_volume: {max_volume:.3g} would need about {enclosed / max_volume:.3g} "
+                f"tetrahedra, above the limit of {max_tets} (raise max_tets explicitly)"
+            )
     used = np.unique(F)
     if len(used) < len(V):  # stray points would become TetGen vertices: drop them
         remap = np.full(len(V), -1, dtype=np.int64)
@@ -449,11 +569,20 @@ def _tetgen(V, F, max_volume, quality, src):
 
 
 def _as_index_array(T, name: str, src) -> np.ndarray:
-    T = np.asarray(T)
+    """``T`` as int64: integer arrays, or floats that hold whole numbers; nothing else."""
+    try:
+        T = np.asarray(T)
+        if T.dtype.kind == "O":  # a list of Python objects: keep it only if it is all numbers
+            T = np.array(T.tolist())
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name}: expected a rectangular array of vertex indices", src) from None
     if T.dtype.kind in "iu":
+        if T.dtype.kind == "u" and T.size and T.max() > np.iinfo(np.int64).max:
+            raise InputError(f"{name}: vertex indices beyond the int64 range", src)
         return T.astype(np.int64)
     if T.dtype.kind == "f":
-        bad = ~np.isfinite(T) | (T != np.round(T))
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(T) | (T != np.round(T)) | (np.abs(T) > 2.0**62)
         if bad.any():
             rows = np.flatnonzero(bad.reshape(len(T), -1).any(axis=1)) if T.ndim else [0]
             raise InputError(
@@ -461,12 +590,9 @@ def _as_index_array(T, name: str, src) -> np.ndarray:
                 src,
             )
         return T.astype(np.int64)
-    if T.dtype.kind == "O":
-        try:
-            return T.astype(np.int64)
-        except (TypeError, ValueError):
-            pass
-    raise InputError(f"{name}: expected integer vertex indices, got dtype {T.dtype}", src)
+    what = {"b": "bool", "c": "complex", "U": "strings", "S": "bytes", "O": "objects"}
+    got = what.get(T.dtype.kind, str(T.dtype))
+    raise InputError(f"{name}: expected integer vertex indices, got {got}", src)
 
 
 def validate(V, T, *, source: str = "", return_map: bool = False):
@@ -506,15 +632,7 @@ def validate(V, T, *, source: str = "", return_map: bool = False):
     V: removed 1 unused vertices (first: 4)
     """
     src = source or None
-    Va = np.asarray(V)
-    if Va.dtype.kind == "c":
-        raise InputError("V: expected real coordinates, got complex", src)
-    if Va.dtype.kind not in "iuf":
-        try:
-            Va = Va.astype(np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"V: expected real coordinates, got dtype {Va.dtype}", src) from None
-    V = np.array(Va, dtype=np.float64)
+    V = _real_array(V, "V", src)
     T = _as_index_array(T, "T", src)
     if V.ndim != 2 or V.shape[1] != 3:
         raise InputError(f"V: expected shape (n,3), got {V.shape}", src)
@@ -525,6 +643,7 @@ def validate(V, T, *, source: str = "", return_map: bool = False):
     if len(T) == 0:
         raise InputError("T: mesh has no tetrahedra", src)
     _check_finite(V, "V", src)
+    check_extent(V, src=src)
     n = len(V)
     bad = np.any((T < 0) | (T >= n), axis=1)
     if bad.any():

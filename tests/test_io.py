@@ -25,6 +25,7 @@ from curvelab.io import (
     write_tet,
     write_vtm,
 )
+from curvelab.outputs import MARKER
 from curvelab.tetmesh import boundary_faces
 
 # ---------------------------------------------------------------------------------------------
@@ -309,20 +310,20 @@ def test_atomic_dir_creates_and_replaces(tmp_path):
     with atomic_dir(out) as tmp:
         (tmp / "b.txt").write_text("2")
         assert (out / "a.txt").exists()  # the old folder stays until the new one is complete
-    assert sorted(x.name for x in out.iterdir()) == ["b.txt"]
+    assert sorted(x.name for x in out.iterdir()) == sorted([MARKER, "b.txt"])
     assert [x.name for x in tmp_path.iterdir()] == ["run"]
 
 
 def test_atomic_dir_error_leaves_old_output_and_no_temp(tmp_path):
     out = tmp_path / "run"
-    out.mkdir()
-    (out / "keep.txt").write_text("old")
+    with atomic_dir(out) as tmp:  # an earlier curvelab output, which atomic_dir may replace
+        (tmp / "keep.txt").write_text("old")
     with pytest.raises(RuntimeError, match="boom"):
         with atomic_dir(out) as tmp:
             (tmp / "partial.txt").write_text("x")
             raise RuntimeError("boom")
     assert [x.name for x in tmp_path.iterdir()] == ["run"]
-    assert [x.name for x in out.iterdir()] == ["keep.txt"]
+    assert sorted(x.name for x in out.iterdir()) == sorted([MARKER, "keep.txt"])
 
 
 def test_atomic_dir_creates_parents_and_removes_them_on_error(tmp_path):

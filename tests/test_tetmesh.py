@@ -104,7 +104,7 @@ def test_check_surface_non_manifold():
          r"2 triangles have zero area \(first: triangle 12\)"),
         (CUBE_V[:, :2], CUBE_F, r"shape \(n,3\)"),
         (CUBE_V, CUBE_F[:, :2], r"shape \(k,3\)"),
-        (CUBE_V, CUBE_F + 0.5, "int64"),
+        (CUBE_V, CUBE_F + 0.5, "surface triangles: 36 indices are not integers"),
         (CUBE_V[:0], CUBE_F[:0], "empty"),
     ],
 )  # fmt: skip
