@@ -27,7 +27,7 @@ def _toolpath(n=400, seed=0, max_tilt=80.0):
     t = np.linspace(0, 6 * np.pi, n)
     P = np.c_[30 * np.cos(t), 20 * np.sin(t), np.linspace(0.5, 40, n)]
     P = P + rng.normal(0, 0.1, (n, 3))
-    tilt = np.radians(max_tilt) * (0.5 + 0.5 * np.sin(3 * t))
+    tilt = np.radians(max_tilt) * (0.52 + 0.48 * np.sin(3 * t))  # clear of the held-C cone
     az = 2 * t
     N = np.c_[np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)]
     travel = np.zeros(n, bool)
