@@ -7,8 +7,10 @@ status 2, no partial output folder) build on these functions.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 
 import meshio
@@ -395,3 +397,210 @@ def test_output_in_a_read_only_folder():
     finally:
         (base / "ro").chmod(0o755)
         shutil.rmtree(base)
+
+
+# 20. issue 14: file names that cannot be opened, readers that must not leak tracebacks ------
+
+
+def test_off_with_only_a_comment(tmp_path):
+    p = tmp_path / "comment.off"
+    p.write_text("# just a comment\n")
+    _fails(p, "no data (only comments and white space)")
+
+
+@pytest.mark.parametrize("ext", [".tet", ".off", ".stl", ".vtu"])
+def test_file_name_too_long(tmp_path, ext):
+    p = tmp_path / ("m" * 300 + ext)
+    _fails(p, "cannot open (File name too long)")
+
+
+@pytest.mark.parametrize(
+    "path, needle",
+    [
+        (None, "path: expected a file name, got NoneType"),
+        (3, "path: expected a file name, got int"),
+        ("", "path: expected a file name, got an empty string"),
+        ("a\0b.tet", "the file name holds a NUL byte"),
+    ],
+)
+def test_path_that_is_not_a_file_name(path, needle):
+    with pytest.raises(InputError, match=needle):
+        load_model(path)
+
+
+def test_missing_parent_component_is_not_found(tmp_path):
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    _fails(f / "model.tet", "file not found")  # ENOTDIR: a file used as a folder
+
+
+def _valid_model_bytes(tmp_path, ext: str) -> bytes:
+    """A small valid model file of each reader's format, as bytes."""
+    from curvelab.io import write_surface
+
+    V, T = box_mesh(1, 1, 1)
+    p = tmp_path / f"good{ext}"
+    if ext == ".tet":
+        write_tet(p, V, T)
+    elif ext == ".off":
+        _off(p, CUBE_V, CUBE_F)
+    elif ext in (".obj", ".stl", ".ply"):
+        write_surface(p, CUBE_V, CUBE_F)
+    else:
+        fmt = {".mesh": "medit", ".msh": "gmsh", ".vtu": "vtu", ".vtk": "vtk"}[ext]
+        meshio.write(p, meshio.Mesh(V, [("tetra", T)]), file_format=fmt)
+    load_model(p)  # the untouched file is good
+    return p.read_bytes()
+
+
+ALL_EXTENSIONS = [".tet", ".off", ".obj", ".stl", ".ply", ".mesh", ".msh", ".vtu", ".vtk"]
+
+
+@pytest.mark.parametrize("damage", ["empty", "half", "last-third", "garbage", "zeros"])
+@pytest.mark.parametrize("ext", ALL_EXTENSIONS)
+def test_damaged_file_in_every_reader(tmp_path, capfd, ext, damage):
+    good = _valid_model_bytes(tmp_path, ext)
+    data = {
+        "empty": b"",
+        "half": good[: len(good) // 2],
+        "last-third": good[: 2 * len(good) // 3],
+        "garbage": bytes(np.random.default_rng(len(good)).integers(0, 256, 700, dtype=np.uint8)),
+        "zeros": b"\0" * 300,
+    }[damage]
+    p = tmp_path / f"bad{ext}"
+    p.write_bytes(data)
+    capfd.readouterr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # meshio's warnings must not reach the user either
+        msg = _fails(p)
+    assert capfd.readouterr() == ("", ""), "a reader printed something"
+    assert "Traceback" not in msg and len(msg) < len(str(p)) + 200
+
+
+# 21. issue 14: bounds on work and on coordinates at model load ------------------------------
+
+
+@pytest.mark.parametrize(
+    "scale, needle",
+    [
+        (1e9, "scale: 1e+09 makes the coordinates reach 1e+09 mm, beyond the limit of 1e+06 mm"),
+        (1e300, "scale: 1e+300 makes the coordinates reach 1e+300 mm"),
+        (1e308, "scale: 1e+308 makes the coordinates reach 1e+308 mm"),
+        (1e-300, "scale: 1e-300 makes the model 1e-300 mm across, below the limit of 1e-06 mm"),
+        (1e-7, "scale: 1e-07 makes the model 1e-07 mm across"),
+    ],
+)
+@pytest.mark.parametrize("ext", [".tet", ".off"])
+def test_scale_out_of_bounds(tmp_path, capfd, scale, needle, ext):
+    p = tmp_path / f"cube{ext}"
+    if ext == ".tet":
+        write_tet(p, *box_mesh(1, 1, 1))
+    else:
+        _off(p, CUBE_V, CUBE_F)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no numpy overflow/underflow warnings
+        _fails(p, needle, scale=scale)
+    assert capfd.readouterr() == ("", "")
+
+
+def test_scale_bound_applies_to_the_file_too(tmp_path):
+    V, T = box_mesh(1, 1, 1)
+    p = write_tet(tmp_path / "km.tet", V * 2e6, T)
+    _fails(p, "scale: 1 makes the coordinates reach 2e+06 mm", "other units")
+    assert load_model(p, scale=1e-3).bbox_diagonal() == pytest.approx(2e3 * np.sqrt(3))
+
+
+def test_scale_does_not_hide_non_finite_coordinates(tmp_path):
+    p = tmp_path / "nan.tet"
+    p.write_text(GOOD_TET.replace("0 1 0\n", "0 nan 0\n"))
+    _fails(p, "V: 1 vertices have non-finite coordinates (first: 2)", scale=10.0)
+
+
+def test_scale_overflow(tmp_path, capfd):
+    V, T = box_mesh(1, 1, 1)
+    p = write_tet(tmp_path / "m.tet", V * 1000.0, T)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _fails(p, "scale: 1e+306 makes the coordinates overflow", scale=1e306)
+    assert capfd.readouterr() == ("", "")
+
+
+def test_target_tets_limit(tmp_path):
+    from curvelab.tetmesh import MAX_TARGET_TETS
+
+    p = _off(tmp_path / "cube.off", CUBE_V, CUBE_F)
+    with pytest.raises(
+        InputError, match=f"target_tets: 6000000 is above the limit of {MAX_TARGET_TETS}"
+    ):
+        load_model(p, target_tets=6_000_000)  # refused before TetGen runs
+    with pytest.raises(InputError, match="target_tets: 200 is above the limit of 100"):
+        load_model(p, target_tets=200, max_tets=100)
+    mesh = load_model(p, target_tets=200, max_tets=1000)  # the limit raised explicitly
+    assert 100 < mesh.n_tets < 400
+    with pytest.raises(InputError, match="max_tets: expected a positive integer"):
+        load_model(p, max_tets=0)
+
+
+def test_max_volume_bounded_by_the_tet_limit():
+    from curvelab.tetmesh import tetrahedralize
+
+    with pytest.raises(InputError, match=r"max_volume: 1e-09 would need about 1e\+09 tetrahedra"):
+        tetrahedralize(CUBE_V, CUBE_F, max_volume=1e-9)
+
+
+# 22. issue 14: API arguments of the wrong type ----------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kw, needle",
+    [
+        ({"target_tets": "x"}, "target_tets: expected a positive integer, got 'x'"),
+        ({"target_tets": 2.5}, "target_tets: expected a positive integer"),
+        ({"target_tets": True}, "target_tets: expected a positive integer"),
+        ({"target_tets": float("inf")}, "target_tets: expected a positive integer"),
+        ({"scale": "x"}, "scale: expected a number, got 'x'"),
+        ({"scale": True}, "scale: expected a number"),
+        ({"scale": None}, "scale: expected a number"),
+        ({"scale": 10**400}, "scale: expected a finite factor > 0"),
+        ({"up": None}, "up: "),
+        ({"up": [True, False, False]}, "up: expected real coordinates, got bool"),
+        ({"up": "1e200,1e200"}, "up: expected 3 components, got 2"),
+    ],
+)
+def test_bad_option_types_on_a_volume_mesh(tmp_path, kw, needle):
+    p = write_tet(tmp_path / "box.tet", *box_mesh(1, 1, 1))  # target_tets is checked even here
+    with pytest.raises(InputError, match=needle.replace("(", r"\(").replace("+", r"\+")):
+        load_model(p, **kw)
+
+
+TET_V = [[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
+
+
+@pytest.mark.parametrize(
+    "V, T, kw, needle",
+    [
+        ([[0, 0, 0], [1, 0]], [[0, 1, 2, 3]], {}, "V: expected a rectangular array"),
+        (TET_V, [[0, 1, 2, 3], [0, 1]], {}, "T: expected a rectangular array"),
+        (None, [[0, 1, 2, 3]], {}, "V: expected real coordinates, got objects"),
+        (TET_V, None, {}, "T: expected integer vertex indices, got objects"),
+        (np.ones((4, 3), bool), [[0, 1, 2, 3]], {}, "V: expected real coordinates, got bool"),
+        (TET_V, np.ones((1, 4), bool), {}, "T: expected integer vertex indices, got bool"),
+        (np.array(TET_V, dtype=object), [[0, 1, 2, 3]], {}, None),  # numbers in objects: fine
+        (np.array([[0, "a", 0]] * 4, dtype=object), [[0, 1, 2, 3]], {}, "got strings"),
+        (TET_V, np.array([[0, 1, 2, 3.5]], dtype=object), {}, "T: 1 indices are not integers"),
+        (np.float64(1.0), [[0, 1, 2, 3]], {}, r"V: expected shape \(n,3\), got \(\)"),
+        (TET_V, np.int64(3), {}, r"T: expected shape \(m,4\), got \(\)"),
+        (TET_V, [[0, 1, 2, 3]], {"scale": "x"}, "scale: expected a number"),
+        (TET_V, [[0, 1, 2, 3]], {"up": "1e200,1e200,0"}, None),
+        (TET_V, [[0, 1, 2, 3]], {"up": [0, 0, 0]}, "up: the build direction is the zero vector"),
+        (np.array(TET_V) * 1e7, [[0, 1, 2, 3]], {}, "V: coordinates reach 1e+07 mm"),
+    ],
+)  # fmt: skip
+def test_from_arrays_bad_arguments(V, T, kw, needle):
+    if needle is None:
+        mesh = TetMesh.from_arrays(V, T, **kw)
+        assert mesh.V.dtype == np.float64 and mesh.T.dtype == np.int64
+        assert np.all(np.isfinite(mesh.up)) and np.linalg.norm(mesh.up) == pytest.approx(1.0)
+        return
+    with pytest.raises(InputError, match=re.escape(needle) if "+" in needle else needle):
+        TetMesh.from_arrays(V, T, **kw)
