@@ -1,10 +1,10 @@
 """Reruns of the paper's Table 1 (Planar / Geodesic / RBF) and Table 2 (N_B ranges).
 
-Stage contract: takes the shared models (``../shared/data``) and a mode; gives plain rows (dicts
-of numbers) for Table 1 (``V_O``, ``V_U``, ``VE`` per method) and Table 2 (the same for RBF runs
-with ``N_B`` in 2–3, 4–6, 8–10), and renders them as Markdown and CSV. Every number in the rows
-comes from the full metric (``curvelab.metrics.evaluate_layers`` on the sliced layers), never from
-the in-loop estimate.
+Stage contract: takes the shared models (a data folder, :func:`data_root`) and a mode; gives
+plain rows (dicts of numbers) for Table 1 (``V_O``, ``V_U``, ``VE`` per method) and Table 2 (the
+same for RBF runs with ``N_B`` in 2–3, 4–6, 8–10), and renders them as Markdown and CSV. Every
+number in the rows comes from the full metric (``curvelab.metrics.evaluate_layers`` on the sliced
+layers), never from the in-loop estimate.
 
 Models (``MODELS``): the kitten (``kitten_tet.mesh``, +y), the genus-2 yoga figure
 (``YogaNew_genus2.tet``, +y) and the genus-3 plate (``3holes_genus3.off`` x 100, tetrahedralised,
@@ -33,6 +33,7 @@ from __future__ import annotations
 import csv
 import io as _io
 import logging
+import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -43,6 +44,8 @@ from curvelab.errors import InputError
 from curvelab.tetmesh import TetMesh
 
 __all__ = [
+    "DATA_ENV",
+    "data_root",
     "ModelSpec",
     "MODELS",
     "NB_RANGES",
@@ -58,7 +61,7 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA_ENV = "CURVELAB_DATA"  # environment variable naming the folder of the table models
 NB_RANGES = ((2, 3), (4, 6), (8, 10))  # paper Table 2
 
 
@@ -104,6 +107,43 @@ class TableConfig:
     seed: int = 0
 
 
+def _checkout_data() -> Path | None:
+    """``../shared/data`` beside a source checkout (where ``pyproject.toml`` sits next to the
+    package); None for an installed package, which has no such neighbour."""
+    root = Path(__file__).resolve().parents[1]
+    return root.parent / "shared" / "data" if (root / "pyproject.toml").is_file() else None
+
+
+def data_root(data=None) -> Path:
+    """The folder holding the table models.
+
+    Parameters
+    ----------
+    data : str or os.PathLike, optional
+        The folder (``curvelab tables --data DIR``). Without it: the environment variable
+        ``CURVELAB_DATA``; without that, ``../shared/data`` beside a source checkout.
+
+    Raises
+    ------
+    InputError
+        When the folder given does not exist, or none is given and there is no default.
+    """
+    if data is None:
+        data = os.environ.get(DATA_ENV) or None
+        src = DATA_ENV
+    else:
+        src = "--data"
+    if data is None:
+        default = _checkout_data()
+        if default is not None and default.is_dir():
+            return default
+        raise InputError(f"table models: no data folder; pass --data DIR or set {DATA_ENV}")
+    path = Path(data)
+    if not path.is_dir():
+        raise InputError(f"{src}: {str(path)!r} is not a folder")
+    return path
+
+
 def table_config(quick: bool, **kw) -> TableConfig:
     if quick:
         base = TableConfig(quick=True, pop_size=8, n_gen=3, rerank=0, layer_height=0.8)
@@ -142,14 +182,17 @@ def coarsen(mesh: TetMesh, *, scale: float, faces: int, tets: int) -> TetMesh:
     )  # fmt: skip
 
 
-def load_table_model(spec: ModelSpec, *, quick: bool, cfg: TableConfig | None = None) -> TetMesh:
-    """The mesh a table row is computed on (coarse in quick mode)."""
+def load_table_model(
+    spec: ModelSpec, *, quick: bool, cfg: TableConfig | None = None, data=None
+) -> TetMesh:
+    """The mesh a table row is computed on (coarse in quick mode); ``data``: the folder of the
+    table models (:func:`data_root`)."""
     from curvelab.io import SURFACE_EXTENSIONS, load_model, read_surface
     from curvelab.tetmesh import parse_up
 
-    path = SHARED / spec.file
+    path = data_root(data) / spec.file
     if not path.is_file():
-        raise InputError(f"table model missing: {path} (the shared data sit beside the repo)")
+        raise InputError(f"table model missing: {str(path)!r}")
     if not quick:
         return load_model(path, up=spec.up, scale=spec.scale, target_tets=spec.target_tets)
     cfg = cfg or table_config(True)
@@ -202,22 +245,17 @@ def _row(model: str, method: str, s, extra: dict | None = None) -> dict:
     return d
 
 
-def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None) -> dict:
-    """Table 1 and Table 2 rows of one model (full-metric numbers)."""
+def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None, data=None) -> dict:
+    """Table 1 and Table 2 rows of one model (full-metric numbers); ``data`` as for
+    :func:`data_root`."""
+    from curvelab.design import Evaluator, OptimizeParams, full_metrics
+    from curvelab.estimate import EstimateParams
     from curvelab.field import planar_field
-    from curvelab.optimize import (
-        EstimateParams,
-        Evaluator,
-        OptimizeParams,
-        choose_by_full_metric,
-        full_metrics,
-        full_rank_key,
-        optimize,
-    )
+    from curvelab.optimize import choose_by_full_metric, full_rank_key, optimize
     from curvelab.rbf import RBFParams
 
     t0 = time.perf_counter()
-    mesh = load_table_model(spec, quick=cfg.quick, cfg=cfg)
+    mesh = load_table_model(spec, quick=cfg.quick, cfg=cfg, data=data)
     mp = _metric_params(cfg)
     rows1, rows2 = [], []
     base_params = OptimizeParams(
@@ -278,18 +316,24 @@ def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None) -> dict:
     }
 
 
-def run_tables(models=None, *, quick: bool = True, progress=None, **kw) -> dict:
-    """Both tables on the given model names (default: all three)."""
+def run_tables(models=None, *, quick: bool = True, progress=None, data=None, **kw) -> dict:
+    """Both tables on the given model names (default: all three).
+
+    ``data``: the folder of the table models (:func:`data_root`: ``--data``, else
+    ``$CURVELAB_DATA``, else ``../shared/data`` beside a source checkout); ``**kw`` override
+    :class:`TableConfig` fields (``workers``, ``seed``, ...).
+    """
     cfg = table_config(quick, **kw)
     names = list(models or MODELS)
     for n in names:
         if n not in MODELS:
             raise InputError(f"model: expected one of {sorted(MODELS)}, got {n!r}")
+    root = data_root(data)
     from curvelab.progress import progress as bar
 
     out = {"mode": "quick" if quick else "full", "models": []}
     for n in bar(names, total=len(names), desc="tables", enabled=progress):
-        out["models"].append(run_model(MODELS[n], cfg, progress=progress))
+        out["models"].append(run_model(MODELS[n], cfg, progress=progress, data=root))
         log.info("tables: %s done in %.0f s", n, out["models"][-1]["seconds"])
     return out
 

@@ -13,17 +13,11 @@ import pytest
 from conftest import box_mesh
 from curvelab.errors import InputError
 from curvelab.field import gradient_operator, planar_field
-from curvelab.optimize import (
-    EstimateParams,
-    Evaluator,
-    OptimizeParams,
-    estimate_scores,
-    level_set_curvatures,
-    load_checkpoint,
-    optimize,
-    pareto_front_data,
-)
-from curvelab.optimize import _vertex_average as vertex_average
+from curvelab.checkpoint import load_checkpoint
+from curvelab.design import Evaluator, OptimizeParams
+from curvelab.design import estimate_objective as estimate_scores
+from curvelab.estimate import EstimateParams, level_set_curvatures, vertex_average
+from curvelab.optimize import optimize, pareto_front_data
 from curvelab.rbf import RBFDesign, RBFParams
 from curvelab.tetmesh import TetMesh
 
@@ -200,7 +194,7 @@ def test_scalarised_run_has_one_objective(part):
 
 
 def test_resume_after_a_kill_gives_the_same_pareto_set(ev, tmp_path):
-    full = optimize(ev, checkpoint=tmp_path / "a.pkl", progress=False)
+    full = optimize(ev, checkpoint=tmp_path / "a.npz", progress=False)
 
     class Killed(Exception):
         pass
@@ -209,27 +203,27 @@ def test_resume_after_a_kill_gives_the_same_pareto_set(ev, tmp_path):
         if gen == 2:
             raise Killed
 
-    ck = tmp_path / "b.pkl"
+    ck = tmp_path / "b.npz"
     with pytest.raises(Killed):
         optimize(ev, checkpoint=ck, callback=kill_at_2, progress=False)
-    assert len(load_checkpoint(ck)["history"]) == 2
+    assert len(load_checkpoint(ck).history) == 2
     resumed = optimize(ev, checkpoint=ck, resume=True, progress=False)
     np.testing.assert_array_equal(resumed.X, full.X)
     np.testing.assert_array_equal(resumed.F, full.F)
     assert [h["evals"] for h in resumed.history] == [h["evals"] for h in full.history]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pkl", "b.pkl"]  # no temp files
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz", "b.npz"]  # no temp files
 
 
 def test_resume_checks_its_checkpoint(ev, part, tmp_path):
     with pytest.raises(InputError, match="does not exist"):
-        optimize(ev, checkpoint=tmp_path / "none.pkl", resume=True)
+        optimize(ev, checkpoint=tmp_path / "none.npz", resume=True)
     with pytest.raises(InputError, match="resume: needs a checkpoint path"):
         optimize(ev, resume=True)
-    bad = tmp_path / "bad.pkl"
+    bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a pickle")
     with pytest.raises(InputError, match="unreadable"):
         optimize(ev, checkpoint=bad, resume=True)
-    ck = tmp_path / "c.pkl"
+    ck = tmp_path / "c.npz"
     optimize(ev, OptimizeParams(**{**SMALL, "n_gen": 1}), checkpoint=ck, progress=False)
     other = Evaluator(part, OptimizeParams(**{**SMALL, "seed": 9, "n_gen": 1}))
     with pytest.raises(InputError, match="another model or other parameters"):
@@ -327,7 +321,7 @@ def test_cli_optimize_writes_a_run_and_resumes(tmp_path, part):
     ]  # fmt: skip
     assert main(argv) == 0
     for name in ("design.json", "field.vtu", "layers.vtp", "metrics.csv", "pareto.csv",
-                 "history.csv", "summary.json", "checkpoint.pkl", "model.tet"):  # fmt: skip
+                 "history.csv", "summary.json", "checkpoint.npz", "model.tet"):  # fmt: skip
         assert (out / name).is_file(), name
     d = RBFDesign.from_json((out / "design.json").read_text())
     assert 2 <= d.n_centres <= 3

@@ -6,7 +6,6 @@ import csv
 import io
 import json
 import shutil
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -15,7 +14,16 @@ import numpy as np
 from curvelab.cli.common import add_model_args, load_model_from_args
 from curvelab.errors import InputError
 
-__all__ = ["register", "parse_nb", "parse_weights"]
+__all__ = [
+    "register",
+    "parse_nb",
+    "parse_weights",
+    "params_from_args",
+    "checkpoint_paths",
+    "write_optimize_folder",
+]
+
+CHECKPOINT = "checkpoint.npz"  # in a finished optimize folder; ``.NAME.checkpoint.npz`` beside it
 
 
 def register(sub) -> None:
@@ -50,6 +58,9 @@ def register(sub) -> None:
     )
     p.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
     p.add_argument("--out", required=True, help="output folder (written atomically)")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace --out even if curvelab did not write it"
+    )
     p.set_defaults(func=cmd_optimize)
 
     p = sub.add_parser("tables", help="rerun the paper's Tables 1 and 2 on the shared models")
@@ -58,7 +69,16 @@ def register(sub) -> None:
     g.add_argument("--full", dest="quick", action="store_false")
     p.add_argument("--models", default="kitten,genus2,genus3", help="comma-separated names")
     p.add_argument("--workers", type=int, default=1)
+    p.add_argument(
+        "--data",
+        default=None,
+        metavar="DIR",
+        help="folder holding the table models (default: $CURVELAB_DATA)",
+    )
     p.add_argument("--out", default=None, help="folder for tables.md, tables.csv, tables.json")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace --out even if curvelab did not write it"
+    )
     p.set_defaults(func=cmd_tables)
 
 
@@ -87,12 +107,101 @@ def parse_weights(text: str | None):
     return w
 
 
-@dataclass(frozen=True)
-class _RunParams:
-    method: str
-    layer_height: float
-    base_tol: float
-    t_factor: float
+def params_from_args(args):
+    """``(OptimizeParams, MetricParams)`` from the ``optimize`` options."""
+    from curvelab.design import OptimizeParams
+    from curvelab.estimate import EstimateParams
+    from curvelab.metrics import MetricParams
+    from curvelab.rbf import RBFParams
+
+    mp = MetricParams(h_min=args.h_min, h_max=args.h_max, base_tol=args.base_tol)
+    rbf = RBFParams(
+        layer_height=args.layer_height, h_min=args.h_min, h_max=args.h_max, eps=args.eps
+    )
+    params = OptimizeParams(
+        rbf=rbf,
+        nb=parse_nb(args.nb),
+        pop_size=args.pop,
+        n_gen=args.gens,
+        seed=args.seed,
+        weights=parse_weights(args.weights),
+        base_tol=args.base_tol,
+        estimate=EstimateParams.from_metric_params(mp),
+    )
+    return params, mp
+
+
+def check_output(out, **kw) -> None:
+    """Apply every check of :func:`curvelab.outputs.atomic_dir` to ``out`` now, before any
+    work, and keep nothing (the temporary folder and any parents it made are removed)."""
+    from curvelab.outputs import atomic_dir
+
+    class _Checked(Exception):
+        pass
+
+    try:
+        with atomic_dir(out, **kw):
+            raise _Checked
+    except _Checked:
+        pass
+
+
+def checkpoint_paths(out: Path, resume: bool) -> tuple[Path, Path | None]:
+    """``(checkpoint, resume_from)`` of the optimize folder ``out``.
+
+    Checkpoints go to ``.NAME.checkpoint.npz`` beside ``out`` while the run goes on; a finished
+    run keeps its last one as ``out/checkpoint.npz``. ``--resume`` continues from the first of
+    the two that exists (nothing is copied, so a refused resume leaves nothing behind).
+    """
+    ckpt = out.parent / f".{out.name}.checkpoint.npz"
+    if not resume:
+        return ckpt, None
+    for src in (ckpt, out / CHECKPOINT):
+        if src.is_file():
+            return ckpt, src
+    for old in (out.parent / f".{out.name}.checkpoint.pkl", out / "checkpoint.pkl"):
+        if old.is_file():
+            raise InputError(
+                f"--resume: {str(old)!r} is a pickle checkpoint of an older curvelab; it is not "
+                "read (a pickle can run code): run again without --resume"
+            )
+    raise InputError(f"--resume: no checkpoint at {str(ckpt)!r} or {str(out / CHECKPOINT)!r}")
+
+
+def cmd_optimize(args) -> int:
+    from curvelab.optimize import optimize_model
+    from curvelab.outputs import atomic_dir
+
+    out = Path(args.out)
+    params, mp = params_from_args(args)
+    where = {"kind": "optimize", "inputs": [args.model], "overwrite": args.overwrite}
+    check_output(out, **where)
+    ckpt, source = checkpoint_paths(out, args.resume)
+    mesh = load_model_from_args(args)
+    if source is None:
+        ckpt.unlink(missing_ok=True)  # a stale checkpoint of an earlier, killed run
+    run = optimize_model(
+        mesh, params, metric_params=mp, rerank=args.rerank, workers=args.workers,
+        dask=args.dask, checkpoint=ckpt, resume=source or False,
+    )  # fmt: skip
+    with atomic_dir(out, **where) as tmp:
+        write_optimize_folder(tmp, run, model_path=args.model, workers=args.workers, dask=args.dask)
+        last = ckpt if ckpt.is_file() else source
+        if last is not None:
+            shutil.copyfile(last, tmp / CHECKPOINT)
+    ckpt.unlink(missing_ok=True)
+    b, t, res = run.baseline_full, run.metrics.totals(), run.result
+    print(
+        f"{mesh.source}: {res.n_evals} evaluations in {run.seconds_optimize:.1f} s, "
+        f"N_B {run.design.n_centres}, {len(run.layers)} layers -> {out}"
+    )
+    print(f"  geodesic  V_O {int(b.VO):6d}  V_U {int(b.VU):7d}  VE {b.VE:10.1f} mm^3")
+    print(f"  rbf       V_O {t['V_O']:6d}  V_U {t['V_U']:7d}  VE {t['VE_mm3']:10.1f} mm^3")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# The optimize folder: a run folder (curvelab.folders.run) plus the GA's files
 
 
 def _csv(rows: list[dict], cols: list[str] | None = None) -> str:
@@ -107,164 +216,6 @@ def _csv(rows: list[dict], cols: list[str] | None = None) -> str:
     return buf.getvalue()
 
 
-def cmd_optimize(args) -> int:
-    from curvelab.io import atomic_dir, atomic_write
-    from curvelab.metrics import MetricParams
-    from curvelab.optimize import (
-        EstimateParams,
-        Evaluator,
-        OptimizeParams,
-        choose_by_full_metric,
-        full_metrics,
-        optimize,
-        pareto_front_data,
-    )
-    from curvelab.pipeline import SliceResult
-    from curvelab.rbf import RBFParams
-
-    from .slice import write_run
-
-    t0 = time.perf_counter()
-    out = Path(args.out)
-    if out.name in ("", ".", ".."):
-        raise InputError(f"--out: give a folder name, got {args.out!r}")
-    if args.rerank < 0:
-        raise InputError(f"--rerank: expected an integer >= 0, got {args.rerank}")
-    mp = MetricParams(h_min=args.h_min, h_max=args.h_max, base_tol=args.base_tol)
-    params = OptimizeParams(
-        rbf=RBFParams(
-            layer_height=args.layer_height, h_min=args.h_min, h_max=args.h_max, eps=args.eps
-        ),
-        nb=parse_nb(args.nb),
-        pop_size=args.pop,
-        n_gen=args.gens,
-        seed=args.seed,
-        weights=parse_weights(args.weights),
-        base_tol=args.base_tol,
-        estimate=EstimateParams.from_metric_params(mp),
-    )
-    ckpt = out.parent / f".{out.name}.checkpoint.pkl"
-    if args.resume and not ckpt.is_file():
-        done = out / "checkpoint.pkl"
-        if not done.is_file():
-            raise InputError(f"--resume: no checkpoint at {str(ckpt)!r} or {str(done)!r}")
-        shutil.copyfile(done, ckpt)
-    elif not args.resume and ckpt.exists():
-        ckpt.unlink()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    mesh = load_model_from_args(args)
-    ev = Evaluator(mesh, params, metric_params=mp)
-    result = optimize(
-        ev,
-        workers=args.workers,
-        dask=args.dask,
-        checkpoint=ckpt,
-        resume=args.resume,
-        progress=None,
-    )
-    t_opt = time.perf_counter() - t0
-    best = result.best
-    full = {}
-    if args.rerank > 0:
-        ch = choose_by_full_metric(ev, result, args.rerank, workers=args.workers)
-        best, full, base_full = ch.index, ch.scores, ch.baseline
-        fld, layers, lm = ch.field, ch.layers, ch.metrics
-    else:
-        base_full = full_metrics(ev, ev.geodesic, workers=args.workers)[0]
-        fld = ev.field_of(result.X[best])
-        _, lm, layers = full_metrics(ev, fld, workers=args.workers)
-    design = result.designs[best]
-    totals = lm.totals()
-    est = result.scores[best]
-    base_est = result.baseline
-    front = pareto_front_data(result)
-    pareto_rows = []
-    for i, (d, s) in enumerate(zip(result.designs, result.scores, strict=True)):
-        f = full.get(i)
-        pareto_rows.append(
-            {
-                "index": i,
-                "N_B": d.n_centres,
-                "VE_est": s.VE,
-                "VU_est": s.VU,
-                "VO": s.VO,
-                "SE_est": s.SE,
-                "thickness_violation": s.thickness_violation,
-                "feasible": bool(result.feasible[i]),
-                "chosen": i == best,
-                "VE_full": f.VE if f else "",
-                "VU_full": f.VU if f else "",
-                "VO_full": f.VO if f else "",
-            }
-        )
-    evals = [
-        {"VE_est": s.VE, "VU_est": s.VU, "VO": s.VO, "SE_est": s.SE,
-         "thickness_violation": s.thickness_violation}
-        for _, s in result.all_scores
-    ]  # fmt: skip
-    summary_extra = {
-        "optimize": {
-            "params": _params_dict(params),
-            "n_evals": result.n_evals,
-            "generations": len(result.history),
-            "seconds_optimize": round(t_opt, 2),
-            "workers": args.workers,
-            "dask": args.dask,
-            "resumed": bool(args.resume),
-            "chosen_index": int(best),
-            "chosen_by": "full metric" if args.rerank > 0 else "in-loop estimate",
-            "N_B": design.n_centres,
-        },
-        "metrics_full": {"rbf": totals, "geodesic": base_full.as_dict()},
-        "metrics_estimate": {"rbf": est.as_dict(), "geodesic": base_est.as_dict()},
-        "beats_geodesic": {
-            "VE": totals["VE_mm3"] < base_full.VE,
-            "V_U": totals["V_U"] < base_full.VU,
-            "V_O_no_worse": totals["V_O"] <= base_full.VO,
-        },
-    }
-    run = SliceResult(
-        mesh=mesh,
-        field=fld,
-        layers=layers,
-        params=_RunParams("rbf", args.layer_height, args.base_tol, params.t_factor),
-        timings={"optimize_s": t_opt},
-    )
-    with atomic_dir(out) as tmp:
-        write_run(tmp, run, model_path=args.model, extra=summary_extra)
-        design_doc = {
-            **design.to_dict(),
-            "N_B": design.n_centres,
-            "model": {"source": mesh.source, "up": mesh.up.tolist(), "scale": mesh.scale},
-            "rbf_params": asdict(params.rbf),
-            "weight_range": [params.rbf.r_min, params.rbf.r_max],
-        }
-        atomic_write(tmp / "design.json", json.dumps(design_doc, indent=2))
-        atomic_write(tmp / "metrics.csv", _csv(lm.to_rows()))
-        atomic_write(tmp / "pareto.csv", _csv(pareto_rows))
-        atomic_write(tmp / "evaluations.csv", _csv(evals))
-        atomic_write(tmp / "history.csv", _csv(result.history))
-        atomic_write(
-            tmp / "pareto.json",
-            json.dumps({k: _jsonable(v) for k, v in front.items()}, indent=1),
-        )
-        if ckpt.is_file():
-            shutil.copyfile(ckpt, tmp / "checkpoint.pkl")
-    if ckpt.is_file():
-        ckpt.unlink()
-    b = base_full
-    print(
-        f"{mesh.source}: {result.n_evals} evaluations in {t_opt:.1f} s, N_B {design.n_centres}, "
-        f"{len(layers)} layers -> {out}"
-    )
-    print(f"  geodesic  V_O {int(b.VO):6d}  V_U {int(b.VU):7d}  VE {b.VE:10.1f} mm^3")
-    print(
-        f"  rbf       V_O {totals['V_O']:6d}  V_U {totals['V_U']:7d}  "
-        f"VE {totals['VE_mm3']:10.1f} mm^3"
-    )
-    return 0
-
-
 def _jsonable(v):
     if isinstance(v, np.ndarray):
         return v.tolist()
@@ -273,21 +224,116 @@ def _jsonable(v):
     return v
 
 
-def _params_dict(params) -> dict:
-    d = asdict(params)
-    d["nb"] = list(params.nb)
-    return d
+def _pareto_rows(run) -> list[dict]:
+    res = run.result
+    rows = []
+    for i, (d, s) in enumerate(zip(res.designs, res.scores, strict=True)):
+        f = run.full.get(i)
+        rows.append(
+            {"index": i, "N_B": d.n_centres, "VE_est": s.VE, "VU_est": s.VU, "VO": s.VO,
+             "SE_est": s.SE, "thickness_violation": s.thickness_violation,
+             "feasible": bool(res.feasible[i]), "chosen": i == run.chosen,
+             "VE_full": f.VE if f else "", "VU_full": f.VU if f else "",
+             "VO_full": f.VO if f else ""}
+        )  # fmt: skip
+    return rows
+
+
+def _evaluation_rows(result) -> list[dict]:
+    return [
+        {"VE_est": s.VE, "VU_est": s.VU, "VO": s.VO, "SE_est": s.SE,
+         "thickness_violation": s.thickness_violation}
+        for _, s in result.all_scores
+    ]  # fmt: skip
+
+
+def _summary_extra(run, *, workers: int, dask) -> dict:
+    params, res = run.params, run.result
+    p = asdict(params)
+    p["nb"] = list(params.nb)
+    return {
+        "optimize": {
+            "params": p,
+            "n_evals": res.n_evals,
+            "generations": len(res.history),
+            "seconds_optimize": round(run.seconds_optimize, 2),
+            "workers": workers,
+            "dask": dask,
+            "resumed": run.resumed,
+            "chosen_index": int(run.chosen),
+            "chosen_by": "full metric" if run.rerank > 0 else "in-loop estimate",
+            "N_B": run.design.n_centres,
+        },
+        "metrics_full": {"rbf": run.metrics.totals(), "geodesic": run.baseline_full.as_dict()},
+        "metrics_estimate": {
+            "rbf": res.scores[run.chosen].as_dict(),
+            "geodesic": res.baseline.as_dict(),
+        },
+        "beats_geodesic": run.beats_geodesic,
+    }
+
+
+def write_optimize_folder(folder, run, *, model_path, workers: int = 1, dask=None) -> None:
+    """Write an :class:`curvelab.optimize.OptimizeRun` into ``folder`` (empty, temporary): the
+    run folder of the chosen field plus ``design.json``, ``metrics.csv``, ``pareto.csv``,
+    ``evaluations.csv``, ``history.csv`` and ``pareto.json``."""
+    from curvelab.optimize import pareto_front_data
+    from curvelab.outputs import atomic_write
+    from curvelab.pipeline import SliceResult
+
+    try:
+        from curvelab.folders.run import write_run
+    except ImportError:  # TEMPORARY: until curvelab.folders.run is committed
+        from curvelab.cli.slice import write_run
+
+    folder, mesh, params = Path(folder), run.mesh, run.params
+    fields = {"method": "rbf", "layer_height": params.rbf.layer_height,
+              "base_tol": params.base_tol, "t_factor": params.t_factor}  # fmt: skip
+    slice_result = SliceResult(
+        mesh=mesh, field=run.field, layers=run.layers, params=_RunParams(**fields),
+        timings={"optimize_s": run.seconds_optimize},
+    )  # fmt: skip
+    extra = _summary_extra(run, workers=workers, dask=dask)
+    write_run(folder, slice_result, model_path=model_path, extra=extra)
+    design = run.design
+    design_doc = {
+        **design.to_dict(),
+        "N_B": design.n_centres,
+        "model": {"source": mesh.source, "up": mesh.up.tolist(), "scale": mesh.scale},
+        "rbf_params": asdict(params.rbf),
+        "weight_range": [params.rbf.r_min, params.rbf.r_max],
+    }
+    front = {k: _jsonable(v) for k, v in pareto_front_data(run.result).items()}
+    atomic_write(folder / "design.json", json.dumps(design_doc, indent=2))
+    atomic_write(folder / "metrics.csv", _csv(run.metrics.to_rows()))
+    atomic_write(folder / "pareto.csv", _csv(_pareto_rows(run)))
+    atomic_write(folder / "evaluations.csv", _csv(_evaluation_rows(run.result)))
+    atomic_write(folder / "history.csv", _csv(run.result.history))
+    atomic_write(folder / "pareto.json", json.dumps(front, indent=1))
+
+
+@dataclass(frozen=True)
+class _RunParams:
+    """The slice parameters a run folder records."""
+
+    method: str
+    layer_height: float  # mm
+    base_tol: float  # mm
+    t_factor: float
 
 
 def cmd_tables(args) -> int:
-    from curvelab.io import atomic_dir, atomic_write
+    from curvelab.outputs import atomic_dir, atomic_write
     from curvelab.tables import run_tables, to_csv, to_markdown
 
     names = [n.strip() for n in args.models.split(",") if n.strip()]
-    result = run_tables(names, quick=args.quick, workers=args.workers)
+    where = {"kind": "tables", "overwrite": args.overwrite}
+    if args.out:
+        check_output(args.out, **where)
+    result = run_tables(names, quick=args.quick, workers=args.workers, data=args.data)
     md = to_markdown(result)
     if args.out:
-        with atomic_dir(args.out) as tmp:
+        with atomic_dir(args.out, **where) as tmp:
             atomic_write(tmp / "tables.md", md)
             atomic_write(tmp / "tables.csv", to_csv(result))
             atomic_write(tmp / "tables.json", json.dumps(result, indent=1, default=_jsonable))
