@@ -3,19 +3,22 @@
 from __future__ import annotations
 
 import os
+import re
 import time
 from pathlib import Path
 
 import meshio
 import numpy as np
 import pytest
-from conftest import box_mesh, shared
 
+from conftest import box_mesh, shared
 from curvelab.errors import InputError
 from curvelab.io import (
     atomic_dir,
     atomic_write,
     load_model,
+    read_field_vtu,
+    read_layers_vtp,
     read_surface,
     read_tet,
     read_volume,
@@ -355,3 +358,155 @@ def test_shared_data_untouched():
             "kitten_nf20k.off", "kitten_tet.mesh", "ring_genus1.tet",
         ]
     )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading our own field and layer files back
+
+
+def _field_file(tmp_path, name="field.vtu", phi=None):
+    V, T = box_mesh(2, 2, 2, jitter=0.1)
+    phi = V[:, 2] * 3.0 if phi is None else phi
+    H = np.tile([0.0, 0.0, 1.0], (len(T), 1))
+    base = (V[:, 2] == 0).astype(float)
+    p = write_field_vtu(
+        tmp_path / name, V, T, point_data={"phi": phi, "base": base},
+        cell_data={"H": H, "weight": np.arange(len(T), dtype=float)},
+    )  # fmt: skip
+    return p, V, T
+
+
+def test_read_field_vtu_round_trip_is_exact(tmp_path):
+    p, V, T = _field_file(tmp_path)
+    d = read_field_vtu(p, n_vertices=len(V), n_tets=len(T))
+    assert sorted(d["point_data"]) == ["base", "phi"] and sorted(d["cell_data"]) == ["H", "weight"]
+    assert np.array_equal(d["point_data"]["phi"], V[:, 2] * 3.0)
+    assert np.array_equal(d["cell_data"]["H"], np.tile([0.0, 0.0, 1.0], (len(T), 1)))
+    assert np.array_equal(d["cell_data"]["weight"], np.arange(len(T), dtype=float))
+    assert all(a.dtype == np.float64 for a in d["point_data"].values())
+
+
+def test_read_field_vtu_names_non_finite_values(tmp_path):
+    V, _ = box_mesh(2, 2, 2, jitter=0.1)
+    phi = V[:, 2].copy()
+    phi[[5, 9, 20]] = [np.nan, np.inf, -np.inf]
+    p, _, _ = _field_file(tmp_path, phi=phi)
+    with pytest.raises(InputError) as e:
+        read_field_vtu(p)
+    assert str(e.value) == f"{p}: phi has 3 non-finite values (first: 5)"
+
+
+def test_read_field_vtu_checks_counts(tmp_path):
+    p, V, T = _field_file(tmp_path)
+    with pytest.raises(InputError, match=f"points: {len(V)} values, expected {len(V) + 1}"):
+        read_field_vtu(p, n_vertices=len(V) + 1)
+    with pytest.raises(InputError, match=f"{len(T)} tetrahedra, expected {len(T) - 1}"):
+        read_field_vtu(p, n_tets=len(T) - 1)
+    q = tmp_path / "tri.vtu"
+    meshio.write(q, meshio.Mesh(V, [("triangle", [[0, 1, 2]])]))
+    with pytest.raises(InputError, match=r"cells other than tetrahedra \(triangle\)"):
+        read_field_vtu(q)
+
+
+@pytest.mark.parametrize("cut", [0.0, 0.1, 0.5, 0.9, 0.99])
+def test_read_field_vtu_truncated_is_one_line(tmp_path, capfd, cut):
+    p, _, _ = _field_file(tmp_path)
+    data = p.read_bytes()
+    p.write_bytes(data[: int(cut * len(data))])
+    capfd.readouterr()
+    with pytest.raises(InputError) as e:
+        read_field_vtu(p)
+    assert "\n" not in str(e.value) and str(e.value).startswith(f"{p}: ")
+    assert capfd.readouterr() == ("", "")
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_read_layers_vtp_round_trip_is_exact(tmp_path, binary):
+    V, F = _cube()
+    rng = np.random.default_rng(2)
+    data = {
+        "layer": np.repeat([0.0, 1.0], 4),
+        "thickness": np.where(np.arange(8) == 3, np.nan, rng.uniform(size=8)),  # NaN allowed
+        "Normals": rng.normal(size=(8, 3)),
+    }
+    p = write_polydata_vtp(tmp_path / "layers.vtp", V, F, point_data=data, binary=binary)
+    V2, F2, pd = read_layers_vtp(p)
+    assert V2.dtype == np.float64 and F2.dtype == np.int64
+    assert np.array_equal(V2, V) and np.array_equal(F2, F)
+    assert sorted(pd) == sorted(data)
+    for k, a in data.items():
+        assert np.array_equal(pd[k], a, equal_nan=True), k
+
+
+def test_read_layers_vtp_empty_and_polygons(tmp_path):
+    p = write_polydata_vtp(tmp_path / "e.vtp", np.zeros((0, 3)), np.zeros((0, 3), int))
+    V, F, pd = read_layers_vtp(p)
+    assert V.shape == (0, 3) and F.shape == (0, 3) and pd == {}
+    # A quad written by hand (ascii): fan-triangulated into two triangles.
+    q = tmp_path / "quad.vtp"
+    q.write_text(
+        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian">'
+        '<PolyData><Piece NumberOfPoints="4" NumberOfPolys="1"><Points>'
+        '<DataArray type="Float32" NumberOfComponents="3" format="ascii">'
+        "0 0 0 1 0 0 1 1 0 0 1 0</DataArray></Points><Polys>"
+        '<DataArray type="Int32" Name="connectivity" format="ascii">0 1 2 3</DataArray>'
+        '<DataArray type="Int32" Name="offsets" format="ascii">4</DataArray>'
+        "</Polys></Piece></PolyData></VTKFile>"
+    )
+    V, F, _ = read_layers_vtp(q)
+    assert F.tolist() == [[0, 1, 2], [0, 2, 3]] and V[2].tolist() == [1.0, 1.0, 0.0]
+
+
+def _edit(p: Path, old: str, new: str) -> Path:
+    text = p.read_text()
+    assert old in text
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+@pytest.mark.parametrize(
+    "old, new, needle",
+    [
+        ('NumberOfPoints="8"', 'NumberOfPoints="9"', "DataArray 'Points': 24 values, expected 27"),
+        ('NumberOfPoints="8"', 'NumberOfPoints="-8"', "Piece NumberOfPoints='-8': not a count"),
+        ('NumberOfPolys="12"', 'NumberOfPolys="99999999999999"', "DataArray 'offsets'"),
+        ('type="PolyData"', 'type="UnstructuredGrid"', "not a VTK PolyData file"),
+        ('Name="thickness"', 'Name="layer"', "PointData 'layer' appears twice"),
+        ('type="Float64" Name="thickness"', 'type="Float128" Name="thickness"',
+         "unsupported type 'Float128'"),
+        ('format="binary"', 'format="appended"', "format 'appended' is not supported"),
+        ("</VTKFile>", "", "not a VTK XML file, or truncated"),
+    ],
+)  # fmt: skip
+def test_read_layers_vtp_damage(tmp_path, capfd, old, new, needle):
+    V, F = _cube()
+    data = {"layer": np.zeros(8), "thickness": np.ones(8)}
+    p = _edit(write_polydata_vtp(tmp_path / "layers.vtp", V, F, point_data=data), old, new)
+    with pytest.raises(InputError, match=re.escape(needle)) as e:
+        read_layers_vtp(p)
+    assert str(e.value).startswith(f"{p}: ") and "\n" not in str(e.value)
+    assert capfd.readouterr() == ("", "")
+
+
+def test_read_layers_vtp_bad_indices_and_points(tmp_path):
+    V, F = _cube()
+    p = write_polydata_vtp(tmp_path / "a.vtp", V, F, binary=False)
+    text = p.read_text()
+    conn = " ".join(map(str, F.reshape(-1)))
+    p.write_text(text.replace(conn, conn.replace("7", "8")))
+    with pytest.raises(InputError, match=r"Polys: 6 vertex indices outside 0..7 \(first: "):
+        read_layers_vtp(p)
+    Vn = V.copy()
+    Vn[6, 1] = np.nan
+    q = write_polydata_vtp(tmp_path / "b.vtp", Vn, F)
+    with pytest.raises(InputError, match=r"Points has 1 non-finite values \(first: 6\)"):
+        read_layers_vtp(q)
+
+
+def test_writers_unchanged_bytes(tmp_path):
+    # The readers were added beside the writers; the writers' output stays what it was.
+    V, F = _cube()
+    p = write_polydata_vtp(tmp_path / "c.vtp", V, F, point_data={"t": np.arange(8.0)})
+    text = p.read_text()
+    assert text.startswith('<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" ')
+    assert 'header_type="UInt64"' in text and text.count("<DataArray ") == 4
