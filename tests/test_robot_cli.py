@@ -9,7 +9,8 @@ import pytest
 from test_robot_plan import dome_spiral, two_squares
 
 from curvelab.cli import main
-from curvelab.cli.robot import TOOLPATH_COLUMNS, read_plan, read_toolpath
+from curvelab.cli.robot import TOOLPATH_COLUMNS, read_toolpath
+from curvelab.folders.plan import read_plan
 from curvelab.machine.cell import cell_from_dict, cell_to_toml, default_cell
 
 

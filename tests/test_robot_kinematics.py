@@ -5,9 +5,8 @@ import numpy as np
 import pytest
 
 from curvelab.errors import InputError
-from curvelab.machine.ur import (
+from curvelab.machine.kinematics import (
     BRANCH_NAMES,
-    _wrap,
     align_rotation,
     axis_rotation,
     dh_table,
@@ -17,6 +16,7 @@ from curvelab.machine.ur import (
     ik_branch,
     jacobian,
     singularity_margins,
+    wrap_angle,
 )
 
 
@@ -65,7 +65,7 @@ def test_ik_fk_round_trip_all_branches(robot):
     err = np.abs(fk(Q[ok], robot) - np.repeat(T, 8, axis=0)[ok.ravel()]).max(axis=(-1, -2))
     assert err.max() < 1e-9  # mm; measured ~1e-12
     # the configuration we started from is one of the eight
-    d = np.nanmin(np.abs(_wrap(Q - q[:, None])).max(-1), axis=1)
+    d = np.nanmin(np.abs(wrap_angle(Q - q[:, None])).max(-1), axis=1)
     assert np.percentile(d, 99) < 1e-9
     assert d.max() < 1e-6  # a few samples sit within 1e-6 of a singularity
     # a pose from FK has at least its own elbow-up/down pair; most have all eight

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from curvelab.errors import InputError
+from curvelab.folders.plan import PLAN_ARRAYS, plan_from_arrays, plan_to_arrays
 from curvelab.machine.cell import (
     Cell,
     PlanOptions,
@@ -17,16 +18,10 @@ from curvelab.machine.cell import (
     default_cell,
     load_cell,
 )
-from curvelab.machine.ur import (
-    Plan,
-    adaptive_samples,
-    constraint_errors,
-    dh_table,
-    fk,
-    format_report,
-    plan_robot,
-    urscript,
-)
+from curvelab.machine.kinematics import constraint_errors, dh_table, fk
+from curvelab.machine.planning import plan_robot
+from curvelab.machine.report import format_report
+from curvelab.machine.urscript import adaptive_samples, urscript
 from curvelab.toolpath import Toolpath
 
 FILAMENT_PER_MM = 0.7 * 1.0 * 0.3 / (np.pi * 0.875**2)  # Eq. 13 at h = 0.3 mm
@@ -299,14 +294,14 @@ def test_ur5e_at_500_hz():
 
 
 def test_plan_arrays_round_trip(dome_plan):
-    d = dome_plan.to_arrays()
-    back = Plan.from_arrays(d)
-    for k in Plan._ARRAYS:
+    d = plan_to_arrays(dome_plan)
+    back = plan_from_arrays(d)
+    for k in PLAN_ARRAYS:
         np.testing.assert_array_equal(getattr(back, k), getattr(dome_plan, k))
     assert back.cell == dome_plan.cell and back.valid == dome_plan.valid
     assert back.report == dome_plan.report
     with pytest.raises(InputError, match="missing"):
-        Plan.from_arrays({"q": d["q"]})
+        plan_from_arrays({"q": d["q"]})
 
 
 def test_urscript_program(dome_plan):

@@ -26,9 +26,10 @@ import rtde_receive  # noqa: F401 — ur_rtde is a project dependency (the 'robo
 from test_robot_plan import two_squares
 
 from curvelab.errors import InputError
+from curvelab.folders.plan import plan_to_arrays, write_plan
 from curvelab.machine.cell import default_cell
+from curvelab.machine.planning import plan_robot
 from curvelab.machine.rtde import RtdeExecutor, probe
-from curvelab.machine.ur import plan_robot
 
 HERE = Path(__file__).resolve().parent
 PEER = HERE / "rtde_peer.py"
@@ -171,7 +172,8 @@ def test_receive_client_reads_the_peer(peer_factory, tmp_path, version, rate):
     assert res["t2"] > res["t1"] > 0  # the peer streams at the requested frequency
     assert res["stopped"] is False  # safety_status_bits decoded: normal mode
     proto = peer.records("protocol")
-    assert len(proto) == 3 and all(p["version"] == 2 for p in proto)
+    # three ur_rtde clients, plus RtdeExecutor's own handshake (with a timeout) before its one
+    assert len(proto) == 4 and all(p["version"] == 2 for p in proto)
     outs = peer.records("setup_outputs")
     assert outs[0]["names"] == ["timestamp", "actual_q"] and outs[0]["frequency"] == 125.0
     assert "safety_status_bits" in outs[1]["names"] and outs[1]["frequency"] == rate
@@ -215,16 +217,16 @@ def test_planned_extruder_timeline_arrives_at_the_peer(peer_factory, tmp_path):
     cell = dataclasses.replace(default_cell(), **CELL_CHANNELS)
     plan = plan_robot(two_squares(side=6, spacing=1.0), cell)
     assert plan.valid and len(plan.event_index) >= 4
-    np.savez(tmp_path / "plan.npz", **plan.to_arrays())
+    np.savez(tmp_path / "plan.npz", **plan_to_arrays(plan))
     peer = peer_factory()
     res = run_client(
         """
         import json, sys, time
         import numpy as np
         from curvelab.machine.rtde import RecordingControl, RobotSession, RtdeExecutor
-        from curvelab.machine.ur import Plan
+        from curvelab.folders.plan import plan_from_arrays
         with np.load(sys.argv[3]) as d:
-            plan = Plan.from_arrays({k: d[k] for k in d.files})
+            plan = plan_from_arrays({k: d[k] for k in d.files})
         control = RecordingControl(1 / plan.cell.servo_rate)
         ex = RtdeExecutor.from_cell(sys.argv[2], plan.cell, control=control).connect()
         t0 = time.monotonic()
@@ -273,7 +275,7 @@ def test_planned_extruder_timeline_arrives_at_the_peer(peer_factory, tmp_path):
 
 def test_lost_connection_stops_the_run_and_the_extruder(peer_factory, tmp_path):
     plan = plan_robot(two_squares(side=10, spacing=1.0), default_cell())
-    np.savez(tmp_path / "plan.npz", **plan.to_arrays())
+    np.savez(tmp_path / "plan.npz", **plan_to_arrays(plan))
     peer = peer_factory("--drop-outputs-after", "0.8")
     res = run_client(
         """
@@ -281,9 +283,9 @@ def test_lost_connection_stops_the_run_and_the_extruder(peer_factory, tmp_path):
         import numpy as np
         from curvelab.errors import CurvelabError
         from curvelab.machine.rtde import RecordingControl, RobotSession, RtdeExecutor
-        from curvelab.machine.ur import Plan
+        from curvelab.folders.plan import plan_from_arrays
         with np.load(sys.argv[3]) as d:
-            plan = Plan.from_arrays({k: d[k] for k in d.files})
+            plan = plan_from_arrays({k: d[k] for k in d.files})
         control = RecordingControl(1 / plan.cell.servo_rate)
         ex = RtdeExecutor.from_cell(sys.argv[2], plan.cell, control=control).connect()
         session = RobotSession(plan, ex, live=True)
@@ -325,7 +327,7 @@ def test_connection_refused_is_one_clear_line(tmp_path):
         import json, sys
         from curvelab.errors import InputError
         import curvelab.machine.rtde as r
-        r.probe = lambda *a, **k: None
+        r.handshake = lambda *a, **k: None
         out = {}
         for what in ("receive", "io"):
             try:
@@ -352,10 +354,8 @@ def test_connection_refused_is_one_clear_line(tmp_path):
 
 
 def test_cli_dry_run_reads_the_robot_joints(peer_factory, tmp_path):
-    from curvelab.cli.robot import write_plan_dir
-
     plan = plan_robot(two_squares(side=6, spacing=1.0), default_cell())
-    write_plan_dir(plan, tmp_path / "plan")
+    write_plan(plan, tmp_path / "plan")
     peer = peer_factory()
     proc = subprocess.run(
         [

@@ -10,6 +10,7 @@ from test_robot_plan import dome_spiral, two_squares
 
 from curvelab.errors import CurvelabError, InputError
 from curvelab.machine.cell import default_cell
+from curvelab.machine.planning import plan_robot
 from curvelab.machine.rtde import (
     Executor,
     RecordingExecutor,
@@ -17,7 +18,6 @@ from curvelab.machine.rtde import (
     RtdeExecutor,
     extruder_level,
 )
-from curvelab.machine.ur import plan_robot
 
 
 @pytest.fixture(scope="module")

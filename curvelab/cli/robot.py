@@ -2,34 +2,30 @@
 
 ``plan RUN_DIR_OR_TOOLPATH --cell cell.toml --out DIR`` plans a toolpath (a toolpath CSV with the
 columns ``x,y,z,nx,ny,nz,E,h,layer,island,travel``, a toolpath ``.npz`` with the Toolpath field
-names, or a run folder holding one) for a UR cell and writes the plan folder:
+names, or a run folder holding one) for a UR cell and writes the plan folder
+(:mod:`curvelab.folders.plan` describes its files).
 
-- ``plan.npz`` — everything (:meth:`curvelab.machine.ur.Plan.to_arrays`), read by ``robot run``;
-- ``trajectory.csv`` — the servo trajectory ``t,q1..q6,extruder_on,extruder_rate`` (s, rad, mm/s);
-- ``waypoints.csv`` — per toolpath point: time, joints, psi, branch, margins;
-- ``program.script`` — a URScript program (servoj per segment, digital/analog extruder outputs);
-- ``report.json`` / ``report.txt`` — the dry-run report; ``cell.toml`` — the cell used;
-- ``joints.png`` with ``--png`` — joint angles and singularity margins over time.
-
-``run PLAN --host IP [--live]`` prints the dry-run report and, with ``--host``, reads the robot's
-joints (read-only); only ``--live`` moves the robot, and only for a valid plan.
+``run PLAN --host IP [--live]`` prints the dry-run report, re-validates the trajectory it would
+send and, with ``--host``, reads the robot's joints (read-only); only ``--live`` moves the robot,
+and only for a valid plan whose checksum and re-validation pass.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
-from curvelab.errors import InputError
+from curvelab.errors import CurvelabError, InputError
 
 __all__ = [
     "register",
     "read_toolpath",
     "toolpath_up",
-    "write_plan_dir",
-    "read_plan",
     "TOOLPATH_COLUMNS",
 ]
 
@@ -56,6 +52,11 @@ def register(sub) -> None:
     )
     p.add_argument("--no-center", action="store_true", help="keep the toolpath's x, y on the plate")
     p.add_argument("--out", required=True, help="plan folder (written atomically)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out folder even if curvelab did not write it",
+    )
     p.add_argument("--script-mode", choices=("servoj", "movej"), default="servoj")
     p.add_argument(
         "--script-sampling", choices=("adaptive", "waypoints", "dense"), default="adaptive"
@@ -71,6 +72,12 @@ def register(sub) -> None:
     )
     p.add_argument("--log-every", type=int, default=1, help="log actual joints every N servo steps")
     p.add_argument("--log", default=None, help="run log .npz (default: PLAN/run_log.npz)")
+    p.add_argument(
+        "--timeout",
+        type=_seconds,
+        default=3.0,
+        help="seconds to wait for the controller to accept and answer each connection",
+    )
     p.set_defaults(func=cmd_run)
 
     p = rs.add_parser("cell", help="print (or write) the default cell TOML")
@@ -160,148 +167,110 @@ def toolpath_up(source, up=None) -> np.ndarray:
     return np.array([0.0, 0.0, 1.0])
 
 
-# --------------------------------------------------------------------------- plan folder
-
-
-def _trajectory_csv(plan) -> str:
-    cols = np.column_stack([plan.times, plan.q, plan.extruder_on.astype(int), plan.extruder_rate])
-    head = "t,q1,q2,q3,q4,q5,q6,extruder_on,extruder_rate\n"
-    fmt = ["%.6f"] + ["%.8f"] * 6 + ["%d", "%.6f"]
-    return head + _savetxt(cols, fmt)
-
-
-def _waypoints_csv(plan) -> str:
-    from curvelab.machine.ur import singularity_margins
-
-    m = singularity_margins(plan.q_waypoints, plan.cell.robot)
-    cols = np.column_stack(
-        [
-            np.arange(len(plan.points)),
-            plan.waypoint_times,
-            plan.q_waypoints,
-            np.degrees(plan.psi),
-            plan.branch,
-            m,
-        ]
-    )
-    head = "i,t,q1,q2,q3,q4,q5,q6,psi_deg,branch,wrist,elbow,shoulder\n"
-    fmt = ["%d", "%.6f"] + ["%.8f"] * 6 + ["%.4f", "%d", "%.5f", "%.5f", "%.5f"]
-    return head + _savetxt(cols, fmt)
-
-
-def _savetxt(cols, fmt) -> str:
-    import io
-
-    buf = io.StringIO()
-    np.savetxt(buf, cols, fmt=fmt, delimiter=",")
-    return buf.getvalue()
-
-
-def write_plan_dir(
-    plan, folder, *, script_mode="servoj", script_sampling="adaptive", png=False
-) -> Path:
-    """Write a plan folder (see the module docstring) atomically; returns its path."""
-    from curvelab.io import atomic_dir
-    from curvelab.machine.cell import cell_to_toml
-    from curvelab.machine.ur import format_report, urscript
-
-    with atomic_dir(folder) as tmp:
-        np.savez_compressed(tmp / "plan.npz", **plan.to_arrays())
-        (tmp / "trajectory.csv").write_text(_trajectory_csv(plan))
-        (tmp / "waypoints.csv").write_text(_waypoints_csv(plan))
-        (tmp / "report.json").write_text(json.dumps(plan.report, indent=2) + "\n")
-        (tmp / "report.txt").write_text(format_report(plan.report) + "\n")
-        (tmp / "cell.toml").write_text(cell_to_toml(plan.cell))
-        if plan.valid:
-            (tmp / "program.script").write_text(
-                urscript(plan, mode=script_mode, sampling=script_sampling)
-            )
-        if png:
-            from curvelab.machine.plots import plot_joints
-
-            plot_joints(plan, tmp / "joints.png")
-    return Path(folder)
-
-
-def read_plan(path):
-    """Read a plan folder or ``plan.npz`` back as a :class:`curvelab.machine.ur.Plan`."""
-    from curvelab.machine.ur import Plan
-
-    path = Path(path)
-    if path.is_dir():
-        path = path / "plan.npz"
-    if not path.is_file():
-        raise InputError("plan not found (expected a plan folder or plan.npz)", str(path))
-    try:
-        with np.load(path, allow_pickle=False) as d:
-            arrays = {k: d[k] for k in d.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"not a plan file ({exc})", str(path)) from None
-    return Plan.from_arrays(arrays, str(path))
-
-
 # --------------------------------------------------------------------------- commands
 
 
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (0 < v <= 600):
+        raise argparse.ArgumentTypeError(f"expected seconds in (0, 600], got {text!r}")
+    return v
+
+
+def _read_toolpath_input(source):
+    """:func:`read_toolpath`, with a damaged or foreign file as one :class:`InputError`."""
+    try:
+        return read_toolpath(source)
+    except CurvelabError:
+        raise
+    except (ValueError, EOFError, KeyError, TypeError, zipfile.BadZipFile, zlib.error) as exc:
+        why = " ".join(str(exc).split())[:80]
+        raise InputError(f"not a readable toolpath file ({why})", str(source)) from None
+
+
 def cmd_plan(args) -> int:
+    from curvelab.folders.plan import plan_dir, write_plan_files
     from curvelab.machine.cell import load_cell
-    from curvelab.machine.ur import format_report, plan_robot
+    from curvelab.machine.planning import plan_robot
+    from curvelab.machine.report import format_report
     from curvelab.progress import progress
 
-    toolpath = read_toolpath(args.input)
-    cell = load_cell(args.cell)
-    up = toolpath_up(args.input, args.up)
-    plan = plan_robot(toolpath, cell, up=up, center=not args.no_center, progress=progress)
-    write_plan_dir(
-        plan,
-        args.out,
-        script_mode=args.script_mode,
-        script_sampling=args.script_sampling,
-        png=args.png,
-    )
-    print(format_report(plan.report))
+    inputs = [args.input] + ([args.cell] if args.cell else [])
+    with plan_dir(args.out, inputs=inputs, overwrite=args.overwrite) as tmp:
+        toolpath = _read_toolpath_input(args.input)
+        cell = load_cell(args.cell)
+        up = toolpath_up(args.input, args.up)
+        plan = plan_robot(toolpath, cell, up=up, center=not args.no_center, progress=progress)
+        report = write_plan_files(
+            tmp,
+            plan,
+            script_mode=args.script_mode,
+            script_sampling=args.script_sampling,
+            png=args.png,
+        )
+    print(format_report(report))
     print(f"plan folder: {args.out}")
     return 0 if plan.valid else 1
 
 
 def cmd_run(args) -> int:
-    from curvelab.machine.rtde import RobotSession, RtdeExecutor
-    from curvelab.machine.ur import format_report
-    from curvelab.progress import progress
+    from curvelab.folders.plan import read_plan, write_run_log
+    from curvelab.machine.planning import check_trajectory
+    from curvelab.machine.report import format_report
+    from curvelab.machine.rtde import refuse_live, run_on_robot
 
     plan = read_plan(args.plan)
     print(format_report(plan.report))
-    if args.live and not plan.valid:
-        raise InputError(
-            f"plan is invalid ({len(plan.problems)} problems); --live refused, no motion sent",
-            args.plan,
-        )
-    if args.live and not args.host:
-        raise InputError("--live needs --host")
+    problems = check_trajectory(plan)  # the stored valid flag is not trusted
+    print(f"re-validation of the trajectory to send: {len(problems) or 'no'} problems")
+    for p in problems:
+        print(f"  problem: {p}")
+    if args.live:
+        refuse_live(plan, problems)
+        if not args.host:
+            raise InputError("--live needs --host")
     if not args.host:
         print("dry run: no robot contacted (give --host to read its joints, --live to move it)")
-        return 0 if plan.valid else 1
-    executor = RtdeExecutor.from_cell(args.host, plan.cell)
-    bar = progress(total=len(plan.q) - 1, desc="robot: servo") if args.live else None
-
-    def on_step(session, k, n):
-        if bar is not None and k % 25 == 0:
-            bar.update(25)
-
-    session = None
+        return 0 if plan.valid and not problems else 1
+    bar = _ServoBar(len(plan.q) - 1) if args.live else None
     try:
-        executor.connect(control=args.live)
-        session = RobotSession(
-            plan, executor, live=args.live, on_step=on_step, log_every=args.log_every
+        log = run_on_robot(
+            plan,
+            args.host,
+            live=args.live,
+            connect_timeout=args.timeout,
+            log_every=args.log_every,
+            on_step=bar,
+            on_exit=lambda log: print(f"run log: {write_run_log(log, args.plan, args.log)}"),
+            problems=problems,
         )
-        session.run()
     finally:
         if bar is not None:
             bar.close()
-        executor.close()
-        if args.live and session is not None:  # the log is kept after a stop or an error too
-            _save_run_log(session.log, args)
-    log = session.log
+    _print_run(log, args)
+    return 0 if plan.valid and not problems else 1
+
+
+class _ServoBar:
+    """A progress bar over the servo steps (an ``on_step`` callback of a robot session)."""
+
+    def __init__(self, total: int):
+        from curvelab.progress import progress
+
+        self.bar = progress(total=total, desc="robot: servo")
+
+    def __call__(self, session, k, n):
+        if k % 25 == 0:
+            self.bar.update(25)
+
+    def close(self):
+        self.bar.close()
+
+
+def _print_run(log, args) -> None:
     q = log.start_q
     print(
         f"robot at {args.host}: joints [{', '.join(f'{np.degrees(x):.2f}' for x in q)}] deg, "
@@ -311,22 +280,16 @@ def cmd_run(args) -> int:
         print(f"run: {json.dumps(log.summary())}")
     else:
         print("dry run: nothing sent (add --live to move the robot)")
-    return 0 if plan.valid else 1
-
-
-def _save_run_log(log, args) -> None:
-    plan_dir = Path(args.plan) if Path(args.plan).is_dir() else Path(args.plan).parent
-    out = Path(args.log) if args.log else plan_dir / "run_log.npz"
-    np.savez_compressed(out, **log.arrays(), summary=np.array(json.dumps(log.summary())))
-    print(f"run log: {out}")
 
 
 def cmd_cell(args) -> int:
     from importlib import resources
 
+    from curvelab.outputs import atomic_write
+
     text = resources.files("curvelab.machine").joinpath("default_cell.toml").read_text()
     if args.out:
-        Path(args.out).write_text(text)
+        atomic_write(args.out, text)
         print(f"default cell written to {args.out}")
     else:
         print(text, end="")

@@ -1,14 +1,30 @@
 """Machines: the UR5 / UR5e robot cell that holds the workpiece under a fixed nozzle.
 
 - :mod:`curvelab.machine.cell` — the cell model (:class:`Cell`, TOML file, documented default).
-- :mod:`curvelab.machine.ur` — kinematics, all-branch analytic IK, planning (:func:`plan_robot`
-  -> :class:`Plan`), dry-run report, URScript.
+- :mod:`curvelab.machine.kinematics` — DH tables, FK, all-branch analytic IK, Jacobian,
+  singularity margins, the workpiece/flange poses.
+- :mod:`curvelab.machine.planning` — planning (:func:`plan_robot` -> :class:`Plan`) and the
+  re-validation of a trajectory before it is sent (:func:`check_trajectory`).
+- :mod:`curvelab.machine.urscript` — the URScript program; :mod:`curvelab.machine.report` — the
+  dry-run report and its text. (:mod:`curvelab.machine.ur` re-exports all of these, kept for
+  compatibility.)
 - :mod:`curvelab.machine.rtde` — :class:`RobotSession` and the executor interface (a real
   ur_rtde executor and a recording executor for tests); ur_rtde is imported only when used.
 - :mod:`curvelab.machine.plots` — a joint-angle / singularity-margin figure (matplotlib, lazy).
 """
 
 from curvelab.machine.cell import Cell, PlanOptions, cell_to_toml, default_cell, load_cell
+from curvelab.machine.kinematics import (
+    constraint_errors,
+    fk,
+    flange_poses,
+    ik,
+    ik_branch,
+    plate_transform,
+    singularity_margins,
+)
+from curvelab.machine.planning import Plan, check_trajectory, plan_robot
+from curvelab.machine.report import format_report
 from curvelab.machine.rtde import (
     Executor,
     RecordingExecutor,
@@ -16,19 +32,7 @@ from curvelab.machine.rtde import (
     RtdeExecutor,
     RunLog,
 )
-from curvelab.machine.ur import (
-    Plan,
-    constraint_errors,
-    fk,
-    flange_poses,
-    format_report,
-    ik,
-    ik_branch,
-    plan_robot,
-    plate_transform,
-    singularity_margins,
-    urscript,
-)
+from curvelab.machine.urscript import urscript
 
 __all__ = [
     "Cell",
@@ -38,6 +42,7 @@ __all__ = [
     "load_cell",
     "Plan",
     "plan_robot",
+    "check_trajectory",
     "plate_transform",
     "fk",
     "ik",

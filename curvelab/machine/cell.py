@@ -28,9 +28,23 @@ __all__ = [
     "cell_from_dict",
     "cell_to_toml",
     "rpy_matrix",
+    "DP_BYTES_PER_STATE",
+    "dp_memory_mb",
 ]
 
 ROBOT_MODELS = ("UR5", "UR5e")
+# peak memory of the psi/branch search per (keyframe, psi sample) state: IK of 8 branches and
+# the transition features (measured with tracemalloc: 2.9 kB)
+DP_BYTES_PER_STATE = 3000
+_DP_BYTES_PER_TRANSITION = 2300  # one keyframe step: (2 window + 1) x psi samples x 8 x 8
+_MAX_SLOWDOWN_PASSES = 1000  # each pass re-samples the whole trajectory
+
+
+def dp_memory_mb(n_keys: int, planning) -> float:
+    """Estimated peak memory (MB) of the psi/branch search over ``n_keys`` keyframes."""
+    P = int(planning.psi_samples)
+    D = 2 * min(int(planning.psi_window), max(P - 1, 0)) + 1
+    return (n_keys * P * DP_BYTES_PER_STATE + D * P * _DP_BYTES_PER_TRANSITION) / 1e6
 
 
 def _vec(name, value, n):
@@ -58,7 +72,11 @@ class PlanOptions:
     margin_soft : float — margins below this are penalised ((soft/m - 1)^2).
     singularity_weight : float — rad^2 of joint motion per unit of penalty.
     psi_weight : float — cost per rad^2 of psi change.
-    max_slowdown_passes : int — passes of the joint speed/accel slow-down loop.
+    max_slowdown_passes : int — passes of the joint speed/accel slow-down loop (<= 1000).
+    max_memory_mb : float, MB — the planner estimates its largest arrays (the psi/branch search:
+        ``max_keyframes * psi_samples`` states of ~3 kB; the servo trajectory: ~1.8 kB a sample)
+        before allocating them and refuses a plan above this; raise it explicitly for very
+        long prints.
     """
 
     psi_min: float = -np.pi
@@ -73,8 +91,19 @@ class PlanOptions:
     singularity_weight: float = 1.0
     psi_weight: float = 0.01
     max_slowdown_passes: int = 30
+    max_memory_mb: float = 4000.0
 
     def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+                raise InputError(f"planning.{f.name}: expected a number, got {v!r}")
+            if not np.isfinite(v):
+                raise InputError(f"planning.{f.name}: must be finite, got {v!r}")
+        for name in ("psi_samples", "psi_window", "max_keyframes", "max_slowdown_passes"):
+            v = getattr(self, name)
+            if int(v) != v:
+                raise InputError(f"planning.{name}: expected a whole number, got {v!r}")
         if not (self.psi_max >= self.psi_min):
             raise InputError(f"planning.psi_max ({self.psi_max}) < psi_min ({self.psi_min})")
         if self.psi_max - self.psi_min > 2 * np.pi + 1e-9:
@@ -91,6 +120,21 @@ class PlanOptions:
         for name in ("margin_soft", "singularity_weight", "psi_weight"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"planning.{name}: must be >= 0, got {getattr(self, name)}")
+        if int(self.max_slowdown_passes) > _MAX_SLOWDOWN_PASSES:
+            raise InputError(
+                f"planning.max_slowdown_passes: at most {_MAX_SLOWDOWN_PASSES}, "
+                f"got {self.max_slowdown_passes}"
+            )
+        if not self.max_memory_mb > 0:
+            raise InputError(f"planning.max_memory_mb: must be > 0, got {self.max_memory_mb}")
+        need = dp_memory_mb(int(self.max_keyframes), self)
+        if need > self.max_memory_mb:
+            raise InputError(
+                f"planning.psi_samples = {self.psi_samples} (psi_window {self.psi_window}) x "
+                f"max_keyframes = {self.max_keyframes} needs up to ~{need:.3g} MB for the "
+                f"psi/branch search, over planning.max_memory_mb = {self.max_memory_mb:g}; "
+                "lower them (or raise max_memory_mb)"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -295,7 +339,12 @@ def cell_from_dict(d: dict, source: str | None = None) -> Cell:
     for key, value in d.get("planning", {}).items():
         if key not in names:
             raise InputError(f"unknown key planning.{key}", source)
-        plan_kw[key] = float(np.radians(value)) if key in _PLANNING_DEG else value
+        if key in _PLANNING_DEG:
+            try:
+                value = float(np.radians(value))
+            except (TypeError, ValueError):
+                raise InputError(f"planning.{key}: not a number ({value!r})", source) from None
+        plan_kw[key] = value
     for key in ("extruder_digital_out", "extruder_analog_out"):
         if key in kw:
             kw[key] = int(kw[key])
@@ -316,8 +365,11 @@ def load_cell(path=None) -> Cell:
         path = Path(path)
         if not path.is_file():
             raise InputError("cell file not found", str(path))
-        text = path.read_text()
         source = str(path)
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError:
+            raise InputError("not a TOML text file (not UTF-8)", source) from None
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

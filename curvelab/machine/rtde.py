@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib
 import logging
 import socket
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from curvelab.errors import CurvelabError, InputError
+from curvelab.machine.planning import check_trajectory
 
 __all__ = [
     "RTDE_PORT",
@@ -37,7 +39,11 @@ __all__ = [
     "RobotSession",
     "RunLog",
     "probe",
+    "handshake",
     "extruder_level",
+    "run_on_robot",
+    "refuse_live",
+    "refuse_unsafe",
 ]
 
 log = logging.getLogger(__name__)
@@ -87,6 +93,40 @@ def probe(host: str, port: int = RTDE_PORT, timeout: float = 3.0) -> None:
         if isinstance(exc, TimeoutError | socket.timeout):
             reason = f"no answer within {timeout:g} s"
         raise InputError(f"cannot connect to the robot at {host}:{port}: {reason}") from None
+
+
+def _unanswered(host, port, timeout, what) -> InputError:
+    return InputError(
+        f"cannot connect to the robot at {host}:{port}: no {what} within {timeout:g} s "
+        "(the port accepts connections but does not answer; see --timeout)"
+    )
+
+
+def handshake(host: str, port: int = RTDE_PORT, timeout: float = 3.0) -> None:
+    """Raise :class:`InputError` unless ``host:port`` answers within ``timeout`` s.
+
+    On the RTDE port: send REQUEST_PROTOCOL_VERSION (version 2) and wait for the controller's
+    reply (``>HB`` header, type ``V``). On any other port (the URScript port 30002): wait for
+    the first bytes, which a UR controller sends on connect (its robot-state messages). ur_rtde
+    has no timeout of its own on these waits and would block forever on a port that accepts
+    the connection but never answers; this runs first, with one.
+    """
+    try:
+        with socket.create_connection((host, port), timeout=timeout) as s:
+            if port == RTDE_PORT:
+                s.sendall(struct.pack(">HBH", 5, ord("V"), 2))
+            head = s.recv(3)
+    except TimeoutError:
+        what = "RTDE answer" if port == RTDE_PORT else "data"
+        raise _unanswered(host, port, timeout, what) from None
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise InputError(f"cannot connect to the robot at {host}:{port}: {reason}") from None
+    if not head or (port == RTDE_PORT and (len(head) < 3 or head[2] != ord("V"))):
+        raise InputError(
+            f"cannot connect to the robot at {host}:{port}: the peer does not speak RTDE "
+            f"(reply {head[:3]!r})"
+        )
 
 
 def _ur_rtde(module: str):
@@ -155,8 +195,9 @@ class RtdeExecutor:
     digital_out, analog_out : int — the extruder's standard digital and analog outputs.
     control, receive, io : optional ready-made interfaces (for example :class:`RecordingControl`
         in tests); the missing ones are created by :meth:`connect`.
-    connect_timeout : float, s — TCP probe before each ur_rtde client is built (ur_rtde itself
-        blocks for the operating system's connect timeout on an unreachable host).
+    connect_timeout : float, s — connect and handshake timeout before each ur_rtde client is
+        built (:func:`handshake`; ur_rtde itself blocks for the operating system's connect
+        timeout on an unreachable host, and forever on a port that never answers).
     """
 
     def __init__(
@@ -191,7 +232,7 @@ class RtdeExecutor:
         )
 
     def _build(self, what, factory, port=RTDE_PORT):
-        probe(self.host, port, self.connect_timeout)
+        handshake(self.host, port, self.connect_timeout)
         try:
             return factory()
         except RuntimeError as exc:
@@ -220,7 +261,7 @@ class RtdeExecutor:
             self.io = self._build("RTDE IO interface", lambda: rio.RTDEIOInterface(self.host))
         if control and self.control is None:
             rc = _ur_rtde("rtde_control")
-            probe(self.host, SCRIPT_PORT, self.connect_timeout)
+            handshake(self.host, SCRIPT_PORT, self.connect_timeout)
             self.control = self._build(
                 "RTDE control interface",
                 lambda: rc.RTDEControlInterface(self.host, self.servo_rate),
@@ -428,6 +469,10 @@ class RobotSession:
         when an executor is given). True: the plan must be valid.
     on_step : callable(session, k, n), optional — called after every servo step (progress).
     log_every : int — log planned/actual joints every this many steps.
+    revalidate : bool — a live run re-checks the trajectory it is about to send
+        (:func:`~curvelab.machine.planning.check_trajectory`) before touching the executor,
+        whatever the plan's stored ``valid`` flag says. Only a caller that has just run that
+        check itself (:func:`run_on_robot`) passes False.
     """
 
     def __init__(
@@ -438,8 +483,10 @@ class RobotSession:
         live: bool = False,
         on_step=None,
         log_every: int = 1,
+        revalidate: bool = True,
     ):
         self.plan = plan
+        self.revalidate = bool(revalidate)
         self.executor = executor
         self.live = bool(live)
         self.on_step = on_step
@@ -472,6 +519,8 @@ class RobotSession:
             )
         if len(plan.q) < 2 or not np.all(np.isfinite(plan.q)):
             raise InputError("plan has no finite servo trajectory; no motion sent")
+        if self.revalidate:
+            refuse_unsafe(check_trajectory(plan))
 
     def run(self) -> RunLog:
         """Dry run or live run (see the class docstring). Raises on refusal or on a stop."""
@@ -552,3 +601,63 @@ class RobotSession:
         if state != (False, 0.0):
             ex.set_extruder(*state)
             self.log.extruder.append((k, *state))
+
+
+def refuse_live(plan, problems) -> None:
+    """Raise :class:`InputError` (one line) unless ``plan`` may be run live: it must be valid
+    and its trajectory must pass the re-validation (``problems``: the result of
+    :func:`~curvelab.machine.planning.check_trajectory`)."""
+    if not plan.valid:
+        first = plan.problems[0] if plan.problems else "not validated"
+        raise InputError(
+            f"plan is invalid ({len(plan.problems)} problems, first: {first}); no motion sent"
+        )
+    refuse_unsafe(problems)
+
+
+def refuse_unsafe(problems) -> None:
+    """Raise :class:`InputError` (one line) when the re-validation found ``problems``."""
+    if problems:
+        raise InputError(
+            f"plan refused: the trajectory to send fails re-validation ({len(problems)} "
+            f"problems, first: {problems[0]}); no motion sent"
+        )
+
+
+def run_on_robot(
+    plan,
+    host: str,
+    *,
+    live: bool = False,
+    connect_timeout: float = 3.0,
+    log_every: int = 1,
+    on_step=None,
+    on_exit=None,
+    problems=None,
+) -> RunLog:
+    """Connect to the controller at ``host`` and play ``plan`` (``live``) or only read its
+    joints (a dry run: read-only, no IO or control client).
+
+    A live run is refused before any connection when the plan is invalid or its trajectory
+    fails :func:`~curvelab.machine.planning.check_trajectory` (``problems``: that check's
+    result when the caller has just run it). ``on_exit(log)`` is called after a live run,
+    also after a stop or an error (to keep the log). Raises :class:`InputError` for a refusal
+    or a connection that fails or does not answer within ``connect_timeout`` s,
+    :class:`CurvelabError` when the run stops.
+    """
+    if live:
+        refuse_live(plan, check_trajectory(plan) if problems is None else problems)
+    executor = RtdeExecutor.from_cell(host, plan.cell, connect_timeout=connect_timeout)
+    session = RobotSession(
+        plan, executor, live=live, on_step=on_step, log_every=log_every, revalidate=False
+    )
+    connected = False
+    try:
+        executor.connect(control=live)
+        connected = True
+        session.run()
+    finally:
+        executor.close()
+        if live and connected and on_exit is not None:
+            on_exit(session.log)
+    return session.log

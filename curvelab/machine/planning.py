@@ -1,0 +1,916 @@
+"""Workpiece-held motion planning for a UR cell (paper §4.1): toolpath in, validated plan out.
+
+Contract: the robot holds the build plate; the nozzle is fixed (frames and IK in
+:mod:`curvelab.machine.kinematics`). :func:`plan_robot`
+
+1. takes the toolpath into the plate frame (build direction ``up`` -> +z, platform at z = 0);
+2. chooses psi and the inverse-kinematics branch by dynamic programming over psi samples x 8
+   branches on keyframe waypoints (joint motion + singularity penalties; infeasible states and
+   branch changes, which are jumps of the arm, cost 1e6), psi interpolated in between;
+3. times the path: per-segment trapezoidal speed profiles (feed rate for deposition, travel rate
+   for travels, path acceleration, grbl-style junction speeds, stops where the extruder
+   switches) in "generalised mm" ``max(length, rotation_radius * turn)``;
+4. samples the servo trajectory at the servo rate with exact IK at every sample (so the tip and
+   axis constraints hold at every sample to round-off), checks joint speeds per step and joint
+   accelerations with velocities averaged over the servoJ lookahead window (the controller's own
+   smoothing; the raw per-step value is reported too), and the extruder's analog full scale, and
+   time-scales the offending segments until they pass (or reports them);
+5. builds the extruder timeline (filament pushed per servo step -> on/off and a quantised rate).
+
+:func:`check_trajectory` re-validates a servo trajectory on its own (limits, steps, speeds,
+accelerations, margins, the tip on the path), without trusting a stored ``valid`` flag.
+Lengths are mm, angles rad, times s. Work is bounded: the planner estimates its largest arrays
+before allocating them and refuses above ``planning.max_memory_mb``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import maximum_filter1d
+
+from curvelab.errors import InputError
+from curvelab.machine.cell import Cell, dp_memory_mb
+from curvelab.machine.kinematics import (
+    constraint_errors,
+    flange_poses,
+    ik,
+    ik_branch,
+    plate_transform,
+    point_under_nozzle,
+    singularity_margins,
+    wrap_angle,
+)
+from curvelab.machine.report import build_report
+from curvelab.toolpath import Toolpath
+
+__all__ = [
+    "MAX_SLOWDOWN",
+    "SERVO_BYTES_PER_SAMPLE",
+    "Plan",
+    "plan_robot",
+    "path_at",
+    "accel_window",
+    "smoothed_accel",
+    "check_trajectory",
+]
+
+log = logging.getLogger(__name__)
+
+MAX_SLOWDOWN = 50.0  # a segment is never slowed below 1/50 of its feed rate (then reported)
+_UNREACHABLE = 1e12  # DP state cost of a pose with no IK solution on that branch
+_INFEASIBLE = 1e6  # DP state cost of a state below a hard margin or outside the joint limits
+# peak memory per servo sample of one time-scaling pass (measured with tracemalloc: 1.76 kB)
+SERVO_BYTES_PER_SAMPLE = 1800
+_LIMIT_TOL = 1e-6  # relative slack on speed/acceleration limits (the planner's own test)
+_TIP_TOL_MM = 1e-3  # a streamed sample must put the path on the nozzle tip within this
+
+
+# --------------------------------------------------------------------------- path geometry
+
+
+def _slerp(n0, n1, f):
+    c = np.clip(np.sum(n0 * n1, axis=-1), -1.0, 1.0)
+    th = np.arccos(c)
+    s = np.sin(th)
+    small = s < 1e-9
+    ss = np.where(small, 1.0, s)
+    w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * th) / ss)
+    w1 = np.where(small, f, np.sin(f * th) / ss)
+    n = w0[..., None] * n0 + w1[..., None] * n1
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def path_at(points, directions, psi, extrusion, seg, frac):
+    """The toolpath at ``frac`` (0..1) along segments ``seg`` (k,) (segment i goes i -> i+1).
+
+    Returns ``(p (k,3) mm, n (k,3) unit, psi (k,) rad, E (k,) mm)``: points and E linear,
+    directions by slerp, psi linear.
+    """
+    p0, p1 = points[seg], points[seg + 1]
+    p = p0 + frac[:, None] * (p1 - p0)
+    n = _slerp(directions[seg], directions[seg + 1], frac)
+    ps = psi[seg] + frac * (psi[seg + 1] - psi[seg])
+    e = extrusion[seg] + frac * (extrusion[seg + 1] - extrusion[seg])
+    return p, n, ps, e
+
+
+def _validate_toolpath(tp: Toolpath):
+    pts = np.asarray(tp.points, dtype=float)
+    n = len(pts)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"toolpath.points: expected (n,3), got {pts.shape}")
+    if n < 2:
+        raise InputError(f"toolpath: needs at least 2 points, got {n}")
+    dirs = np.asarray(tp.directions, dtype=float)
+    if dirs.shape != (n, 3):
+        raise InputError(f"toolpath.directions: expected ({n},3), got {dirs.shape}")
+    for name, arr in (("points", pts), ("directions", dirs)):
+        bad = ~np.all(np.isfinite(arr), axis=1)
+        if bad.any():
+            raise InputError(
+                f"toolpath.{name}: {int(bad.sum())} rows not finite (first: {int(np.argmax(bad))})"
+            )
+    norm = np.linalg.norm(dirs, axis=1)
+    bad = np.abs(norm - 1) > 1e-6
+    if bad.any():
+        raise InputError(
+            f"toolpath.directions: {int(bad.sum())} not unit "
+            f"(first: {int(np.argmax(bad))}, |n| = {norm[bad][0]:.6g})"
+        )
+    E = np.asarray(tp.extrusion, dtype=float).reshape(-1)
+    travel = np.asarray(tp.travel).reshape(-1).astype(bool)
+    if E.shape != (n,) or travel.shape != (n,):
+        raise InputError(
+            f"toolpath.extrusion/travel: expected ({n},), got {E.shape}/{travel.shape}"
+        )
+    if not np.all(np.isfinite(E)):
+        raise InputError("toolpath.extrusion: not finite")
+    down = np.diff(E) < -1e-9
+    if np.any(down):
+        raise InputError(
+            f"toolpath.extrusion: decreases at {int(np.sum(down))} steps "
+            f"(first: {int(np.argmax(down)) + 1})"
+        )
+    layer = np.asarray(tp.layer).reshape(-1) if tp.layer is not None else np.zeros(n, int)
+    return pts, dirs / norm[:, None], E, travel, layer
+
+
+# --------------------------------------------------------------------------- psi / branch DP
+
+
+def _limits_feasible(q, lo, hi):
+    """(…,6) -> (…,) some 2*pi representative of every joint lies within [lo, hi]."""
+    k_lo = np.ceil((lo - q) / (2 * np.pi))
+    k_hi = np.floor((hi - q) / (2 * np.pi))
+    return np.all(k_lo <= k_hi, axis=-1)
+
+
+def _hard_margins(cell: Cell) -> np.ndarray:
+    o = cell.planning
+    return np.array([o.wrist_min, o.elbow_min, o.shoulder_min])
+
+
+def _state_cost(Q, ok, cell: Cell):
+    o = cell.planning
+    Qz = np.where(ok[..., None], Q, 0.0)
+    m = singularity_margins(Qz, cell.robot)
+    with np.errstate(divide="ignore"):
+        pen = (
+            np.maximum(0.0, o.margin_soft / np.maximum(m, 1e-9) - 1.0)
+            if o.margin_soft > 0
+            else 0 * m
+        )
+    cost = o.singularity_weight * np.sum(np.minimum(pen, 1e3) ** 2, axis=-1)
+    bad = np.any(m < _hard_margins(cell), axis=-1) | ~_limits_feasible(Qz, cell.q_min, cell.q_max)
+    cost = cost + np.where(bad, _INFEASIBLE, 0.0)
+    return np.where(ok, cost, _UNREACHABLE)
+
+
+def _psi_grid(cell: Cell) -> np.ndarray:
+    o = cell.planning
+    P = int(o.psi_samples)
+    if P == 1:
+        return np.array([0.5 * (o.psi_min + o.psi_max)])
+    return np.linspace(o.psi_min, o.psi_max, P)
+
+
+def _check_dp_size(n_keys: int, cell: Cell) -> None:
+    o = cell.planning
+    need = dp_memory_mb(n_keys, o)
+    if need > o.max_memory_mb:
+        raise InputError(
+            f"planning.psi_samples = {o.psi_samples} over {n_keys} keyframes needs ~{need:.0f} MB "
+            f"for the psi/branch search, over planning.max_memory_mb = {o.max_memory_mb:g}; "
+            "lower planning.psi_samples or planning.max_keyframes (or raise max_memory_mb)"
+        )
+
+
+class _DP:
+    """The (psi sample, branch) transition costs between consecutive keyframes.
+
+    Joint motion between states is ``sum_j 4 sin^2(dq_j / 2)`` (= dq^2 for small steps,
+    wrap-safe) = ``12 - 2 (cos q . cos q' + sin q . sin q')``: one small matrix product per
+    keyframe over the psi neighbours within ``psi_window``.
+    """
+
+    def __init__(self, Q, ok, grid, cell: Cell):
+        o = cell.planning
+        P = len(grid)
+        W = min(int(o.psi_window), P - 1)  # a wider window holds no more neighbours
+        Qz = np.where(ok[..., None], Q, 0.0)
+        self.F = np.concatenate([np.cos(Qz), np.sin(Qz)], axis=-1)  # (k, P, 8, 12)
+        self.Fpad = np.pad(self.F, ((0, 0), (W, W), (0, 0), (0, 0)))
+        self.P, self.W, self.D = P, W, 2 * W + 1
+        self.idx = np.arange(P)[None, :] + np.arange(self.D)[:, None]  # (D, P) padded psi axis
+        self.valid_d = (self.idx >= W) & (self.idx < P + W)
+        self.dpsi = o.psi_weight * (grid[np.clip(self.idx - W, 0, P - 1)] - grid[None, :]) ** 2
+        # away from a singularity the branches never meet: a branch change is a jump of the arm
+        self.branch_jump = _INFEASIBLE * (1.0 - np.eye(8))
+        self.costpad = np.full((P + 2 * W, 8), np.inf)
+
+    def step(self, k, cost):
+        """Best predecessor of every state at keyframe ``k`` -> (best cost (P,8), back (P,8))."""
+        P, W, D = self.P, self.W, self.D
+        prevF = self.Fpad[k - 1][self.idx]  # (D, P, 8c, 12)
+        tr = 12.0 - 2.0 * np.matmul(self.F[k][None], prevF.swapaxes(-1, -2))  # (D, P, 8b, 8c)
+        self.costpad[W : W + P] = cost
+        prev_cost = np.where(self.valid_d[:, :, None], self.costpad[self.idx], np.inf)
+        tot = tr + self.dpsi[:, :, None, None] + self.branch_jump + prev_cost[:, :, None, :]
+        tot = tot.transpose(1, 2, 0, 3).reshape(P, 8, D * 8)
+        arg = np.argmin(tot, axis=-1)
+        best = np.take_along_axis(tot, arg[..., None], -1)[..., 0]
+        dsel, csel = np.divmod(arg, 8)
+        prev_p = np.arange(P)[:, None] + dsel - W
+        return best, prev_p * 8 + csel
+
+
+def _choose_psi_branch(points, directions, keys, cell: Cell, progress=None):
+    """Dynamic programming over (psi sample, IK branch) at the keyframe waypoints ``keys``."""
+    _check_dp_size(len(keys), cell)
+    grid = _psi_grid(cell)
+    P, nkeys = len(grid), len(keys)
+    pk, nk = points[keys], directions[keys]
+    T = flange_poses(pk[:, None, :], np.broadcast_to(nk[:, None, :], (nkeys, P, 3)), grid, cell)
+    Q, ok = ik(T, cell.robot)  # (k, P, 8, 6)
+    C = _state_cost(Q, ok, cell)  # (k, P, 8)
+    dp = _DP(Q, ok, grid, cell)
+    back = np.zeros((nkeys, P, 8), dtype=np.int32)
+    cost = C[0].copy()
+    it = range(1, nkeys)
+    if progress is not None:
+        it = progress(it, total=nkeys - 1, desc="robot: psi/branch DP")
+    for k in it:
+        best, back[k] = dp.step(k, cost)
+        cost = best + C[k]
+    s = int(np.argmin(cost))
+    ps, bs = np.empty(nkeys, dtype=np.int64), np.empty(nkeys, dtype=np.int64)
+    ps[-1], bs[-1] = divmod(s, 8)
+    for k in range(nkeys - 1, 0, -1):
+        ps[k - 1], bs[k - 1] = divmod(int(back[k, ps[k], bs[k]]), 8)
+    return grid[ps], bs, float(cost.min())
+
+
+def _psi_and_branches(pts, dirs, cell: Cell, progress):
+    """psi (n,) rad and branch (n,) per waypoint: DP on keyframes, psi interpolated between."""
+    n = len(pts)
+    step = max(1, int(np.ceil(n / cell.planning.max_keyframes)))
+    keys = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
+    psi_k, br_k, dp_cost = _choose_psi_branch(pts, dirs, keys, cell, progress)
+    psi = np.interp(np.arange(n), keys, psi_k)
+    branch = br_k[np.searchsorted(keys, np.arange(n), side="right") - 1]
+    return psi, branch.astype(np.int64), len(keys), dp_cost
+
+
+# --------------------------------------------------------------------------- timing
+
+
+@dataclass(frozen=True)
+class _Path:
+    """Per-segment quantities of the timing model (all (n-1,) except ``stop``/``deflection``)."""
+
+    ell: np.ndarray  # generalised mm: max(length, rotation_radius * turn)
+    vnom: np.ndarray  # mm/s nominal speed (feed or travel)
+    stop: np.ndarray  # (n-2,) bool: the extruder switches at the junction
+    deflection: np.ndarray  # (n-2,) rad between consecutive segments
+    dwell: np.ndarray  # bool: extrudes without moving
+
+
+def _path_segments(pts, dirs, psi, E, travel, cell: Cell) -> _Path:
+    n = len(pts)
+    dp = np.diff(pts, axis=0)
+    L = np.linalg.norm(dp, axis=1)
+    theta = np.arccos(np.clip(np.sum(dirs[:-1] * dirs[1:], axis=1), -1, 1))
+    turns = [cell.rotation_radius * theta, cell.rotation_radius * np.abs(np.diff(psi))]
+    ell = np.maximum.reduce([L, *turns, np.full(n - 1, 1e-9)])
+    extruding = ~travel[1:]
+    vnom = np.where(extruding, cell.feed_rate, cell.travel_rate)
+    tan = np.where(L[:, None] > 1e-9, dp / np.maximum(L, 1e-300)[:, None], 0.0)
+    if n > 2:
+        cosb = np.clip(np.sum(tan[:-1] * tan[1:], axis=1), -1, 1)
+        deflection = np.where((L[:-1] > 1e-9) & (L[1:] > 1e-9), np.arccos(cosb), np.pi)
+        stop = extruding[:-1] != extruding[1:]
+    else:
+        deflection, stop = np.zeros(0), np.zeros(0, dtype=bool)
+    dwell = (np.diff(E) > 1e-12) & (ell <= 1e-6)
+    return _Path(ell=ell, vnom=vnom, stop=stop, deflection=deflection, dwell=dwell)
+
+
+def _segment_profile(ell, v0, v1, vc, a):  # all (n-1,) arrays
+    """Trapezoidal speed profile per segment: returns (vp, ta, tc, td, da, dc)."""
+    vp = np.minimum(vc, np.sqrt(np.maximum((2 * a * ell + v0**2 + v1**2) / 2, 0.0)))
+    vp = np.maximum(vp, np.maximum(v0, v1))
+    da = (vp**2 - v0**2) / (2 * a)
+    dd = (vp**2 - v1**2) / (2 * a)
+    dc = np.maximum(ell - da - dd, 0.0)
+    ta = (vp - v0) / a
+    td = (vp - v1) / a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tc = np.where(vp > 0, dc / vp, 0.0)
+    return vp, ta, tc, td, da, dc
+
+
+def _timing(seg_len, vcap, acc, stop, deflection, cell: Cell):
+    """Junction speeds (forward/backward passes) and per-segment trapezoid parameters.
+
+    ``vcap`` (n-1,) speed caps and ``acc`` (n-1,) accelerations per segment, generalised mm.
+    """
+    n = len(seg_len) + 1
+    vj = np.zeros(n)
+    if n > 2:
+        cb = np.cos(deflection / 2)
+        a_j = np.minimum(acc[:-1], acc[1:])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vdev = np.sqrt(a_j * cell.junction_deviation * cb / np.maximum(1 - cb, 1e-300))
+        vj[1:-1] = np.minimum(np.minimum(vcap[:-1], vcap[1:]), vdev)
+        vj[1:-1] = np.where(stop, 0.0, vj[1:-1])
+    reach = 2 * acc * seg_len
+    for i in range(1, n):
+        vj[i] = min(vj[i], np.sqrt(vj[i - 1] ** 2 + reach[i - 1]))
+    for i in range(n - 2, -1, -1):
+        vj[i] = min(vj[i], np.sqrt(vj[i + 1] ** 2 + reach[i]))
+    v0 = vj[:-1]
+    prof = _segment_profile(seg_len, v0, vj[1:], vcap, acc)
+    vp, ta, tc, td, da, dc = prof
+    return v0, prof, ta + tc + td
+
+
+def _sample_segments(t, cum, v0, prof, acc, seg_len):
+    """Segment index and fraction (0..1) of the path at times ``t``."""
+    vp, ta, tc, td, da, dc = prof
+    i = np.clip(np.searchsorted(cum, t, side="right") - 1, 0, len(seg_len) - 1)
+    tau = np.clip(t - cum[i], 0.0, None)
+    ta_, tc_, vp_, v0_, a = ta[i], tc[i], vp[i], v0[i], acc[i]
+    s1 = v0_ * tau + 0.5 * a * tau**2
+    s2 = da[i] + vp_ * (tau - ta_)
+    t3 = np.minimum(tau - ta_ - tc_, td[i])
+    s3 = da[i] + dc[i] + vp_ * t3 - 0.5 * a * t3**2
+    s = np.where(tau < ta_, s1, np.where(tau < ta_ + tc_, s2, s3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(seg_len[i] > 0, np.clip(s / seg_len[i], 0.0, 1.0), 1.0)
+    return i, f
+
+
+def _ik_chunked(T, branch, robot, chunk=200_000):
+    q = np.empty(T.shape[:-2] + (6,))
+    ok = np.empty(T.shape[:-2], dtype=bool)
+    for s in range(0, len(T), chunk):
+        q[s : s + chunk], ok[s : s + chunk] = ik_branch(
+            T[s : s + chunk], branch[s : s + chunk], robot
+        )
+    return q, ok
+
+
+def _unwrap_nan(q):
+    out = q.copy()
+    good = np.all(np.isfinite(q), axis=1)
+    if good.any():
+        out[good] = np.unwrap(q[good], axis=0)
+    return out
+
+
+def accel_window(cell: Cell) -> int:
+    """Servo steps over which joint accelerations are measured: the servoJ lookahead time."""
+    return max(1, int(round(cell.lookahead_time * cell.servo_rate)))
+
+
+def smoothed_accel(qd, dts, cell: Cell):
+    """Joint accelerations (k-2, 6) of the servo stream as the controller executes it.
+
+    servoJ smooths its targets over ``lookahead_time``; a polyline toolpath has a velocity jump
+    at every vertex, whose per-step difference quotient (jump / servo period) is no motion the
+    arm makes. The velocities ``qd (k-1, 6)`` rad/s (steps ``dts (k-1,)`` s) are averaged over
+    the lookahead window (a centred moving average) before differencing, so a jump dv counts as
+    dv / lookahead_time, while smooth accelerations are unchanged. The raw per-step value is
+    reported as well (``max_step_accel_deg_s2``).
+    """
+    if len(qd) < 2:
+        return np.zeros((0, 6))
+    m = accel_window(cell)
+    if m > 1 and len(qd) > m:
+        c = np.cumsum(np.vstack([np.zeros((1, 6)), np.nan_to_num(qd)]), axis=0)
+        lo = np.clip(np.arange(len(qd)) - m // 2, 0, len(qd))
+        hi = np.clip(lo + m, 0, len(qd))
+        lo = hi - m
+        qd = (c[hi] - c[lo]) / m
+    return np.diff(qd, axis=0) / dts[1:, None]
+
+
+@dataclass(frozen=True)
+class _Pass:
+    """One sampling of the timed path at the servo rate."""
+
+    times: np.ndarray  # (k,) s
+    seg: np.ndarray  # (k,) segment of each sample
+    frac: np.ndarray  # (k,) fraction along it
+    q: np.ndarray  # (k,6) rad, unwrapped, NaN where out of reach
+    ok: np.ndarray  # (k,) bool
+    e: np.ndarray  # (k,) mm of filament
+    dts: np.ndarray  # (k-1,) s
+    qd: np.ndarray  # (k-1,6) rad/s
+    qdd: np.ndarray  # (k-2,6) rad/s^2, lookahead-smoothed
+    cum: np.ndarray  # (n,) s at each waypoint
+    vpeak: np.ndarray  # (n-1,) generalised mm/s, top speed per segment
+    sample: object  # t -> (seg, frac)
+
+
+def _check_servo_size(total_s: float, cell: Cell) -> int:
+    k = int(np.ceil(total_s * cell.servo_rate - 1e-9)) if np.isfinite(total_s) else -1
+    need = (k + 1) * SERVO_BYTES_PER_SAMPLE / 1e6
+    limit = cell.planning.max_memory_mb
+    if k < 0 or need > limit:
+        raise InputError(
+            f"plan: {total_s:.4g} s at {cell.servo_rate:g} Hz is {k + 1} servo samples, "
+            f"~{need:.0f} MB to plan, over planning.max_memory_mb = {limit:g}; split the toolpath "
+            "or raise planning.max_memory_mb"
+        )
+    return k
+
+
+def _sample_pass(pts, dirs, psi, E, branch, path: _Path, slow, cell: Cell) -> _Pass:
+    acc = cell.path_accel / slow**2
+    v0, prof, dur = _timing(path.ell, path.vnom / slow, acc, path.stop, path.deflection, cell)
+    cum = np.concatenate([[0.0], np.cumsum(dur)])
+    total = float(cum[-1])
+    k = _check_servo_size(total, cell)
+    rate = cell.servo_rate
+    times = np.minimum(np.arange(k + 1) / rate, total)
+    seg, frac = _sample_segments(times, cum, v0, prof, acc, path.ell)
+    p_t, n_t, psi_t, e_t = path_at(pts, dirs, psi, E, seg, frac)
+    q_t, ok_t = _ik_chunked(flange_poses(p_t, n_t, psi_t, cell), branch[seg], cell.robot)
+    q_t = _unwrap_nan(np.where(ok_t[:, None], q_t, np.nan))
+    dts = np.diff(times)
+    dts = np.where(dts > 0, dts, 1.0 / rate)
+    qd = np.diff(q_t, axis=0) / dts[:, None]
+    return _Pass(
+        times=times,
+        seg=seg,
+        frac=frac,
+        q=q_t,
+        ok=ok_t,
+        e=e_t,
+        dts=dts,
+        qd=qd,
+        qdd=smoothed_accel(qd, dts, cell),
+        cum=cum,
+        vpeak=prof[0],
+        sample=lambda t: _sample_segments(t, cum, v0, prof, acc, path.ell),
+    )
+
+
+def _overrun(tr: _Pass, path: _Path, E, passes: int, cell: Cell) -> np.ndarray:
+    """Per-segment factor (n-1,) by which the pass exceeds a joint or extruder limit (<= 1: ok).
+
+    k = max(speed ratio, sqrt(accel ratio)): the speed cap is divided by k, the path
+    acceleration by k^2.
+    """
+    fac = np.ones(len(path.ell))
+    if len(tr.qd):
+        rv = np.fmax.reduce(np.abs(tr.qd) / cell.qd_max, axis=1)
+        np.maximum.at(fac, tr.seg[:-1], np.nan_to_num(rv, nan=1.0))
+    if len(tr.qdd):
+        ra = np.fmax.reduce(np.abs(tr.qdd) / cell.qdd_max, axis=1)
+        # accel ~ 1/k^2 for a smooth path, ~ 1/k at a polyline vertex (a velocity jump in
+        # one servo step): the first passes assume the former, later ones the latter
+        expo = 0.5 if passes < 3 else 1.0
+        np.maximum.at(fac, tr.seg[1:-1], np.nan_to_num(ra, nan=1.0) ** expo)
+    # the extruder's rate (peak of each segment: dE/ell at the segment's top speed) must stay
+    # within its analog full scale
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lev = np.where(path.dwell, 0.0, np.diff(E) / path.ell * tr.vpeak / cell.extruder_full_scale)
+    return np.maximum(fac, lev)
+
+
+def _time_scale(pts, dirs, psi, E, branch, path: _Path, cell: Cell):
+    """Sample, check and slow the offending segments down until every limit holds."""
+    o = cell.planning
+    slow = np.ones(len(path.ell))
+    passes = 0
+    while True:
+        tr = _sample_pass(pts, dirs, psi, E, branch, path, slow, cell)
+        fac = _overrun(tr, path, E, passes, cell)
+        over = fac > 1.0 + 1e-9
+        if not over.any() or passes >= o.max_slowdown_passes:
+            break
+        # segments through a hard singularity or out of reach are reported, not slowed
+        bad_t = ~tr.ok | np.any(singularity_margins(tr.q, cell.robot) < _hard_margins(cell), 1)
+        bad_seg = path.dwell.copy()  # extruding in place: slowing cannot help
+        bad_seg[tr.seg[bad_t]] = True
+        over &= ~bad_seg
+        if not over.any():
+            break
+        fac = np.clip(np.where(over, fac * 1.02, 1.0), 1.0, 4.0)
+        fac = maximum_filter1d(fac, size=5, mode="nearest")
+        slow = np.minimum(slow * fac, MAX_SLOWDOWN)
+        passes += 1
+    return tr, {"slowdown_passes": passes, "segments_slowed": int(np.sum(slow > 1))}
+
+
+def _fit_limits(q, lo, hi):
+    """Shift each joint by a multiple of 2*pi to fit [lo, hi]; returns (q, joints that don't)."""
+    q = q.copy()
+    bad = []
+    for j in range(6):
+        col = q[:, j]
+        if not np.isfinite(col).any():
+            continue
+        a, b = np.fmin.reduce(col), np.fmax.reduce(col)
+        ks = np.arange(-3, 4)
+        viol = np.maximum(0, lo[j] - (a + 2 * np.pi * ks)) + np.maximum(
+            0, (b + 2 * np.pi * ks) - hi[j]
+        )
+        centre = np.abs((a + b) / 2 + 2 * np.pi * ks - (lo[j] + hi[j]) / 2)
+        best = ks[np.lexsort((centre, viol))[0]]
+        q[:, j] = col + 2 * np.pi * best
+        if viol.min() > 1e-12:
+            bad.append(j)
+    return q, bad
+
+
+def _extruder_timeline(e_t, dts, cell: Cell) -> dict:
+    """On/off and quantised rate per servo step from the filament pushed during each step."""
+    k = len(e_t)
+    de = np.diff(e_t)
+    on = np.zeros(k, dtype=bool)
+    rate_e = np.zeros(k)
+    on[:-1] = de > 1e-12  # the step pushes filament (a step may straddle a travel/print switch)
+    rate_e[:-1] = np.where(on[:-1], de / dts, 0.0)
+    level_raw = rate_e / cell.extruder_full_scale
+    step_l = cell.extruder_rate_step
+    level = np.where(on, np.clip(np.round(level_raw / step_l) * step_l, step_l, 1.0), 0.0)
+    prev_on = np.concatenate([[False], on[:-1]])
+    prev_level = np.concatenate([[0.0], level[:-1]])
+    ev = np.flatnonzero((on != prev_on) | (np.abs(level - prev_level) > 0.5 * step_l))
+    return {
+        "extruder_on": on,
+        "extruder_rate": rate_e,
+        "event_index": ev.astype(np.int64),
+        "event_on": on[ev],
+        "event_level": level[ev],
+        "event_rate": rate_e[ev],
+        "level_raw": level_raw,
+    }
+
+
+# --------------------------------------------------------------------------- the plan
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A planned robot print: waypoints, a dense servo trajectory and the extruder timeline.
+
+    Attributes
+    ----------
+    cell : Cell
+    plate_from_part : (4,4) the toolpath's part frame -> plate frame (see
+        :func:`~curvelab.machine.kinematics.plate_transform`)
+    points, directions : (n,3) toolpath points (mm, plate frame) and unit nozzle directions
+    extrusion : (n,) accumulated E, mm; travel : (n,) bool; layer : (n,) int
+    psi : (n,) rad, the chosen rotation about the nozzle axis; branch : (n,) IK branch 0..7
+    q_waypoints : (n,6) rad; waypoint_times : (n,) s; reachable : (n,) bool
+    times : (k,) s at the servo rate (the last step may be shorter)
+    q : (k,6) rad, the servo trajectory (joint-limit consistent, unwrapped)
+    segment, fraction : (k,) where each sample lies on the path (segment i goes i -> i+1)
+    margins : (k,3) singularity margins (wrist, elbow, shoulder) of each sample
+    extruder_on : (k,) bool and extruder_rate : (k,) mm/s of filament during the step k -> k+1
+    event_index : (e,) sample index at which the extruder state changes; event_on (e,) bool;
+    event_level : (e,) analog output (fraction of span); event_rate : (e,) mm/s
+    valid : bool; problems : tuple of one-line strings; report : dict (see
+        :func:`~curvelab.machine.report.build_report`)
+
+    The plan folder (:mod:`curvelab.folders.plan`) stores and reads it.
+    """
+
+    cell: Cell
+    plate_from_part: np.ndarray
+    points: np.ndarray
+    directions: np.ndarray
+    extrusion: np.ndarray
+    travel: np.ndarray
+    layer: np.ndarray
+    psi: np.ndarray
+    branch: np.ndarray
+    q_waypoints: np.ndarray
+    waypoint_times: np.ndarray
+    reachable: np.ndarray
+    times: np.ndarray
+    q: np.ndarray
+    segment: np.ndarray
+    fraction: np.ndarray
+    margins: np.ndarray
+    extruder_on: np.ndarray
+    extruder_rate: np.ndarray
+    event_index: np.ndarray
+    event_on: np.ndarray
+    event_level: np.ndarray
+    event_rate: np.ndarray
+    valid: bool
+    problems: tuple
+    report: dict
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1])
+
+    @property
+    def start_q(self) -> np.ndarray:
+        return self.q[0].copy()
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.cell.servo_rate
+
+    def events(self):
+        """Extruder events as a list of dicts ``{index, time, on, level, rate}``."""
+        return [
+            {
+                "index": int(i),
+                "time": float(self.times[i]),
+                "on": bool(o),
+                "level": float(lv),
+                "rate": float(r),
+            }
+            for i, o, lv, r in zip(
+                self.event_index, self.event_on, self.event_level, self.event_rate, strict=True
+            )
+        ]
+
+    def task_samples(self):
+        """Plate-frame point (k,3) and unit direction (k,3) the nozzle is on at each sample."""
+        p, n, _, _ = path_at(
+            self.points, self.directions, self.psi, self.extrusion, self.segment, self.fraction
+        )
+        return p, n
+
+    def plot_data(self) -> dict:
+        """Arrays for plotting: ``times (k,)``, ``q (k,6)`` rad, ``margins (k,3)``, thresholds."""
+        o = self.cell.planning
+        return {
+            "times": self.times,
+            "q": self.q,
+            "margins": self.margins,
+            "margin_names": ("wrist |sin q5|", "elbow |sin q3|", "shoulder"),
+            "margin_min": (o.wrist_min, o.elbow_min, o.shoulder_min),
+            "extruder_on": self.extruder_on,
+            "valid": self.valid,
+        }
+
+
+def plan_robot(
+    toolpath: Toolpath, cell: Cell, *, up=(0.0, 0.0, 1.0), center: bool = True, progress=None
+) -> Plan:
+    """Plan a toolpath for a robot cell (see the module docstring for the method).
+
+    Parameters
+    ----------
+    toolpath : Toolpath
+        Points (n,3) mm in the part frame, unit directions, E, travel flags.
+    cell : Cell
+    up : (3,) array_like
+        The toolpath's build direction (for example +y for the multi-axis models that stand on
+        +y). The toolpath is taken into the plate frame by
+        :func:`~curvelab.machine.kinematics.plate_transform` (up -> +z, platform at z = 0,
+        centred); ``plan.plate_from_part`` records it and ``plan.points`` /
+        ``plan.directions`` are in the plate frame.
+    center : bool
+        Centre the toolpath's footprint on the plate origin.
+    progress : callable, optional
+        ``curvelab.progress.progress``-like wrapper for the DP loop.
+
+    Returns
+    -------
+    Plan
+        Always returned; ``plan.valid`` is False (with ``plan.problems``) when a waypoint is
+        out of reach, a margin is below its hard minimum, a joint leaves its limits, the joint
+        speed or acceleration limits still fail after the slow-down passes, or the extruder
+        saturates.
+
+    Raises
+    ------
+    InputError
+        For a malformed toolpath, or when the estimated work exceeds
+        ``cell.planning.max_memory_mb``.
+    """
+    t_start = time.perf_counter()
+    pts, dirs, E, travel, layer = _validate_toolpath(toolpath)
+    plate_from_part = plate_transform(pts, up, center=center)
+    pts = pts @ plate_from_part[:3, :3].T + plate_from_part[:3, 3]
+    dirs = dirs @ plate_from_part[:3, :3].T
+    psi, branch, n_keys, dp_cost = _psi_and_branches(pts, dirs, cell, progress)
+    q_wp, reach = ik_branch(flange_poses(pts, dirs, psi, cell), branch, cell.robot)
+    path = _path_segments(pts, dirs, psi, E, travel, cell)
+    tr, stats = _time_scale(pts, dirs, psi, E, branch, path, cell)
+    q_t, limit_bad = _fit_limits(tr.q, cell.q_min, cell.q_max)  # 2*pi offsets per joint
+    nearest = np.clip(np.searchsorted(tr.times, tr.cum, side="left"), 0, len(tr.times) - 1)
+    q_wp = np.where(reach[:, None], q_t[nearest] + wrap_angle(q_wp - q_t[nearest]), np.nan)
+    ext = _extruder_timeline(tr.e, tr.dts, cell)
+    level_raw = ext.pop("level_raw")
+    kw = dict(
+        cell=cell,
+        plate_from_part=plate_from_part,
+        points=pts,
+        directions=dirs,
+        extrusion=E,
+        travel=travel,
+        layer=np.asarray(layer),
+        psi=psi,
+        branch=branch,
+        q_waypoints=q_wp,
+        waypoint_times=tr.cum,
+        reachable=reach,
+        times=tr.times,
+        q=q_t,
+        segment=tr.seg.astype(np.int64),
+        fraction=tr.frac,
+        margins=singularity_margins(q_t, cell.robot),
+        **ext,
+    )
+    problems = _problems(kw, tr, stats, limit_bad, path.dwell, level_raw, cell)
+    measured = _measurements(kw, tr, cell)
+    measured.update(stats, keyframes=n_keys, dp_cost=dp_cost, accel_window=accel_window(cell))
+    report = build_report(kw, measured, problems, time.perf_counter() - t_start)
+    return Plan(valid=not problems, problems=tuple(problems), report=report, **kw)
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _margin_problems(margins, times, segment, cell: Cell) -> list[str]:
+    out = []
+    for j, name in enumerate(("wrist", "elbow", "shoulder")):
+        col, hard = margins[:, j], _hard_margins(cell)[j]
+        if not np.isfinite(col).any():
+            continue
+        i = int(np.nanargmin(col))
+        if col[i] < hard:
+            out.append(
+                f"{name} singularity: margin {col[i]:.4f} < {hard:g} at t = {times[i]:.2f} s "
+                f"(waypoint {int(segment[i])}, {int(np.sum(col < hard))} samples)"
+            )
+    return out
+
+
+def _rate_problems(qd, qdd, cell: Cell, after: str) -> list[str]:
+    """Joint speed / acceleration over the cell's limits (``after``: where it was measured)."""
+    out = []
+    mqd = np.fmax.reduce(np.abs(qd), axis=0) if len(qd) else np.zeros(6)
+    mqdd = np.fmax.reduce(np.abs(qdd), axis=0) if len(qdd) else np.zeros(6)
+    if np.any(mqd > cell.qd_max * (1 + _LIMIT_TOL)):
+        j = int(np.argmax(mqd / cell.qd_max))
+        out.append(
+            f"joint speed over the limit{after}: joint {j + 1} "
+            f"{np.degrees(mqd[j]):.1f} > {np.degrees(cell.qd_max[j]):.1f} deg/s"
+        )
+    if np.any(mqdd > cell.qdd_max * (1 + _LIMIT_TOL)):
+        j = int(np.argmax(mqdd / cell.qdd_max))
+        out.append(
+            f"joint acceleration over the limit{after}: joint {j + 1} "
+            f"{np.degrees(mqdd[j]):.1f} > {np.degrees(cell.qdd_max[j]):.1f} deg/s^2"
+        )
+    return out
+
+
+def _limit_problem(q, j, cell: Cell) -> str:
+    return (
+        f"joint {j + 1} range {np.degrees(np.fmin.reduce(q[:, j])):.1f}.."
+        f"{np.degrees(np.fmax.reduce(q[:, j])):.1f} deg does not fit its limits "
+        f"{np.degrees(cell.q_min[j]):.1f}..{np.degrees(cell.q_max[j]):.1f}"
+    )
+
+
+def _problems(kw, tr: _Pass, stats, limit_bad, dwell, level_raw, cell: Cell) -> list[str]:
+    """Why a plan is invalid: one line per kind of failure (empty: valid)."""
+    problems = []
+    n, reach = len(kw["points"]), kw["reachable"]
+    if not reach.all():
+        problems.append(
+            f"{int((~reach).sum())} of {n} waypoints out of reach (first: {int(np.argmax(~reach))})"
+        )
+    if not tr.ok.all():
+        problems.append(f"{int((~tr.ok).sum())} of {len(tr.ok)} servo samples out of reach")
+    problems += _margin_problems(kw["margins"], kw["times"], kw["segment"], cell)
+    problems += _rate_problems(
+        tr.qd, tr.qdd, cell, f" after {stats['slowdown_passes']} slow-down passes"
+    )
+    problems += [_limit_problem(kw["q"], j, cell) for j in limit_bad]
+    if dwell.any():
+        problems.append(
+            f"toolpath extrudes without moving at {int(dwell.sum())} segments "
+            f"(first: {int(np.argmax(dwell))})"
+        )
+    sat = int(np.sum(level_raw > 1.0 + 0.5 * cell.extruder_rate_step))
+    if sat:
+        problems.append(
+            f"extruder rate over full scale ({cell.extruder_full_scale} mm/s) "
+            f"during {sat} servo steps"
+        )
+    return problems
+
+
+def _deviation_under_nozzle(q_mid, p_mid, cell: Cell) -> np.ndarray:
+    return np.linalg.norm(point_under_nozzle(q_mid, cell) - p_mid, axis=1)
+
+
+def _measurements(kw, tr: _Pass, cell: Cell) -> dict:
+    """The dry-run numbers: constraint errors at waypoints and samples, and the deviation of
+    the nozzle from the path under joint-linear motion between samples and between waypoints."""
+    good = kw["reachable"]
+    tip_w, ax_w = constraint_errors(
+        kw["q_waypoints"][good], kw["points"][good], kw["directions"][good], cell
+    )
+    q_t, times = kw["q"], kw["times"]
+    p_t, n_t, _, _ = path_at(
+        kw["points"], kw["directions"], kw["psi"], kw["extrusion"], kw["segment"], kw["fraction"]
+    )
+    gt = np.all(np.isfinite(q_t), axis=1)
+    tip_t, ax_t = constraint_errors(q_t[gt], p_t[gt], n_t[gt], cell)
+    dev_servo = 0.0
+    if len(q_t) > 1:
+        qm = 0.5 * (q_t[1:] + q_t[:-1])
+        gm = np.all(np.isfinite(qm), axis=1)
+        sm, fm = tr.sample(0.5 * (times[1:] + times[:-1])[gm])
+        pm, _, _, _ = path_at(kw["points"], kw["directions"], kw["psi"], kw["extrusion"], sm, fm)
+        dev = _deviation_under_nozzle(qm[gm], pm, cell)
+        dev_servo = float(dev.max()) if gm.any() else float("nan")
+    dev_wp, dev_wp_travel = _waypoint_chord_deviation(kw, cell)
+    return {
+        "qd": tr.qd,
+        "qdd": tr.qdd,
+        "max_tip_error_mm": float(max(tip_w.max(initial=0), tip_t.max(initial=0))),
+        "max_axis_error": float(max(ax_w.max(initial=0), ax_t.max(initial=0))),
+        "max_deviation_between_samples_mm": dev_servo,
+        "max_deviation_between_waypoints_mm": dev_wp,
+        "max_deviation_between_waypoints_travel_mm": dev_wp_travel,
+    }
+
+
+def _waypoint_chord_deviation(kw, cell: Cell) -> tuple[float, float]:
+    """Largest distance (mm, plate frame) between the path and the point under the nozzle
+    midway between waypoints when the joints move linearly from waypoint to waypoint (what the
+    waypoint-level URScript program does), over printing and over travel segments."""
+    q = kw["q_waypoints"]
+    if len(q) < 2:
+        return 0.0, 0.0
+    qm = 0.5 * (q[1:] + q[:-1])
+    good = np.all(np.isfinite(qm), axis=1)
+    if not good.any():
+        return float("nan"), float("nan")
+    pm = 0.5 * (kw["points"][1:] + kw["points"][:-1])[good]
+    dev = _deviation_under_nozzle(qm[good], pm, cell)
+    printing = ~kw["travel"][1:][good]
+    return float(dev[printing].max(initial=0.0)), float(dev[~printing].max(initial=0.0))
+
+
+def check_trajectory(plan: Plan) -> list[str]:
+    """Re-validate the servo trajectory a robot run is about to send (the stored ``valid`` flag
+    is not trusted).
+
+    Checks the joints ``plan.q (k,6)`` as they will be streamed — one step per servo period
+    ``1 / cell.servo_rate`` — against the cell: finite, inside the joint limits, joint speeds
+    (the per-step jump over one period) and lookahead-smoothed accelerations within the limits,
+    singularity margins above their hard minimums, the nozzle tip on the path at every sample
+    (within 1e-3 mm), and the extruder events inside the trajectory with levels in [0, 1].
+
+    Returns
+    -------
+    list of str
+        One line per failed check; empty when the trajectory may be sent.
+    """
+    cell, q = plan.cell, np.asarray(plan.q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 6 or len(q) < 2:
+        return [f"servo trajectory: expected (k>=2, 6) joints, got {q.shape}"]
+    bad = ~np.all(np.isfinite(q), axis=1)
+    if bad.any():
+        return [f"servo trajectory: {int(bad.sum())} samples not finite (first: {np.argmax(bad)})"]
+    out = []
+    lo, hi = cell.q_min, cell.q_max
+    for j in np.flatnonzero(np.any((q < lo - 1e-9) | (q > hi + 1e-9), axis=0)):
+        out.append(_limit_problem(q, int(j), cell))
+    dt = np.full(len(q) - 1, 1.0 / cell.servo_rate)
+    qd = np.diff(q, axis=0) / dt[:, None]
+    out += _rate_problems(qd, smoothed_accel(qd, dt, cell), cell, " in the streamed trajectory")
+    out += _margin_problems(singularity_margins(q, cell.robot), plan.times, plan.segment, cell)
+    out += _tip_problems(plan)
+    ev, lv = np.asarray(plan.event_index), np.asarray(plan.event_level, dtype=float)
+    if np.any((ev < 0) | (ev >= len(q))) or np.any(~np.isfinite(lv) | (lv < 0) | (lv > 1)):
+        out.append("extruder events: an index outside the trajectory or a level outside [0, 1]")
+    return out
+
+
+def _tip_problems(plan: Plan) -> list[str]:
+    seg, frac = np.asarray(plan.segment), np.asarray(plan.fraction, dtype=float)
+    n, k = len(plan.points), len(plan.q)
+    if seg.shape != (k,) or frac.shape != (k,) or np.any((seg < 0) | (seg > n - 2)):
+        return ["servo trajectory: segment/fraction do not match the samples and waypoints"]
+    p, d = plan.task_samples()
+    tip, _ = constraint_errors(plan.q, p, d, plan.cell)
+    far = tip > _TIP_TOL_MM
+    if not far.any():
+        return []
+    return [
+        f"nozzle tip off the path at {int(far.sum())} of {k} samples (first: {np.argmax(far)}, "
+        f"{tip.max():.3g} mm)"
+    ]

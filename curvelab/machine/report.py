@@ -1,0 +1,256 @@
+"""The dry-run report of a robot plan: a strict-JSON dict and its printable text.
+
+Contract: :func:`build_report` turns the plan's arrays and the planner's measurements into one
+JSON-ready dict (NaN/inf as ``None``, numpy scalars as Python numbers; angles in degrees,
+lengths mm, times s); :func:`format_report` prints it. :func:`program_info` states the size of
+a URScript program against :data:`URSCRIPT_LIMIT_BYTES`. Nothing here plans or writes files.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from curvelab.machine.kinematics import BRANCH_NAMES
+
+__all__ = [
+    "URSCRIPT_LIMIT_BYTES",
+    "build_report",
+    "plan_report",
+    "program_info",
+    "format_report",
+]
+
+# A working limit, not a published one: Universal Robots documents no maximum URScript program
+# size, but a program is sent whole over the secondary interface and parsed before it runs, and
+# multi-megabyte programs load slowly or not at all on CB3 controllers. Above this size the
+# report tells the user to stream the plan with ``curvelab robot run`` instead.
+URSCRIPT_LIMIT_BYTES = 1_000_000
+
+
+def _json_safe(x):
+    """NaN and infinities as None, numpy scalars as Python numbers (strict JSON)."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def _raw_accel(q, times):
+    """Largest per-step joint acceleration (6,), rad/s^2, without lookahead smoothing."""
+    if len(q) < 3:
+        return np.zeros(6)
+    dt = np.diff(times)
+    dt = np.where(dt > 0, dt, np.inf)
+    qd = np.diff(q, axis=0) / dt[:, None]
+    return np.fmax.reduce(np.abs(np.diff(qd, axis=0) / dt[1:, None]), axis=0)
+
+
+def _margin_report(kw, cell) -> dict:
+    o = cell.planning
+    hard = (o.wrist_min, o.elbow_min, o.shoulder_min)
+    out = {}
+    for j, name in enumerate(("wrist", "elbow", "shoulder")):
+        col = kw["margins"][:, j]
+        if np.isfinite(col).any():
+            i = int(np.nanargmin(col))
+            out[name] = {
+                "min": float(col[i]),
+                "time_s": float(kw["times"][i]),
+                "waypoint": int(kw["segment"][i]),
+                "hard_min": hard[j],
+            }
+    return out
+
+
+def _joint_report(kw, measured, cell) -> dict:
+    q_t, qd, qdd = kw["q"], measured["qd"], measured["qdd"]
+    mqd = np.fmax.reduce(np.abs(qd), axis=0) if len(qd) else np.zeros(6)
+    mqdd = np.fmax.reduce(np.abs(qdd), axis=0) if len(qdd) else np.zeros(6)
+    step = np.fmax.reduce(np.abs(np.diff(q_t, axis=0)), axis=0) if len(q_t) > 1 else np.zeros(6)
+    deg = np.degrees
+    return {
+        "max_joint_speed_deg_s": np.round(deg(mqd), 3).tolist(),
+        "joint_speed_limit_deg_s": np.round(deg(cell.qd_max), 3).tolist(),
+        "max_joint_speed_ratio": float(np.max(mqd / cell.qd_max)),
+        "max_joint_accel_deg_s2": np.round(deg(mqdd), 3).tolist(),
+        "accel_window_steps": measured["accel_window"],
+        "max_step_accel_deg_s2": np.round(deg(_raw_accel(q_t, kw["times"])), 3).tolist(),
+        "joint_accel_limit_deg_s2": np.round(deg(cell.qdd_max), 3).tolist(),
+        "max_joint_accel_ratio": float(np.max(mqdd / cell.qdd_max)),
+        "max_joint_step_deg": np.round(deg(step), 5).tolist(),
+        "joint_range_deg": [
+            [float(deg(np.fmin.reduce(q_t[:, j]))), float(deg(np.fmax.reduce(q_t[:, j])))]
+            for j in range(6)
+        ],
+    }
+
+
+def _extruder_report(kw, cell) -> dict:
+    on = kw["event_on"]
+    return {
+        "events": len(kw["event_index"]),
+        "switch_on": int(np.sum(on & ~np.concatenate([[False], on[:-1]]))),
+        "total_filament_mm": float(kw["extrusion"][-1] - kw["extrusion"][0]),
+        "max_rate_mm_s": float(kw["extruder_rate"].max(initial=0)),
+        "digital_out": cell.extruder_digital_out,
+        "analog_out": cell.extruder_analog_out,
+        "full_scale_mm_s": cell.extruder_full_scale,
+    }
+
+
+def build_report(kw: dict, measured: dict, problems: list, planning_time_s: float) -> dict:
+    """The dry-run report of a plan as a strict-JSON dict.
+
+    Parameters
+    ----------
+    kw : dict
+        The plan's arrays by :class:`~curvelab.machine.planning.Plan` field name, and ``cell``.
+    measured : dict
+        The planner's numbers: ``qd (k-1,6)`` rad/s, ``qdd (k-2,6)`` rad/s^2 (lookahead
+        smoothed), ``accel_window``, ``keyframes``, ``slowdown_passes``, ``segments_slowed``,
+        ``max_tip_error_mm``, ``max_axis_error`` and the three ``max_deviation_*_mm``.
+    problems : list of str
+        Why the plan is invalid (empty: valid).
+    planning_time_s : float
+        Wall time of the planning, s.
+    """
+    cell, pts, times = kw["cell"], kw["points"], kw["times"]
+    report = {
+        "robot": cell.robot,
+        "servo_rate_hz": cell.servo_rate,
+        "waypoints": len(pts),
+        "reachable_waypoints": int(kw["reachable"].sum()),
+        "servo_samples": len(times),
+        "duration_s": float(times[-1]),
+        "path_length_mm": float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))),
+        "keyframes": measured["keyframes"],
+        "psi_range_deg": [float(np.degrees(kw["psi"].min())), float(np.degrees(kw["psi"].max()))],
+        "branches_used": sorted({BRANCH_NAMES[int(b)] for b in np.unique(kw["branch"])}),
+        "branch_changes": int(np.sum(np.diff(kw["branch"]) != 0)),
+        "min_margin": _margin_report(kw, cell),
+        **_joint_report(kw, measured, cell),
+        "slowdown_passes": measured["slowdown_passes"],
+        "segments_slowed": measured["segments_slowed"],
+    }
+    for key in (
+        "max_tip_error_mm",
+        "max_axis_error",
+        "max_deviation_between_samples_mm",
+        "max_deviation_between_waypoints_mm",
+        "max_deviation_between_waypoints_travel_mm",
+    ):
+        report[key] = measured[key]
+    report["extruder"] = _extruder_report(kw, cell)
+    report["valid"] = not problems
+    report["problems"] = list(problems)
+    report["planning_time_s"] = round(planning_time_s, 3)
+    return _json_safe(report)
+
+
+def plan_report(plan) -> dict:
+    """The dry-run report of a plan (a JSON-ready dict; a copy of ``plan.report``)."""
+    return dict(plan.report)
+
+
+def program_info(text: str | None, *, mode: str, sampling: str) -> dict:
+    """Size of a URScript program against :data:`URSCRIPT_LIMIT_BYTES` (``text`` None: none
+    written, the plan is invalid)."""
+    if text is None:
+        return {"written": False, "mode": mode, "sampling": sampling}
+    size = len(text.encode("utf-8"))
+    return {
+        "written": True,
+        "mode": mode,
+        "sampling": sampling,
+        "bytes": size,
+        "lines": text.count("\n"),
+        "limit_bytes": URSCRIPT_LIMIT_BYTES,
+        "over_limit": size > URSCRIPT_LIMIT_BYTES,
+    }
+
+
+class _Num:
+    """Formats like a number, prints "n/a" for None (a NaN in the strict-JSON report)."""
+
+    def __init__(self, v):
+        self.v = v
+
+    def __format__(self, spec):
+        return "n/a" if self.v is None else format(self.v, spec)
+
+
+def _nums(d):
+    if isinstance(d, dict):
+        return {k: _nums(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_nums(v) for v in d]
+    return _Num(d) if d is None or isinstance(d, int | float) and not isinstance(d, bool) else d
+
+
+def _percent(x):
+    return _Num(None if x is None else 100 * x)
+
+
+def _program_lines(p: dict) -> list[str]:
+    if not p.get("written"):
+        return ["  program          none written (the plan is invalid)"]
+    line = (
+        f"  program          program.script {p['bytes'] / 1e6:.2f} MB, {p['lines']} lines "
+        f"({p['mode']}, {p['sampling']}); controller limit {p['limit_bytes'] / 1e6:.2f} MB"
+    )
+    if not p["over_limit"]:
+        return [line]
+    return [
+        line,
+        "  warning: program.script is over the controller limit; stream the plan with "
+        "`curvelab robot run PLAN --host IP --live` instead of loading the program",
+    ]
+
+
+def format_report(report: dict) -> str:
+    """A printable dry-run report (the dict from :func:`build_report`, optionally with a
+    ``"program"`` entry from :func:`program_info`)."""
+    r = _nums(report)
+    valid = "VALID" if report["valid"] else "INVALID"
+    lines = [
+        f"robot plan ({r['robot']}, {r['servo_rate_hz']:g} Hz): {valid}",
+        f"  waypoints        {r['reachable_waypoints']} of {r['waypoints']} reachable, "
+        f"{r['path_length_mm']:.1f} mm of path, {r['keyframes']} DP keyframes",
+        f"  duration         {r['duration_s']:.2f} s, {r['servo_samples']} servo samples, "
+        f"{r['slowdown_passes']} slow-down passes ({r['segments_slowed']} segments slowed)",
+        f"  psi              {r['psi_range_deg'][0]:.1f} .. {r['psi_range_deg'][1]:.1f} deg; "
+        f"branches {', '.join(report['branches_used'])} ({r['branch_changes']} changes)",
+    ]
+    for name, m in r["min_margin"].items():
+        lines.append(
+            f"  {name:<9} margin {m['min']:.4f} (hard minimum {m['hard_min']}) "
+            f"at t = {m['time_s']:.2f} s, waypoint {m['waypoint']}"
+        )
+    sp = ", ".join(f"{v:.1f}" for v in r["max_joint_speed_deg_s"])
+    ac = ", ".join(f"{v:.1f}" for v in r["max_joint_accel_deg_s2"])
+    vr, ar = _percent(report["max_joint_speed_ratio"]), _percent(report["max_joint_accel_ratio"])
+    lines += [
+        f"  max joint speed  [{sp}] deg/s ({vr:.0f}% of limit)",
+        f"  max joint accel  [{ac}] deg/s^2 ({ar:.0f}% of limit; velocities averaged over "
+        f"{r['accel_window_steps']} servo steps = the servoJ lookahead)",
+        f"  constraints      tip {r['max_tip_error_mm']:.2e} mm, axis {r['max_axis_error']:.2e}; "
+        f"between samples {r['max_deviation_between_samples_mm']:.2e} mm, "
+        f"between waypoints (joint-linear) {r['max_deviation_between_waypoints_mm']:.2e} mm "
+        f"printing, {r['max_deviation_between_waypoints_travel_mm']:.2e} mm travelling",
+    ]
+    e = r["extruder"]
+    lines.append(
+        f"  extruder         {e['events']} events ({e['switch_on']} switch-on), "
+        f"{e['total_filament_mm']:.1f} mm filament, max {e['max_rate_mm_s']:.3f} mm/s "
+        f"(DO{e['digital_out']}, AO{e['analog_out']}, full scale {e['full_scale_mm_s']} mm/s)"
+    )
+    if "program" in report:
+        lines += _program_lines(report["program"])
+    for p in report["problems"]:
+        lines.append(f"  problem: {p}")
+    return "\n".join(lines)
