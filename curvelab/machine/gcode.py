@@ -798,12 +798,14 @@ def _program_lines(tp, profile, machine, W, Ew, tr, feeds, sp, reset, header):
         "G93 ; inverse-time feed" if inv else "G94 ; feed per minute",
         f"G92 {ex}{Ew[0] / unit:.6f}",
     ]
-    fx, fa = f"{{:.{machine.decimals}f}}", f"{{:.{machine.angle_decimals}f}}"
+    fx = f"{{:.{machine.decimals + (2 if inch else 0)}f}}"  # inch: the same resolution in mm
+    fa = f"{{:.{machine.angle_decimals}f}}"
     fmt = " ".join(f"{a}{fx if k < 3 else fa}" for k, a in enumerate(ax))
     Ww = W.copy()
     Ww[:, :3] /= unit
-    Ev = np.r_[Ew[0], np.diff(Ew)] if machine.relative_e else Ew
-    Ev = Ev / unit
+    Ev = np.round(Ew / unit, 6)
+    if machine.relative_e:  # differences of the written values: their sum does not drift
+        Ev = np.r_[Ev[0], np.diff(Ev)]
     rows = Ww.tolist()
     first = np.cumsum(sp["pieces"]) - sp["pieces"]
     resets = {}
