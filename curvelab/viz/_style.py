@@ -31,10 +31,10 @@ UNITS = {
     "thickness": "thickness (mm)",
     "phi": "phi (mm)",
     "height": "height (mm)",
-    "weight": "weight R (-)",
-    "R": "weight R (-)",
-    "S_V": "S_V (-)",
-    "C_V": "C_V (-)",
+    "weight": "weight R\n(dimensionless)",
+    "R": "weight R\n(dimensionless)",
+    "S_V": "S_V\n(dimensionless)",
+    "C_V": "C_V\n(dimensionless)",
     "extrusion": "extrusion E (mm)",
     "level": "contour level",
     "tilt": "tilt (deg)",
@@ -58,8 +58,9 @@ _RC = {
 
 
 def scalar_title(name: str) -> str:
-    """The colour-bar title of the scalar ``name``, with its unit (``"thickness (mm)"``);
-    ``(-)`` marks a dimensionless quantity; unknown names are returned as they are."""
+    """The colour-bar title of the scalar ``name``, with its unit (``"thickness (mm)"``; a
+    dimensionless quantity says so on a second line); unknown names are returned as they
+    are."""
     return UNITS.get(name, name)
 
 

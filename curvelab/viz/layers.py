@@ -33,6 +33,7 @@ __all__ = [
     "plot_layers",
     "render_layers",
     "render_run",
+    "run_scene",
     "compare_layers",
     "layer_browser",
     "plot_thickness_histogram",
@@ -125,8 +126,8 @@ def render_layers(layers, png, *, up=(0, 0, 1), color="layer", title=None):
     return Path(png)
 
 
-def render_run(run_dir, png, *, color="layer", every=1):
-    """Draw ``layers.vtp`` of a run folder to ``png``; the view is set from its build direction.
+def run_scene(run_dir, *, color="layer", every=1, window_size=(1000, 900)):
+    """A plotter showing ``layers.vtp`` of a run folder, viewed from its build direction.
 
     The title names the model, the field and what the colour shows (``color``: ``"layer"`` or
     ``"thickness"``); ``every`` > 1 draws only every ``every``-th layer and says so.
@@ -144,7 +145,12 @@ def render_run(run_dir, png, *, color="layer", every=1):
     title = f"{model.get('source', '')}, {summary.get('method')} field: {what}"
     if color != "layer":
         title += f" ({n} layers)"
-    p = plot_layers(poly, up=up, color=color, every=every, title=title)
+    return plot_layers(poly, up=up, color=color, every=every, title=title, window_size=window_size)
+
+
+def render_run(run_dir, png, *, color="layer", every=1):
+    """Draw ``layers.vtp`` of a run folder to ``png`` off-screen (:func:`run_scene`)."""
+    p = run_scene(run_dir, color=color, every=every)
     p.screenshot(str(png))
     p.close()
     return Path(png)

@@ -131,7 +131,7 @@ def plot_robot_plan(plan, png=None, *, title=None, t_range=None, width_px: int |
         _draw_band(axes[2], tm, mlo[:, k], mhi[:, k], raw, color=colors[k], label=name)
         axes[2].axhline(lo, color=colors[k], ls=":", lw=1)
     axes[2].set_ylim(0, 1.05)
-    axes[2].set_ylabel("singularity margin (-)")
+    axes[2].set_ylabel("singularity margin (dimensionless)")
     axes[2].set_xlabel("time (s)")
     axes[2].legend(loc="lower right")
     shade = _shade_extruding(axes, t, on, n_bins)

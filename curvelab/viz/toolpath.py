@@ -20,7 +20,7 @@ from curvelab.viz._scene import (
     _replace,
     surface_polydata,
 )
-from curvelab.viz._style import bar_args, decorate
+from curvelab.viz._style import bar_args, decorate, layer_colouring
 
 __all__ = ["toolpath_polydata", "show_toolpath", "nozzle_browser"]
 
@@ -58,9 +58,11 @@ def show_toolpath(tp, *, layers=None, color="layer", mesh=None, plotter=None, tu
         p.add_mesh(surface_polydata(mesh.V, mesh.boundary_faces), color="white", opacity=0.1)
     if poly.n_cells:
         shown = poly.tube(radius=0.3) if tube else poly
-        p.add_mesh(
-            shown, scalars=color, cmap="viridis", line_width=2, scalar_bar_args=bar_args(color)
-        )
+        if color == "layer":
+            kw = layer_colouring(data["layer"])
+        else:
+            kw = {"scalar_bar_args": bar_args(color)}
+        p.add_mesh(shown, scalars=color, cmap="viridis", line_width=2, **kw)
     up = mesh.up if mesh is not None else np.array([0, 0, 1.0])
     decorate(p)
     _camera_for(p, up)
