@@ -1,7 +1,14 @@
-"""The slicing pipeline as one plain function: model -> field -> layers (with timings).
+"""The one path through the stages: model -> field -> layers -> metrics -> toolpath -> machine.
 
-Used by the command line, the notebooks and the benchmarks so that all of them run the same
-steps with the same defaults.
+Each function takes and returns the stage objects (``TetMesh``, ``Field``, ``Layer`` lists,
+``LayerMetrics``, :class:`ToolpathResult`) and never prints or writes files: the command line,
+the notebooks, the benchmarks and the 3D browsers all call these, so they run the same steps
+with the same defaults. Reading and writing the folders lives in :mod:`curvelab.folders`.
+
+>>> from curvelab import pipeline                                    # doctest: +SKIP
+>>> mesh = pipeline.load_model("data/ring_genus1.tet")               # doctest: +SKIP
+>>> sliced = pipeline.slice_model(mesh)                              # doctest: +SKIP
+>>> tp = pipeline.plan_toolpath(mesh, sliced.layers, ToolpathParams())  # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -11,34 +18,46 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from curvelab import params as P
 from curvelab.errors import InputError
 from curvelab.field import Field, FieldSolver, planar_field
 from curvelab.layers import Layer, layer_values, slice_field
 from curvelab.tetmesh import TetMesh, find_base
 
-__all__ = ["SliceParams", "SliceResult", "slice_model", "field_for", "METHODS"]
+__all__ = [
+    "METHODS",
+    "SliceParams",
+    "SliceResult",
+    "ToolpathResult",
+    "load_model",
+    "field_for",
+    "layers_of",
+    "slice_model",
+    "evaluate_metrics",
+    "plan_toolpath",
+    "toolpath_gcode",
+]
 
-METHODS = ("planar", "geodesic")
+METHODS = ("planar", "geodesic")  # fields slice_model computes itself
+FIELD_METHODS = METHODS + ("rbf",)  # "rbf": the field comes from curvelab.optimize
 
 
 @dataclass(frozen=True, kw_only=True)
 class SliceParams:
     """Slicing parameters (DESIGN.md defaults)."""
 
-    method: str = "geodesic"  # "planar" | "geodesic"
-    layer_height: float = 0.5  # dF, nominal layer height, mm
-    base_tol: float = 0.5  # base vertices: surface vertices within this of the platform, mm
-    t_factor: float = 2.0  # heat time step t = (t_factor * mean edge)^2 (see field.py)
+    method: str = "geodesic"  # "planar" | "geodesic" | "rbf" (field from the optimiser)
+    layer_height: float = P.LAYER_HEIGHT  # dF, nominal layer height, mm
+    base_tol: float = P.BASE_TOL  # base vertices: surface vertices within this of the platform
+    t_factor: float = P.T_FACTOR  # heat time step t = (t_factor * mean edge)^2 (see field.py)
+    max_layers: int = P.MAX_LAYERS  # refuse a slicing into more layers than this
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise InputError(f"method: expected one of {', '.join(METHODS)}, got {self.method!r}")
-        if not (np.isfinite(self.layer_height) and self.layer_height > 0):
-            raise InputError(f"layer-height: must be > 0 mm, got {self.layer_height}")
-        if not (np.isfinite(self.base_tol) and self.base_tol >= 0):
-            raise InputError(f"base-tol: must be >= 0 mm, got {self.base_tol}")
-        if not (np.isfinite(self.t_factor) and self.t_factor > 0):
-            raise InputError(f"t-factor: must be > 0, got {self.t_factor}")
+        P.check_choice("method", self.method, FIELD_METHODS)
+        P.check("layer-height", self.layer_height, gt=0, unit="mm")
+        P.check("base-tol", self.base_tol, ge=0, unit="mm")
+        P.check("t-factor", self.t_factor, gt=0, le=1e3)
+        P.check("max-layers", self.max_layers, ge=1, integer=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,8 +82,21 @@ class SliceResult:
         }
 
 
+def load_model(path, *, up="+z", scale: float = 1.0, target_tets: int | None = None) -> TetMesh:
+    """A validated :class:`TetMesh` from a volume mesh or a closed surface (see
+    :func:`curvelab.io.load_model`)."""
+    from curvelab.io import load_model as _load
+
+    return _load(path, up=up, scale=scale, target_tets=target_tets)
+
+
 def field_for(mesh: TetMesh, params: SliceParams, base: np.ndarray | None = None) -> Field:
     """The field of ``params.method`` on ``mesh``."""
+    if params.method not in METHODS:
+        raise InputError(
+            f"method {params.method!r}: the RBF field comes from the optimiser "
+            "('curvelab optimize', or 'curvelab plan --method rbf')"
+        )
     if base is None:
         base = find_base(mesh, params.base_tol)
     if params.method == "planar":
@@ -86,7 +118,197 @@ def slice_model(
             f"field: {int((~np.isfinite(f.phi)).sum())} values are not finite", mesh.source
         )
     t0 = time.perf_counter()
-    values = layer_values(f.phi, params.layer_height)
-    layers = slice_field(mesh, f.phi, values, grad=f.grad, progress=progress)
+    layers = layers_of(
+        mesh, f, params.layer_height, max_layers=params.max_layers, progress=progress
+    )
     timings["layers_s"] = time.perf_counter() - t0
     return SliceResult(mesh=mesh, field=f, layers=layers, params=params, timings=timings)
+
+
+def layers_of(
+    mesh: TetMesh,
+    field: Field,
+    layer_height: float = P.LAYER_HEIGHT,
+    *,
+    thickness: bool = True,
+    max_layers: int = P.MAX_LAYERS,
+    progress=None,
+) -> list[Layer]:
+    """The curved layers of ``field`` every ``layer_height`` mm (§2.4).
+
+    The layer count is estimated before anything is allocated; above ``max_layers`` it is
+    refused with a message that says how to raise the limit.
+    """
+    P.check("layer-height", layer_height, gt=0, unit="mm")
+    phi = np.asarray(field.phi, dtype=float)
+    if not np.all(np.isfinite(phi)):
+        raise InputError(f"field: {int((~np.isfinite(phi)).sum())} values are not finite")
+    span = float(phi.max() - phi.min()) if len(phi) else 0.0
+    estimate = span / layer_height
+    if estimate > max_layers:
+        raise InputError(
+            f"layer-height: {layer_height:g} mm over a field span of {span:.4g} mm gives "
+            f"{estimate:.3g} layers, above the limit of {max_layers} (raise --max-layers to allow)"
+        )
+    values = layer_values(phi, layer_height)
+    return slice_field(mesh, phi, values, grad=field.grad, thickness=thickness, progress=progress)
+
+
+def evaluate_metrics(mesh: TetMesh, field: Field, layers, params=None, *, workers=1, progress=None):
+    """Manufacturability metrics of ``layers`` (§2.5): :class:`curvelab.metrics.LayerMetrics`."""
+    from curvelab.metrics import MetricParams, evaluate_layers
+
+    params = MetricParams() if params is None else params
+    return evaluate_layers(mesh, field, layers, params, workers=workers, progress=progress)
+
+
+@dataclass(frozen=True, eq=False)
+class ToolpathResult:
+    """A planned toolpath and what was checked on it.
+
+    Attributes
+    ----------
+    layers : list of Layer, as contoured (remeshed at the line width unless asked not to)
+    geometry : curvelab.toolpath.PathGeometry, the contour paths before orientation
+    report : dict, contouring counts (``islands``, ``skipped_islands``, ``empty_layers``)
+    toolpath : curvelab.toolpath.Toolpath, points, nozzle vectors, E
+    params : curvelab.toolpath.ToolpathParams (with the alpha/beta actually used)
+    overhang : curvelab.toolpath.OverhangReport at the layer boundaries
+    collision : curvelab.collision.CollisionReport or None (not checked)
+    orient : curvelab.collision.OrientResult or None (fixed alpha/beta)
+    nozzle : curvelab.collision.Nozzle used for the check
+    print_time : dict, seconds and mm printing/travelling
+    timings : dict, seconds per step
+    """
+
+    layers: list
+    geometry: object
+    report: dict
+    toolpath: object
+    params: object
+    overhang: object
+    collision: object
+    orient: object
+    nozzle: object
+    print_time: dict
+    floor: float
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def alpha(self) -> float:
+        return self.params.alpha
+
+    @property
+    def beta(self) -> float:
+        return self.params.beta
+
+
+def plan_toolpath(
+    mesh: TetMesh,
+    layers,
+    params=None,
+    *,
+    nozzle=None,
+    orient: str = "fixed",
+    max_violations: int | None = None,
+    collision: bool = True,
+    remesh: bool = True,
+    progress=None,
+) -> ToolpathResult:
+    """Contours, nozzle vectors (Eq. 12), extrusion (Eq. 13), overhang and collision checks.
+
+    Parameters
+    ----------
+    mesh : TetMesh, the part (for the outward normals and the platform)
+    layers : list of Layer, as sliced (e.g. read back from a run folder)
+    params : curvelab.toolpath.ToolpathParams (``alpha``/``beta`` used with ``orient="fixed"``)
+    nozzle : curvelab.collision.Nozzle, optional (default nozzle)
+    orient : "fixed" (params' alpha/beta) or "auto" (search alpha, beta = 1 - alpha, for the
+        fewest collisions without more overhang violations than ``max_violations``)
+    collision : bool, check the nozzle against the printed material
+    remesh : bool, remesh the layers at the line width before contouring
+    """
+    from dataclasses import replace
+
+    from curvelab.collision import Nozzle, PrintedPart, auto_orient, check_collisions
+    from curvelab.toolpath import (
+        ToolpathParams,
+        build_toolpath,
+        overhang_check,
+        plan_geometry,
+        print_time,
+    )
+
+    params = ToolpathParams() if params is None else params
+    nozzle = Nozzle() if nozzle is None else nozzle
+    P.check_choice("orient", orient, ("fixed", "auto"))
+    timings = {}
+    if remesh:
+        from curvelab.remesh import remesh_layers
+
+        t0 = time.perf_counter()
+        layers, _ = remesh_layers(layers, params.line_width)
+        timings["remesh_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    geom, report = plan_geometry(layers, params, progress=progress)
+    timings["contours_s"] = time.perf_counter() - t0
+    if len(geom) == 0:
+        raise InputError(f"no toolpath: {len(layers)} layers gave no contour", mesh.source)
+    floor = float((mesh.V @ mesh.up).min())
+    found = None
+    if orient == "auto":
+        t0 = time.perf_counter()
+        found = auto_orient(
+            geom,
+            nozzle,
+            layers=layers,
+            mesh=mesh,
+            params=replace(params, alpha=0.0, beta=1.0),
+            max_violations=max_violations,
+            progress=progress,
+        )
+        params = replace(params, alpha=found.alpha, beta=found.beta)
+        timings["auto_orient_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    tp = build_toolpath(geom, params)
+    over = overhang_check(
+        layers, mesh, alpha=params.alpha, beta=params.beta, mean_normal_scope=params.mean_normal
+    )
+    timings["orient_extrude_s"] = time.perf_counter() - t0
+    coll = None
+    if collision:
+        t0 = time.perf_counter()
+        if found is not None:
+            coll = found.report
+        else:
+            coll = check_collisions(tp, PrintedPart(tp, up=mesh.up, floor=floor), nozzle)
+        timings["collision_s"] = time.perf_counter() - t0
+    return ToolpathResult(
+        layers=list(layers),
+        geometry=geom,
+        report=report,
+        toolpath=tp,
+        params=params,
+        overhang=over,
+        collision=coll,
+        orient=found,
+        nozzle=nozzle,
+        print_time=print_time(tp, params),
+        floor=floor,
+        timings=timings,
+    )
+
+
+def toolpath_gcode(result: ToolpathResult, mesh: TetMesh, machine, *, header: str = "") -> str:
+    """5-axis table-table G-code of a planned toolpath (:mod:`curvelab.machine.gcode`)."""
+    from curvelab.machine.gcode import toolpath_gcode as _gcode
+
+    return _gcode(
+        result.toolpath,
+        machine,
+        print_feed=60 * result.params.print_speed,
+        travel_feed=60 * result.params.travel_speed,
+        up=mesh.up,
+        floor=result.floor,
+        header=header,
+    )

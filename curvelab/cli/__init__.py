@@ -18,7 +18,7 @@ from curvelab.errors import CurvelabError
 
 __all__ = ["main", "build_parser"]
 
-STAGES = ("slice", "metrics", "optimize", "toolpath", "robot")
+STAGES = ("slice", "metrics", "optimize", "toolpath", "robot", "plan")
 EXIT_BAD_INPUT = 2
 
 
@@ -53,8 +53,10 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(sig, _terminate)
         except (ValueError, OSError):  # not the main thread (tests calling main() in a thread)
             pass
+    from curvelab.cli.common import join_up_values
+
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_up_values(sys.argv[1:] if argv is None else list(argv)))
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",

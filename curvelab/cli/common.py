@@ -1,21 +1,36 @@
-"""Helpers shared by the subcommands: model options, run folders."""
+"""Helpers shared by the subcommands: model and output options, run folders."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-import numpy as np
-
 from curvelab.errors import InputError
-from curvelab.field import Field, gradient_operator
-from curvelab.tetmesh import TetMesh, parse_up
+from curvelab.field import Field
+from curvelab.tetmesh import TetMesh
 
-__all__ = ["add_model_args", "load_model_from_args", "load_run", "RUN_MODEL", "RUN_SUMMARY"]
+__all__ = [
+    "add_model_args",
+    "add_out_args",
+    "check_output_file",
+    "load_model_from_args",
+    "load_run",
+    "join_up_values",
+]
 
-RUN_MODEL = "model.tet"  # the (scaled, validated) tet mesh a run was computed on
-RUN_SUMMARY = "summary.json"
-RUN_FIELD = "field.vtu"
+
+def join_up_values(argv: list[str]) -> list[str]:
+    """``--up -z`` as the help writes it: argparse would take ``-z`` for an option, so the
+    value is joined to its flag (``--up=-z``) before parsing."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--up" and i + 1 < len(argv) and argv[i + 1][:1] == "-" and argv[i + 1] != "--":
+            out.append(f"--up={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
 
 
 def add_model_args(p) -> None:
@@ -48,59 +63,39 @@ def load_model_from_args(args) -> TetMesh:
 
 
 def load_run(run_dir) -> tuple[TetMesh, Field, dict]:
-    """Mesh, field and summary of a folder written by ``curvelab slice`` (or ``optimize``).
+    """Mesh, field and summary of a run folder (:func:`curvelab.folders.run.load_run`)."""
+    from curvelab.folders.run import load_run as _load
 
-    The mesh comes from the run's own ``model.tet`` (already scaled), so a run folder is
-    self-contained; the field is ``phi`` (and ``weight`` when present) from ``field.vtu``.
-    """
-    from curvelab.io import read_tet
+    return _load(run_dir)
 
-    run = Path(run_dir)
-    if not run.is_dir():
-        raise InputError(
-            "not a run folder (expected a folder written by 'curvelab slice')", str(run)
-        )
-    for name in (RUN_SUMMARY, RUN_MODEL, RUN_FIELD):
-        if not (run / name).is_file():
-            raise InputError(f"run folder lacks {name}", str(run))
-    try:
-        summary = json.loads((run / RUN_SUMMARY).read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(
-            f"unreadable JSON ({exc.msg} at line {exc.lineno})", str(run / RUN_SUMMARY)
-        ) from None
-    V, T = read_tet(run / RUN_MODEL)
-    model = summary.get("model", {})
-    mesh = TetMesh(
-        V=V,
-        T=T,
-        up=parse_up(model.get("up", "+z")),
-        scale=float(model.get("scale", 1.0)),
-        source=model.get("source", RUN_MODEL),
-    )
-    import meshio
 
-    fm = meshio.read(run / RUN_FIELD)
-    if "phi" not in fm.point_data or len(fm.point_data["phi"]) != mesh.n_vertices:
-        raise InputError("field.vtu has no 'phi' point data matching model.tet", str(run))
-    phi = np.asarray(fm.point_data["phi"], dtype=float)
-    weight = np.ones(mesh.n_tets)
-    if "weight" in fm.cell_data:
-        weight = np.asarray(fm.cell_data["weight"][0], dtype=float)
-    H = (
-        np.asarray(fm.cell_data["H"][0], dtype=float)
-        if "H" in fm.cell_data
-        else np.zeros((mesh.n_tets, 3))
+def add_out_args(p, what: str = "output folder") -> None:
+    """``--out DIR`` and ``--overwrite``."""
+    p.add_argument(
+        "--out",
+        required=True,
+        help=f"{what} (written atomically; replaces only a folder curvelab wrote)",
     )
-    G, _ = gradient_operator(mesh.V, mesh.T)
-    field = Field(
-        phi=phi,
-        H=H,
-        grad=(G @ phi).reshape(-1, 3),
-        method=summary.get("method", "geodesic"),
-        base=np.flatnonzero(np.asarray(fm.point_data.get("base", np.zeros(len(phi))))).astype(
-            np.int64
-        ),
-        weight=weight,
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace --out even if curvelab did not write it (never the command's inputs)",
     )
-    return mesh, field, summary
+
+
+def check_output_file(path, suffix: str, option: str) -> Path:
+    """Check an output file name before any work: the suffix, and that its folder exists and is
+    writable. Returns it as a Path."""
+    import os
+
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{option}: {str(p)!r} is a folder; give a file name ending in {suffix}")
+    if p.suffix.lower() != suffix:
+        raise InputError(f"{option}: expected a file name ending in {suffix}, got {str(p)!r}")
+    parent = p.parent
+    if not parent.is_dir():
+        raise InputError(f"{option}: folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{option}: folder {str(parent)!r} is not writable")
+    return p
