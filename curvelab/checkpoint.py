@@ -106,9 +106,10 @@ def save_checkpoint(path, ckpt: Checkpoint) -> Path:
 def _read_members(path: Path) -> dict:
     where = f"checkpoint {str(path)!r}"
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            if not isinstance(npz, np.lib.npyio.NpzFile):
-                raise InputError(f"{where}: not a curvelab optimisation checkpoint")
+        npz = np.load(path, allow_pickle=False)
+        if not isinstance(npz, np.lib.npyio.NpzFile):  # a plain .npy array
+            raise InputError(f"{where}: not a curvelab optimisation checkpoint")
+        with npz:
             names = set(npz.files)
             if names != _MEMBERS:
                 raise InputError(
@@ -116,8 +117,8 @@ def _read_members(path: Path) -> dict:
                     f"expected {sorted(_MEMBERS)})"
                 )
             return {k: npz[k] for k in _MEMBERS}
-    except AttributeError:  # np.load gave a plain array (an .npy): no context manager
-        raise InputError(f"{where}: not a curvelab optimisation checkpoint") from None
+    except InputError:
+        raise
     except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, MemoryError) as exc:
         why = "pickled data refused" if "pickle" in str(exc) else type(exc).__name__
         raise InputError(f"{where} is unreadable ({why})") from None

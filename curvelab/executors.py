@@ -45,15 +45,19 @@ _WORKER: dict = {}  # per worker process: the evaluator(s) it built
 PARENT_POLL_S = 0.5  # s, how often the fallback watch thread checks the parent
 
 
-def die_with_parent(parent_pid: int) -> None:
+def die_with_parent(parent_pid: int, *, prctl: bool = True, watch: bool = True) -> None:
     """Make this process exit when the process ``parent_pid`` (its parent) dies.
 
-    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` through ctypes, so the kernel kills this process
-    when its parent exits, however the parent dies. Everywhere (and in case prctl is not
-    available): a daemon thread that polls ``os.getppid()`` every :data:`PARENT_POLL_S` s and
-    calls ``os._exit`` once the parent is gone (the process is re-parented).
+    Parameters
+    ----------
+    parent_pid : int, the parent's process id (``os.getpid()`` in the parent)
+    prctl : bool, Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` through ctypes, so the kernel
+        kills this process when its parent exits, however the parent dies
+    watch : bool, a daemon thread that polls ``os.getppid()`` every :data:`PARENT_POLL_S` s and
+        calls ``os._exit(1)`` once the parent is gone (the process was re-parented): the
+        portable fallback
     """
-    if sys.platform.startswith("linux"):
+    if prctl and sys.platform.startswith("linux"):
         try:
             import ctypes
 
@@ -62,16 +66,18 @@ def die_with_parent(parent_pid: int) -> None:
             libc.prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
         except (OSError, AttributeError):
             pass
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+    if os.getppid() != parent_pid:  # the parent died before this call
         os._exit(1)
+    if not watch:
+        return
 
-    def watch():
+    def poll():
         while True:
             time.sleep(PARENT_POLL_S)
             if os.getppid() != parent_pid:
                 os._exit(1)
 
-    threading.Thread(target=watch, name="curvelab-parent-watch", daemon=True).start()
+    threading.Thread(target=poll, name="curvelab-parent-watch", daemon=True).start()
 
 
 def _worker_init(spec, parent_pid: int) -> None:

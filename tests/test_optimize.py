@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from conftest import box_mesh
-from curvelab.errors import InputError
-from curvelab.field import gradient_operator, planar_field
 from curvelab.checkpoint import load_checkpoint
 from curvelab.design import Evaluator, OptimizeParams
 from curvelab.design import estimate_objective as estimate_scores
+from curvelab.errors import InputError
 from curvelab.estimate import EstimateParams, level_set_curvatures, vertex_average
+from curvelab.field import gradient_operator, planar_field
 from curvelab.optimize import optimize, pareto_front_data
 from curvelab.rbf import RBFDesign, RBFParams
 from curvelab.tetmesh import TetMesh
