@@ -131,7 +131,7 @@ class PlanOptions:
         if need > self.max_memory_mb:
             raise InputError(
                 f"planning.psi_samples = {self.psi_samples} (psi_window {self.psi_window}) x "
-                f"max_keyframes = {self.max_keyframes} needs up to ~{need:.3g} MB for the "
+                f"max_keyframes = {self.max_keyframes} needs up to ~{need:.0f} MB for the "
                 f"psi/branch search, over planning.max_memory_mb = {self.max_memory_mb:g}; "
                 "lower them (or raise max_memory_mb)"
             )
