@@ -188,7 +188,8 @@ def _choose(F: np.ndarray, feasible: np.ndarray, weights) -> int:
     return int(np.argmin(s))
 
 
-def _best_so_far(archive: dict, ev: Evaluator) -> dict:
+def _history_row(gen: int, archive: dict, ev: Evaluator, seconds: float) -> dict:
+    """Generation ``gen``'s row: evaluations so far, best feasible VE / V_U, feasible count."""
     best = {"VE": math.inf, "VU": math.inf, "feasible": 0}
     for s in archive.values():
         if not s.finite:
@@ -198,7 +199,8 @@ def _best_so_far(archive: dict, ev: Evaluator) -> dict:
             best["feasible"] += 1
             best["VE"] = min(best["VE"], s.VE)
             best["VU"] = min(best["VU"], s.VU)
-    return best
+    return {"gen": gen, "evals": len(archive), "best_VE": best["VE"], "best_VU": best["VU"],
+            "feasible": best["feasible"], "s": seconds}  # fmt: skip
 
 
 def run_key(ev: Evaluator) -> str:
@@ -226,6 +228,19 @@ def _resume_state(ev: Evaluator, path: Path, key: str) -> Checkpoint:
             f"({ev.params.pop_size}, {ev.n_var})"
         )
     return state
+
+
+def _start(ev: Evaluator, checkpoint, resume, seeds) -> tuple[Path | None, Checkpoint]:
+    """``(checkpoint path, state to start from)``: a checked checkpoint when resuming, else the
+    first population."""
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    if resume is True and ckpt is None:
+        raise InputError("resume: needs a checkpoint path")
+    source = ckpt if resume is True else (Path(resume) if resume else None)
+    key = run_key(ev)
+    if source is not None:
+        return ckpt, _resume_state(ev, source, key)
+    return ckpt, Checkpoint(key=key, X0=initial_population(ev, ev.params, seeds))
 
 
 def _as_evaluator(mesh_or_evaluator, params: OptimizeParams | None) -> Evaluator:
@@ -298,15 +313,7 @@ def optimize(
     params = ev.params
     if isinstance(workers, bool) or int(workers) != workers or workers < 1:
         raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
-    ckpt = Path(checkpoint) if checkpoint is not None else None
-    source = ckpt if resume is True else (Path(resume) if resume else None)
-    if resume is True and ckpt is None:
-        raise InputError("resume: needs a checkpoint path")
-    key = run_key(ev)
-    if source is not None:
-        state = _resume_state(ev, source, key)
-    else:
-        state = Checkpoint(key=key, X0=initial_population(ev, params, seeds))
+    ckpt, state = _start(ev, checkpoint, resume, seeds)
     archive, history = dict(state.archive), list(state.history)
     replay = len(history)
     algo = _make_algorithm(ev, state.X0, max(params.n_gen, replay))
@@ -323,16 +330,13 @@ def optimize(
             gen += 1
             if gen <= replay:
                 continue  # replayed from the checkpoint: its row is already in the history
-            best = _best_so_far(archive, ev)
-            row = {"gen": gen, "evals": len(archive), "best_VE": best["VE"],
-                   "best_VU": best["VU"], "feasible": best["feasible"],
-                   "s": time.perf_counter() - t0}  # fmt: skip
+            row = _history_row(gen, archive, ev, time.perf_counter() - t0)
             history.append(row)
             if ckpt is not None:
-                save_checkpoint(ckpt, Checkpoint(key=key, X0=state.X0, archive=archive,
-                                                 history=history))  # fmt: skip
+                save_checkpoint(ckpt, replace(state, archive=archive, history=history))
             bar.update(1)
-            bar.set_postfix(VE=f"{best['VE']:.4g}", VU=f"{best['VU']:.4g}", ok=best["feasible"])
+            bar.set_postfix(VE=f"{row['best_VE']:.4g}", VU=f"{row['best_VU']:.4g}",
+                            ok=row["feasible"])  # fmt: skip
             if callback is not None:
                 callback(row["gen"], row)
     finally:

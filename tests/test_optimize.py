@@ -399,3 +399,26 @@ def test_optimize_rbf_returns_design_field_and_result(part):
     e = Evaluator(part, params)
     np.testing.assert_allclose(fld.phi, e.field_of(design).phi, rtol=1e-9, atol=1e-9)
     assert fld.phi.max() == pytest.approx(e.geodesic.phi.max(), rel=1e-9)  # layer budget
+
+
+def test_tables_data_root_from_argument_environment_or_checkout(tmp_path, monkeypatch, capsys):
+    from curvelab import tables
+    from curvelab.cli import main
+
+    monkeypatch.delenv(tables.DATA_ENV, raising=False)
+    assert tables.data_root(tmp_path) == tmp_path
+    monkeypatch.setenv(tables.DATA_ENV, str(tmp_path))
+    assert tables.data_root() == tmp_path
+    with pytest.raises(InputError, match=r"--data: .*none' is not a folder"):
+        tables.data_root(tmp_path / "none")
+    monkeypatch.setenv(tables.DATA_ENV, str(tmp_path / "none"))
+    with pytest.raises(InputError, match=r"CURVELAB_DATA: .*none' is not a folder"):
+        tables.data_root()
+    monkeypatch.delenv(tables.DATA_ENV)
+    monkeypatch.setattr(tables, "_checkout_data", lambda: None)  # as when installed as a wheel
+    with pytest.raises(InputError, match="no data folder; pass --data DIR or set CURVELAB_DATA"):
+        tables.data_root()
+    assert main(["tables", "--models", "genus2"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    assert main(["tables", "--models", "genus2", "--data", str(tmp_path)]) == 2
+    assert "table model missing" in capsys.readouterr().err
