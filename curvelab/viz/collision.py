@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from curvelab.errors import InputError
 from curvelab.viz._scene import (
     _alpha_beta_sliders,
     _camera_for,
@@ -20,7 +21,7 @@ from curvelab.viz._scene import (
     surface_polydata,
 )
 from curvelab.viz._style import decorate, mpl_style
-from curvelab.viz.toolpath import toolpath_polydata
+from curvelab.viz.toolpath import _unpack_result, toolpath_polydata
 
 __all__ = ["collision_browser", "plot_orient_search", "plot_collisions_per_layer"]
 
@@ -66,8 +67,25 @@ def _revolve(profile, origin, axis, n=32):
     return pv.PolyData(pts, faces=np.array(faces))
 
 
+def _from_result(geom, part, nozzle, params, layers, mesh):
+    """Unpack a ToolpathResult given in place of a PathGeometry: its geometry, the part its
+    toolpath prints (on its platform), its nozzle, params and layers (explicit ones win)."""
+    from curvelab.collision import PrintedPart
+
+    result = geom if hasattr(geom, "geometry") and hasattr(geom, "toolpath") else None
+    geom, params, layers = _unpack_result(geom, params, layers)
+    if result is not None:
+        nozzle = result.nozzle if nozzle is None else nozzle
+        if part is None:
+            up = mesh.up if mesh is not None else (0.0, 0.0, 1.0)
+            part = PrintedPart(result.toolpath, up=up, floor=result.floor)
+    if part is None:
+        raise InputError("part: collision_browser needs the PrintedPart of a PathGeometry")
+    return geom, part, nozzle, params, layers
+
+
 def collision_browser(
-    geom, part, nozzle=None, *, params=None, mesh=None, layers=None, show_nozzle=True
+    geom, part=None, nozzle=None, *, params=None, mesh=None, layers=None, show_nozzle=True
 ):
     """Alpha/beta sliders re-checking the whole toolpath for nozzle collisions
     (``curvelab.collision.check_collisions``) and drawing the hits: orange where the cone
@@ -76,7 +94,9 @@ def collision_browser(
 
     Parameters
     ----------
-    geom : PathGeometry; part : PrintedPart of that path; nozzle : Nozzle (default)
+    geom : PathGeometry, or the ToolpathResult of ``curvelab.pipeline.plan_toolpath`` (its
+        geometry, params, layers and nozzle; ``part`` then defaults to its printed toolpath)
+    part : PrintedPart of that path; nozzle : Nozzle (default)
     params : ToolpathParams (initial alpha, beta, travel lifts)
     mesh : TetMesh (drawn faintly); layers : with ``mesh``, the overhang check is reported too
 
@@ -89,6 +109,7 @@ def collision_browser(
     from curvelab.collision import KIND_NAMES, Nozzle, check_collisions
     from curvelab.toolpath import ToolpathParams, build_toolpath, overhang_check
 
+    geom, part, nozzle, params, layers = _from_result(geom, part, nozzle, params, layers, mesh)
     nozzle = nozzle or Nozzle()
     params = params or ToolpathParams()
     p = _plotter()

@@ -81,6 +81,16 @@ def _arrow_glyphs(P, D, scale):
     )
 
 
+def _unpack_result(geom, params, layers):
+    """``(geometry, params, layers)`` of a ``curvelab.pipeline.ToolpathResult`` given in place
+    of a PathGeometry (explicit ``params`` / ``layers`` win); a PathGeometry passes through."""
+    if hasattr(geom, "geometry") and hasattr(geom, "toolpath"):
+        params = geom.params if params is None else params
+        layers = geom.layers if layers is None else layers
+        geom = geom.geometry
+    return geom, params, layers
+
+
 def _layer_choices(layer_ids):
     ids = np.unique(np.asarray(layer_ids))
     return [int(i) for i in ids]
@@ -92,7 +102,8 @@ def nozzle_browser(geom, *, params=None, layer=None, layers=None, mesh=None, eve
 
     Parameters
     ----------
-    geom : PathGeometry (``curvelab.toolpath.plan_geometry``)
+    geom : PathGeometry (``curvelab.toolpath.plan_geometry``), or the ToolpathResult of
+        ``curvelab.pipeline.plan_toolpath`` (its geometry, params and layers)
     params : ToolpathParams (initial alpha, beta)
     layer : initial layer index (default: the one with the most overhang violations when
         ``layers`` and ``mesh`` are given, else the middle one)
@@ -109,6 +120,7 @@ def nozzle_browser(geom, *, params=None, layer=None, layers=None, mesh=None, eve
 
     from curvelab.toolpath import ToolpathParams, nozzle_directions, overhang_check
 
+    geom, params, layers = _unpack_result(geom, params, layers)
     params = params or ToolpathParams()
     ids = _layer_choices(geom.layer)
     if not ids:
