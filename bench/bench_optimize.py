@@ -3,6 +3,7 @@
     python bench/bench_optimize.py eval      # per-evaluation time at ~100k tets
     python bench/bench_optimize.py run       # a small full run, 1 vs 2 workers side by side
     python bench/bench_optimize.py rank      # estimate vs full metric: Spearman over designs
+    python bench/bench_optimize.py resume    # checkpoint size and write time, replay on resume
 
 Each mode prints one JSON object per measurement on stdout (and nothing else), so results can be
 pasted into notes. Models are read from ../shared/data (never copied into the repository).
@@ -35,7 +36,7 @@ def _kitten_100k():
 
 def bench_eval(n: int = 20) -> None:
     """Evaluator build time and per-evaluation time (median of n random designs), one core."""
-    from curvelab.optimize import Evaluator, OptimizeParams
+    from curvelab.design import Evaluator, OptimizeParams
 
     t = time.perf_counter()
     mesh = _kitten_100k()
@@ -82,8 +83,9 @@ def bench_eval(n: int = 20) -> None:
 
 def bench_run(pop: int = 40, gens: int = 6) -> None:
     """A small full run on kitten_tet.mesh: 1 worker and 2 workers, same seed, side by side."""
+    from curvelab.design import Evaluator, OptimizeParams
     from curvelab.io import load_model
-    from curvelab.optimize import Evaluator, OptimizeParams, optimize
+    from curvelab.optimize import optimize
 
     mesh = load_model(SHARED / "kitten_tet.mesh", up="+y")
     params = OptimizeParams(nb=(8, 8), pop_size=pop, n_gen=gens, seed=0)
@@ -126,6 +128,52 @@ def bench_run(pop: int = 40, gens: int = 6) -> None:
     )
 
 
+def bench_resume(pop: int = 20, gens: int = 8) -> None:
+    """Checkpoint cost (size, save, load) and a resume that replays every generation from the
+    archive (no evaluation) against the uninterrupted run, on kitten_tet.mesh."""
+    import tempfile
+
+    from curvelab.checkpoint import load_checkpoint, save_checkpoint
+    from curvelab.design import Evaluator, OptimizeParams
+    from curvelab.io import load_model
+    from curvelab.optimize import optimize
+
+    mesh = load_model(SHARED / "kitten_tet.mesh", up="+y")
+    ev = Evaluator(mesh, OptimizeParams(nb=(8, 8), pop_size=pop, n_gen=gens, seed=0))
+    with tempfile.TemporaryDirectory() as tmp:
+        ck = Path(tmp) / "c.npz"
+        t = time.perf_counter()
+        full = optimize(ev, checkpoint=ck, progress=False)
+        t_run = time.perf_counter() - t
+        t = time.perf_counter()
+        state = load_checkpoint(ck)
+        t_load = time.perf_counter() - t
+        t = time.perf_counter()
+        save_checkpoint(Path(tmp) / "d.npz", state)
+        t_save = time.perf_counter() - t
+        t = time.perf_counter()
+        again = optimize(ev, checkpoint=Path(tmp) / "e.npz", resume=ck, progress=False)
+        t_replay = time.perf_counter() - t
+        size = ck.stat().st_size
+    _emit(
+        {
+            "bench": "resume",
+            "model": "kitten_tet.mesh (+y)",
+            "tets": mesh.n_tets,
+            "pop": pop,
+            "gens": gens,
+            "evals": full.n_evals,
+            "run_s": round(t_run, 2),
+            "checkpoint_bytes": size,
+            "checkpoint_save_s": round(t_save, 4),
+            "checkpoint_load_s": round(t_load, 4),
+            "replay_all_gens_s": round(t_replay, 3),
+            "same_pareto_set": bool(np.array_equal(full.X, again.X))
+            and bool(np.array_equal(full.F, again.F)),
+        }
+    )
+
+
 def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -> dict:
     """Spearman rank correlation between the in-loop estimate and the full metric.
 
@@ -135,8 +183,9 @@ def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -
     """
     from scipy.stats import spearmanr
 
+    from curvelab.design import Evaluator, OptimizeParams, full_scores
+    from curvelab.estimate import EstimateParams
     from curvelab.metrics import MetricParams
-    from curvelab.optimize import EstimateParams, Evaluator, OptimizeParams, full_scores
     from curvelab.tables import MODELS, load_table_model
 
     spec = MODELS[model]
@@ -185,7 +234,7 @@ def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=["eval", "run", "rank"])
+    ap.add_argument("mode", choices=["eval", "run", "rank", "resume"])
     ap.add_argument("--model", default="kitten", help="rank: kitten, genus2 or genus3")
     ap.add_argument("-n", type=int, default=20)
     ap.add_argument("--out", default=None, help="rank: write all rows as JSON here")
@@ -194,6 +243,8 @@ def main(argv=None) -> int:
         bench_eval(args.n)
     elif args.mode == "run":
         bench_run()
+    elif args.mode == "resume":
+        bench_resume()
     else:
         d = rank_study(args.model, args.n, out=args.out)
         d.pop("rows")
