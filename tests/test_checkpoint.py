@@ -262,3 +262,38 @@ def test_cli_refused_resume_and_refused_replacement_leave_nothing(part, tmp_path
     (out / "checkpoint.pkl").write_bytes(pickle.dumps({"version": 1}))
     assert main(_argv(model, out, "--resume")) == 2
     assert "pickle checkpoint of an older curvelab" in capsys.readouterr().err
+
+
+def test_cli_kill_9_then_resume_gives_the_uninterrupted_files(part, tmp_path):
+    """SIGKILL mid-run, then ``--resume``: the Pareto set, every evaluation and the chosen design
+    are byte-identical to an uninterrupted run's."""
+    import subprocess
+    import sys
+    import time
+
+    from curvelab.cli import main
+
+    model = _write_model(part, tmp_path)
+    gens = ["--gens", "25"]
+    assert main(_argv(model, tmp_path / "whole", *gens)) == 0
+    out = tmp_path / "cut"
+    ckpt = tmp_path / ".cut.checkpoint.npz"
+    argv = [sys.executable, "-m", "curvelab", *_argv(model, out, *gens)]
+    proc = subprocess.Popen(argv, cwd=tmp_path, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and proc.poll() is None:
+            if ckpt.exists() and len(load_checkpoint(ckpt).history) >= 2:
+                break
+            time.sleep(0.02)
+    finally:
+        proc.kill()
+        proc.wait()
+    if out.exists():  # the machine was too fast to catch it mid-run
+        pytest.skip("the run finished before it could be killed")
+    done = len(load_checkpoint(ckpt).history)
+    assert 2 <= done < 25
+    assert main(_argv(model, out, *gens, "--resume")) == 0
+    for name in ("pareto.csv", "evaluations.csv", "design.json"):
+        assert (out / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+    assert not ckpt.exists()
