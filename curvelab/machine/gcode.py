@@ -286,7 +286,11 @@ def toolpath_gcode(
     floor: float = 0.0,
     header: str = "",
 ) -> str:
-    """G-code for a :class:`~curvelab.toolpath.Toolpath`.
+    """G-code for a :class:`~curvelab.toolpath.Toolpath`, one move per point.
+
+    The bare writer (no start/end code, no splitting, no C unwinding): between points whose
+    rotary axes differ much the interpolated tip leaves the path. Programs meant for a machine
+    come from :func:`write_program`, which splits the moves and takes a machine profile.
 
     Parameters
     ----------
@@ -455,7 +459,8 @@ def gcode_to_toolpath(
 ) -> dict:
     """Points, nozzle vectors (part frame), accumulated E and travel flags from G-code.
 
-    The inverse of :func:`toolpath_gcode` through :func:`forward_kinematics` and
+    Every recorded move becomes a point (for :func:`write_program` output: the split moves
+    too). The inverse of :func:`toolpath_gcode` through :func:`forward_kinematics` and
     :func:`part_to_table` (give the same ``up`` and ``floor``); used for the round-trip test
     (points and vectors come back to the written precision).
     """
@@ -721,15 +726,10 @@ def write_program(
             reset = np.full(n, np.nan)
             reset[jumps] = M[jumps - 1, 4] + off[jumps]  # the previous C, renumbered
         M[:, 4] += off
-    big = math.inf if not split else None
-    sp = split_moves(
-        Q,
-        M,
-        machine,
-        tol=big or tol,
-        max_turn_deg=big or max_turn_deg,
-        reset_c=reset,
-    )
+    if split:
+        sp = split_moves(Q, M, machine, tol=tol, max_turn_deg=max_turn_deg, reset_c=reset)
+    else:  # one move per point; the deviation is still measured
+        sp = split_moves(Q, M, machine, tol=math.inf, max_turn_deg=math.inf, reset_c=reset)
     W, start, src, frac = sp["M"], sp["start"], sp["source"], sp["fraction"]
     prev = np.maximum(src - 1, 0)
     Ew = E[prev] + frac * (E[src] - E[prev])
@@ -763,7 +763,7 @@ def write_program(
         },
         "c_turns": float(np.abs(W[:, 4]).max() / 360.0),
         "c_unwinds": unwinds,
-        "print_time_s": _program_seconds(machine, feeds, tip, dMw, tr, profile),
+        "print_time_s": _program_seconds(machine, feeds, dMw),
         "tol_mm": float(tol),
         "max_turn_deg": float(max_turn_deg),
         "singular_deg": float(machine.singular_deg),
@@ -839,7 +839,7 @@ def _check_program_limits(W, machine, move_line, src) -> None:
             )
 
 
-def _program_seconds(machine, feeds, tip, dMw, tr, profile) -> float:
+def _program_seconds(machine, feeds, dMw) -> float:
     """Seconds the controller takes for the written moves at their F words (no acceleration)."""
     if machine.feed_mode == "inverse_time":
         minutes = np.where(feeds < 1e8, 1.0 / feeds, 0.0)
