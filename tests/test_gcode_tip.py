@@ -18,6 +18,7 @@ from curvelab.machine.gcode import (
     gcode_to_toolpath,
     inverse_kinematics,
     parse_gcode,
+    split_moves,
     tip_deviation,
     verify_program,
     write_program,
@@ -329,6 +330,10 @@ def test_a_profile_file_overrides_defaults(tmp_path):
         ('[gcode]\nstart = "M104 S{hot}"\n', r"unknown placeholder \{hot\}"),
         ("[feeds]\nprint = 0\n", "feeds.print"),
         ("[machine\n", "not TOML"),
+        ("[machine]\nrelative_e = 1\n", "relative_e: expected true or false"),
+        ("[machine]\ndecimals = 2.5\n", "decimals: expected an integer"),
+        ('[machine]\naxes = "XYZB"\n', "axes: expected 5"),
+        ("[rotary]\nunwind_turns = 0\n", "rotary.unwind_turns"),
     ],
 )
 def test_bad_profiles_name_the_key(tmp_path, toml, needle):
@@ -358,3 +363,17 @@ def test_tolerance_settings_are_checked():
         write_program(tp, _profile(), tol=1e-5)  # below the written digits
     with pytest.raises(InputError, match="samples"):
         tip_deviation(np.zeros((1, 5)), np.zeros((1, 5)), TableTable(), samples=1)
+
+
+def test_split_moves_checks_its_input_and_gives_up_loudly():
+    tp = _wobble_line()
+    m = _profile().machine
+    M = inverse_kinematics(tp.points, tp.directions, m)
+    with pytest.raises(InputError, match="M: 40 poses for 41 points"):
+        split_moves(tp.points, M[:-1], m)
+    with pytest.raises(InputError, match=r"after 1 rounds of splitting \(first: point \d+\)"):
+        split_moves(tp.points, M, m, max_rounds=1)
+    with pytest.raises(InputError, match="end: 2 moves for 1 starts"):
+        tip_deviation(np.zeros((1, 5)), np.zeros((2, 5)), m)
+    out = split_moves(tp.points, M, m)
+    assert out["deviation"].max() <= TOL and out["pieces"].sum() == len(out["M"])
