@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml scripts/system-deps.sh
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/curvelab slice data/ring_genus1.tet --method geodesic --layer-height 0.5 --out out/demo --png out/demo.png
+	$(BIN)/curvelab plan data/ring_genus1.tet --gcode --robot --out out/demo --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -7,7 +7,7 @@ import pytest
 
 from conftest import box_mesh, shared
 from curvelab.cli import main
-from curvelab.cli.common import load_run
+from curvelab.folders.run import load_run
 from curvelab.io import write_tet
 
 
@@ -164,7 +164,7 @@ def test_unwritable_output_folder(slab, tmp_path, capsys):
 
 
 def test_a_failure_while_writing_leaves_no_partial_folder(slab, tmp_path, monkeypatch, capsys):
-    import curvelab.cli.slice as cli_slice
+    import curvelab.folders.run as cli_slice
     from curvelab.errors import InputError
 
     def boom(*a, **k):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -94,6 +95,11 @@ def register(sub) -> None:
     p.add_argument("--size", type=float, default=80.0, help="largest dimension, mm (default 80)")
     p.add_argument("--tets", type=int, default=20000, help="approximate tet count (default 20000)")
     p.add_argument("--out", default=None, help="output .tet file (not with 'bundled')")
+    p.add_argument(
+        "--data",
+        default=None,
+        help="with 'bundled': the folder to write (default $CURVELAB_DATA or ./data)",
+    )
     p.set_defaults(func=cmd_model)
 
     p = sub.add_parser("render", help="draw the layer stack of a run folder off-screen")
@@ -171,10 +177,14 @@ def cmd_model(args) -> int:
     from curvelab.io import write_tet
 
     if args.name == "bundled":
+        root = args.data
+        if root is None and not os.environ.get(models.DATA_ENV):
+            root = "data"
+        Path(root or os.environ[models.DATA_ENV]).mkdir(parents=True, exist_ok=True)
         for filename, (name, opts) in models.BUNDLED.items():
             mesh = models.make(name, **opts)
-            write_tet(models.bundled_path(filename), mesh.V, mesh.T)
-            path = models.bundled_path(filename)
+            path = models.bundled_path(filename, root)
+            write_tet(path, mesh.V, mesh.T)
             print(f"{path}: {mesh.n_vertices} vertices, {mesh.n_tets} tets")
         return 0
     if not args.out:
