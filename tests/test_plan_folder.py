@@ -413,3 +413,27 @@ def test_cli_plan_prints_the_program_size(tmp_path, capsys):
     assert main(["robot", "plan", str(csv), "--out", str(tmp_path / "p")]) == 0
     out = capsys.readouterr().out
     assert "program          program.script" in out and "controller limit 1.00 MB" in out
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        (
+            "points",
+            lambda n: np.array(["a"] * n),
+            "toolpath.points: expected real numbers, got dtype <U1",
+        ),
+        ("points", lambda n: np.zeros((n, 3), complex), "toolpath.points: expected real numbers"),
+        ("layer", lambda n: np.zeros(n), "toolpath.layer: expected"),
+    ],
+)
+def test_toolpath_npz_of_the_wrong_types_is_one_line(tmp_path, capsys, field, value, message):
+    import dataclasses
+
+    tp = two_squares(side=4)
+    arrays = {f.name: np.asarray(getattr(tp, f.name)) for f in dataclasses.fields(tp)}
+    arrays[field] = value(len(tp.points))
+    np.savez(tmp_path / "tp.npz", **arrays)
+    assert main(["robot", "plan", str(tmp_path / "tp.npz"), "--out", str(tmp_path / "p")]) == 2
+    assert message in one_line_error(capsys)
+    assert not (tmp_path / "p").exists()

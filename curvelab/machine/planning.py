@@ -98,14 +98,21 @@ def path_at(points, directions, psi, extrusion, seg, frac):
     return p, n, ps, e
 
 
+def _real(name: str, value) -> np.ndarray:
+    a = np.asarray(value)
+    if a.dtype.kind not in "biuf":
+        raise InputError(f"toolpath.{name}: expected real numbers, got dtype {a.dtype.str}")
+    return a.astype(float)
+
+
 def _validate_toolpath(tp: Toolpath):
-    pts = np.asarray(tp.points, dtype=float)
+    pts = _real("points", tp.points)
     n = len(pts)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InputError(f"toolpath.points: expected (n,3), got {pts.shape}")
     if n < 2:
         raise InputError(f"toolpath: needs at least 2 points, got {n}")
-    dirs = np.asarray(tp.directions, dtype=float)
+    dirs = _real("directions", tp.directions)
     if dirs.shape != (n, 3):
         raise InputError(f"toolpath.directions: expected ({n},3), got {dirs.shape}")
     for name, arr in (("points", pts), ("directions", dirs)):
@@ -121,8 +128,8 @@ def _validate_toolpath(tp: Toolpath):
             f"toolpath.directions: {int(bad.sum())} not unit "
             f"(first: {int(np.argmax(bad))}, |n| = {norm[bad][0]:.6g})"
         )
-    E = np.asarray(tp.extrusion, dtype=float).reshape(-1)
-    travel = np.asarray(tp.travel).reshape(-1).astype(bool)
+    E = _real("extrusion", tp.extrusion).reshape(-1)
+    travel = _real("travel", tp.travel).reshape(-1) != 0
     if E.shape != (n,) or travel.shape != (n,):
         raise InputError(
             f"toolpath.extrusion/travel: expected ({n},), got {E.shape}/{travel.shape}"
@@ -135,7 +142,11 @@ def _validate_toolpath(tp: Toolpath):
             f"toolpath.extrusion: decreases at {int(np.sum(down))} steps "
             f"(first: {int(np.argmax(down)) + 1})"
         )
-    layer = np.asarray(tp.layer).reshape(-1) if tp.layer is not None else np.zeros(n, int)
+    layer = np.zeros(n, np.int64) if tp.layer is None else np.asarray(tp.layer).reshape(-1)
+    if layer.shape != (n,) or layer.dtype.kind not in "iu":
+        raise InputError(
+            f"toolpath.layer: expected ({n},) integers, got {layer.shape} {layer.dtype.str}"
+        )
     return pts, dirs / norm[:, None], E, travel, layer
 
 
