@@ -234,7 +234,7 @@ def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=["eval", "run", "rank", "resume"])
+    ap.add_argument("mode", nargs="?", default="eval", choices=["eval", "run", "rank", "resume"])
     ap.add_argument("--model", default="kitten", help="rank: kitten, genus2 or genus3")
     ap.add_argument("-n", type=int, default=20)
     ap.add_argument("--out", default=None, help="rank: write all rows as JSON here")
