@@ -18,7 +18,7 @@ from curvelab.errors import CurvelabError
 
 __all__ = ["main", "build_parser"]
 
-STAGES = ("slice", "metrics", "optimize", "toolpath", "robot", "plan")
+STAGES = ("slice", "metrics", "optimize", "toolpath", "robot", "plan", "figures")
 EXIT_BAD_INPUT = 2
 
 
