@@ -99,7 +99,7 @@ def test_a_line_through_the_singular_direction_stays_on_its_path_only_when_split
     text, s = write_program(tp, prof)
     assert s["worst_tip_deviation_mm"] <= TOL and s["worst_turn_deg"] <= 2.0
     assert s["moves_split"] > 0 and s["moves"] == s["points"] + s["moves_split"]
-    assert _independent_deviation(text, prof.machine) <= TOL * 1.01  # 64 vs 16 samples
+    assert _independent_deviation(text, prof.machine) <= TOL  # 64 samples, not the 16 used
     v = verify_program(text, tp, prof)
     assert v["ok"], v
     assert not verify_program(raw, tp, prof)["ok"]

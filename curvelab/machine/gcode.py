@@ -625,7 +625,9 @@ def split_moves(
         start[first, 4] = np.round(S[:, 4], machine.angle_decimals)  # a G92 reset lands here
         dev, turn = tip_deviation(start, W, machine, samples=samples)
         dev[0] = turn[0] = 0.0
-        need = np.maximum(np.sqrt(dev / tol), turn / max_turn_deg)  # deviation ~ step^2
+        # deviation ~ step^2; the 1 % margin covers the tip between the samples (a parabola
+        # peaks at most 1/samples^2 of its height above its nearest sample: 0.4 % at 16)
+        need = np.maximum(np.sqrt(dev / (0.99 * tol)), turn / (0.99 * max_turn_deg))
         worst = np.zeros(n)
         np.maximum.at(worst, seg, need)
         bad = worst > 1.0
