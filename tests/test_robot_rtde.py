@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from curvelab.errors import InputError
 from curvelab.folders.plan import plan_to_arrays, write_plan
 from curvelab.machine.cell import default_cell
 from curvelab.machine.planning import plan_robot
-from curvelab.machine.rtde import RtdeExecutor, probe
+from curvelab.machine.rtde import RTDE_PORT, RtdeExecutor, handshake, probe
 
 HERE = Path(__file__).resolve().parent
 PEER = HERE / "rtde_peer.py"
@@ -311,6 +312,48 @@ def test_lost_connection_stops_the_run_and_the_extruder(peer_factory, tmp_path):
         ("digital_out", False),
         ("analog_out", 0.0),
     ]
+
+
+def _one_shot_server(host, port, reply: bytes | None):
+    """A server that accepts one connection and sends ``reply`` (None: never answers)."""
+    srv = socket.socket()
+    srv.bind((host, port))
+    srv.listen(1)
+
+    def serve():
+        conn, _ = srv.accept()
+        if reply is not None:
+            conn.sendall(reply)
+        time.sleep(2.0)
+        conn.close()
+        srv.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    return srv
+
+
+def test_handshake_needs_an_answer_within_the_timeout(peer_factory):
+    peer = peer_factory()
+    handshake(peer.host, RTDE_PORT, 2.0)  # the RTDE peer answers REQUEST_PROTOCOL_VERSION
+    assert [r["version"] for r in peer.records("protocol")] == [2]
+    host = _free_loopback()
+    _one_shot_server(host, RTDE_PORT, None)
+    t0 = time.monotonic()
+    with pytest.raises(InputError, match=rf"{host}:30004: no RTDE answer within 0.5 s"):
+        handshake(host, RTDE_PORT, 0.5)
+    assert time.monotonic() - t0 < 2.0
+    host = _free_loopback()
+    _one_shot_server(host, RTDE_PORT, b"HTTP/1.1 400\r\n")
+    with pytest.raises(InputError, match="does not speak RTDE"):
+        handshake(host, RTDE_PORT, 1.0)
+    # the URScript port: a controller sends its state messages on connect; silence times out
+    host = _free_loopback()
+    _one_shot_server(host, 30002, b"\x00\x00\x00\x37\x14")
+    handshake(host, 30002, 1.0)
+    host = _free_loopback()
+    _one_shot_server(host, 30002, None)
+    with pytest.raises(InputError, match=rf"{host}:30002: no data within 0.5 s"):
+        handshake(host, 30002, 0.5)
 
 
 def test_connection_refused_is_one_clear_line(tmp_path):

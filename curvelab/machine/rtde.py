@@ -1,11 +1,14 @@
 """Live robot runs: :class:`RobotSession` over an :class:`Executor` (ur_rtde, or a recording).
 
-Contract: a session plays a validated :class:`~curvelab.machine.ur.Plan` — move to the start with
-moveJ, then stream the dense joint trajectory with servoJ at the cell's servo rate (the executor
-paces each step with initPeriod/waitPeriod), switch the extruder on/off and set its rate at the
-planned samples, report progress, pause and resume, and stop on any error or lost connection
-(servoStop, extruder off). Every step logs the planned and the actual joints. A dry run (the
-default) sends nothing that moves; an invalid plan is refused before the executor is touched.
+Contract: a session plays a validated :class:`~curvelab.machine.planning.Plan` — move to the
+start with moveJ, then stream the dense joint trajectory with servoJ at the cell's servo rate
+(the executor paces each step with initPeriod/waitPeriod), switch the extruder on/off and set
+its rate at the planned samples, report progress, pause and resume, and stop on any error or
+lost connection (servoStop, extruder off). Every step logs the planned and the actual joints. A
+dry run (the default) sends nothing that moves; an invalid plan, or one whose trajectory fails the
+re-validation (:func:`~curvelab.machine.planning.check_trajectory`), is refused before the
+executor is touched. Every connection is first checked with a handshake under a timeout
+(:func:`handshake`), so a port that accepts but never answers cannot hang a run.
 
 The control path sits behind :class:`Executor`; :class:`RtdeExecutor` drives a real controller
 through ur_rtde (``rtde_control``, ``rtde_receive``, ``rtde_io``, imported lazily; RTDE on port
