@@ -437,3 +437,15 @@ def test_toolpath_npz_of_the_wrong_types_is_one_line(tmp_path, capsys, field, va
     assert main(["robot", "plan", str(tmp_path / "tp.npz"), "--out", str(tmp_path / "p")]) == 2
     assert message in one_line_error(capsys)
     assert not (tmp_path / "p").exists()
+
+
+def test_run_log_is_written_into_the_plan_folder_without_pickles(plan, folder):
+    from curvelab.folders.plan import write_run_log
+
+    log = RobotSession(plan, RecordingExecutor(plan.start_q), live=True, log_every=10).run()
+    out = write_run_log(log, folder / "plan.npz")
+    assert out == folder / "run_log.npz"
+    with np.load(out, allow_pickle=False) as d:
+        assert json.loads(str(d["summary"]))["completed"] is True
+        np.testing.assert_array_equal(d["planned"], plan.q[d["index"]])
+    assert write_run_log(log, folder, folder / "other.npz") == folder / "other.npz"
