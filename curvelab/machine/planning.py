@@ -56,6 +56,7 @@ __all__ = [
     "accel_window",
     "smoothed_accel",
     "check_trajectory",
+    "extruder_levels",
 ]
 
 log = logging.getLogger(__name__)
@@ -541,6 +542,17 @@ def _fit_limits(q, lo, hi):
     return q, bad
 
 
+def extruder_levels(rate, cell: Cell) -> np.ndarray:
+    """Analog output levels (fraction of span) for filament rates ``rate`` (...,) mm/s: 0 where
+    the rate is 0, else the rate over the full scale rounded to ``extruder_rate_step`` and kept
+    within [step, 1] (a running extruder never gets level 0)."""
+    rate = np.asarray(rate, dtype=float)
+    step = cell.extruder_rate_step
+    with np.errstate(invalid="ignore"):
+        level = np.clip(np.round(rate / cell.extruder_full_scale / step) * step, step, 1.0)
+    return np.where(rate > 0, level, 0.0)
+
+
 def _extruder_timeline(e_t, dts, cell: Cell) -> dict:
     """On/off and quantised rate per servo step from the filament pushed during each step."""
     k = len(e_t)
@@ -550,8 +562,8 @@ def _extruder_timeline(e_t, dts, cell: Cell) -> dict:
     on[:-1] = de > 1e-12  # the step pushes filament (a step may straddle a travel/print switch)
     rate_e[:-1] = np.where(on[:-1], de / dts, 0.0)
     level_raw = rate_e / cell.extruder_full_scale
+    level = extruder_levels(rate_e, cell)
     step_l = cell.extruder_rate_step
-    level = np.where(on, np.clip(np.round(level_raw / step_l) * step_l, step_l, 1.0), 0.0)
     prev_on = np.concatenate([[False], on[:-1]])
     prev_level = np.concatenate([[0.0], level[:-1]])
     ev = np.flatnonzero((on != prev_on) | (np.abs(level - prev_level) > 0.5 * step_l))

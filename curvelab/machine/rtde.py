@@ -31,7 +31,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from curvelab.errors import CurvelabError, InputError
-from curvelab.machine.planning import check_trajectory
+from curvelab.machine.planning import check_trajectory, extruder_levels
 
 __all__ = [
     "RTDE_PORT",
@@ -77,10 +77,7 @@ class Executor(Protocol):
 
 def extruder_level(rate, cell) -> float:
     """Analog output level (0..1) for a filament rate in mm/s, quantised to the cell's step."""
-    step = cell.extruder_rate_step
-    if rate <= 0:
-        return 0.0
-    return float(np.clip(np.round(rate / cell.extruder_full_scale / step) * step, step, 1.0))
+    return float(extruder_levels(rate, cell))
 
 
 # --------------------------------------------------------------------------- ur_rtde executor

@@ -15,7 +15,7 @@ import numpy as np
 
 from curvelab.errors import InputError
 from curvelab.machine.kinematics import point_under_nozzle
-from curvelab.machine.planning import Plan
+from curvelab.machine.planning import Plan, extruder_levels
 
 __all__ = ["adaptive_samples", "urscript"]
 
@@ -138,8 +138,7 @@ def _program_steps(plan: Plan, sampling: str, tol: float):
     on = ~plan.travel[1:] & (dE > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(durs > 0, dE / durs, 0.0)
-    step = c.extruder_rate_step
-    lvl = np.where(on, np.clip(np.round(r / c.extruder_full_scale / step) * step, step, 1.0), 0.0)
+    lvl = np.where(on, extruder_levels(r, c), 0.0)
     return plan.q_waypoints, durs, on, lvl
 
 
