@@ -98,7 +98,7 @@ def test_a_line_through_the_singular_direction_stays_on_its_path_only_when_split
     assert _independent_deviation(raw, prof.machine) > 10 * TOL
     text, s = write_program(tp, prof)
     assert s["worst_tip_deviation_mm"] <= TOL and s["worst_turn_deg"] <= 2.0
-    assert s["moves_split"] > 0 and s["moves"] == s["points"] + s["moves_split"]
+    assert s["moves_split"] > 0 and s["moves"] == s["points"] + 2 + s["moves_split"]
     assert _independent_deviation(text, prof.machine) <= TOL  # 64 samples, not the 16 used
     v = verify_program(text, tp, prof)
     assert v["ok"], v
@@ -175,7 +175,7 @@ def test_round_trip_points_directions_and_e_within_the_tolerance(mode, relative,
     # the project's parser gives the toolpath points back as a subsequence of the moves
     back = gcode_to_toolpath(text, prof.machine)
     assert len(back["points"]) == s["moves"] + 1  # + the retract in the end code
-    assert np.abs(back["points"][-1] - P[-1]).max() < 1e-3
+    assert np.abs(back["points"][-3] - P[-1]).max() < 1e-3  # then departure and retract
 
 
 def test_verify_catches_a_corrupted_program():
@@ -192,7 +192,7 @@ def test_verify_catches_a_corrupted_program():
     assert v["worst_tip_deviation_mm"] > TOL or v["split_moves_off_segment"] > 0
     # an E word off by 1 mm
     lines = text.splitlines()
-    j = lines.index(PATH_END) - 1  # the last printing move
+    j = max(q for q in range(lines.index(PATH_END)) if lines[q].startswith("G1 "))
     words = lines[j].split()
     k = next(q for q, w in enumerate(words) if w.startswith("E"))
     words[k] = f"E{float(words[k][1:]) + 1.0:.6f}"
@@ -214,6 +214,30 @@ def test_start_and_end_code_come_from_the_profile():
         assert word in tail
     assert lines[-1].startswith("M30") and s["lines"] == len(lines)
     assert "; hello" in head
+
+
+@pytest.mark.parametrize("approach", [0.0, 10.0])
+def test_the_path_is_entered_and_left_along_the_nozzle_axis(approach):
+    tp = _wobble_line()
+    prof = replace(_profile(), approach_mm=approach)
+    text, s = write_program(tp, prof)
+    back = gcode_to_toolpath(text, prof.machine)
+    P, N = back["points"], back["directions"]
+    k = 1 if approach else 0
+    assert np.abs(P[k] - tp.points[0]).max() < 1e-3
+    assert np.abs(P[0] - (tp.points[0] + approach * N[0])).max() < 1e-3
+    last = -2 - k  # before the departure and the retract in the end code
+    assert np.abs(P[last] - tp.points[-1]).max() < 1e-3
+    assert np.abs(P[-2] - (tp.points[-1] + approach * N[-2])).max() < 1e-3
+    assert back["travel"][0] and (back["travel"][-2] or not approach)
+    assert s["moves"] == s["points"] + 2 * k + s["moves_split"]
+    v = verify_program(text, tp, prof)
+    assert v["ok"] and v["approach_moves"] == 2 * k
+    # a stray move before the first point (not on its axis) is caught
+    lines = text.splitlines()
+    i = lines.index(PATH_BEGIN) + 3
+    lines.insert(i, "G0 X0 Y0 Z50 B0 C0")
+    assert not verify_program("\n".join(lines), tp, prof)["ok"]
 
 
 def test_collisions_are_refused_unless_allowed():

@@ -688,8 +688,9 @@ def write_program(
 
     Returns
     -------
-    text : str — the program: comments, units, start code, ``PATH_BEGIN``, the moves,
-        ``PATH_END``, end code
+    text : str — the program: comments, units, start code, ``PATH_BEGIN``, the moves (the
+        first point reached and the last one left along the nozzle axis from
+        ``profile.approach_mm`` away), ``PATH_END``, end code
     summary : dict — lines, moves, moves_split (moves added by splitting), worst tip deviation
         (mm) and turn (deg) over all moves, largest nozzle-vector error at the toolpath points
         (deg, from holding C near +z), axis ranges, C turns and unwinds, print time (s, from
@@ -728,6 +729,14 @@ def write_program(
             reset = np.full(n, np.nan)
             reset[jumps] = M[jumps - 1, 4] + off[jumps]  # the previous C, renumbered
         M[:, 4] += off
+    pid = np.arange(n)  # the toolpath point of each pose
+    lift = float(profile.approach_mm)
+    if lift > 0:  # reach the first point and leave the last along the nozzle axis
+        Ma, Md = M[0] + [0, 0, lift, 0, 0], M[-1] + [0, 0, lift, 0, 0]
+        Qa, Qd = _tips(np.array([Ma, Md]), machine.centre)[0]
+        M, Q, N = np.vstack([Ma, M, Md]), np.vstack([Qa, Q, Qd]), np.vstack([N[:1], N, N[-1:]])
+        E, travel, pid = np.r_[E[0], E, E[-1]], np.r_[True, travel, True], np.r_[0, pid, n - 1]
+        reset = None if reset is None else np.r_[np.nan, reset, np.nan]
     if split:
         sp = split_moves(Q, M, machine, tol=tol, max_turn_deg=max_turn_deg, reset_c=reset)
     else:  # one move per point; the deviation is still measured
@@ -746,8 +755,8 @@ def write_program(
         _feeds(machine, profile.travel_feed, tip, dMw, unit=unit),
         _feeds(machine, profile.print_feed, tip, dMw, unit=unit),
     )
-    lines, move_line = _program_lines(tp, profile, machine, W, Ew, tr, feeds, sp, reset, header)
-    _check_program_limits(W, machine, move_line, src)
+    lines, move_line = _program_lines(profile, machine, W, Ew, tr, feeds, sp, reset, header)
+    _check_program_limits(W, machine, move_line, pid[src])
     ends = frac == 1.0
     _, Nw = _tips(W[ends], machine.centre)
     dir_err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", Nw, _unit(N[src[ends]])), -1, 1)))
@@ -755,7 +764,7 @@ def write_program(
         "lines": len(lines),
         "moves": len(W),
         "points": n,
-        "moves_split": len(W) - n,
+        "moves_split": len(W) - len(M),
         "segments_split": int((sp["pieces"] > 1).sum()),
         "worst_tip_deviation_mm": float(sp["deviation"].max()),
         "worst_turn_deg": float(sp["turn"].max()),
@@ -781,7 +790,7 @@ def _unit(V: np.ndarray) -> np.ndarray:
     return V / np.linalg.norm(V, axis=1, keepdims=True)
 
 
-def _program_lines(tp, profile, machine, W, Ew, tr, feeds, sp, reset, header):
+def _program_lines(profile, machine, W, Ew, tr, feeds, sp, reset, header):
     """The program's text lines and the line number (1-based) of each move."""
     ax, ex = machine.axes, machine.extruder
     inch = profile.units == "inch"
@@ -868,7 +877,9 @@ def verify_program(
     Each toolpath point must be reached, in order, by a move within ``tol`` (its nozzle vector
     within ``angle_tol_deg``, default ``singular_deg + 0.01``; its E within ``tol``; G0 exactly
     where the toolpath travels); every other move must end within ``tol`` of the segment it
-    splits; and the interpolated tip of every move must stay within ``tol`` of its segment.
+    splits, or, before the first point and after the last, differ from it in Z only (the
+    approach along the nozzle axis); and the interpolated tip of every move must stay within
+    ``tol`` of its segment.
 
     Returns
     -------
@@ -897,12 +908,16 @@ def verify_program(
     eerr = np.abs(g["E"][m] - np.asarray(tp.extrusion, dtype=float)[found])
     trav = np.asarray(tp.travel, bool)[found]
     trav_bad = int((g["rapid"][m][1:] != trav[1:]).sum()) if len(m) > 1 else 0
-    off_seg, far = 0, 0.0
+    off_seg, far, approach = 0, 0.0, 0
     if found.all() and len(m):
         other = np.setdiff1d(np.arange(len(W)), m)
         seg = np.searchsorted(m, other)  # the segment (seg-1 -> seg) each split move lies on
         inside = (seg > 0) & (seg < len(m))
-        off_seg = int((~inside).sum())
+        # before the first point and after the last: only along its nozzle axis (machine Z)
+        ref = g["M"][np.where(seg == 0, m[0], m[-1])[~inside]]
+        axial = np.abs(g["M"][other[~inside]] - ref)[:, [0, 1, 3, 4]].max(axis=1, initial=0)
+        approach = int((~inside).sum())
+        off_seg = int((axial > 1e-6).sum())
         a, b = P[seg[inside] - 1], P[seg[inside]]
         d = _segment_distance(W[other[inside]], a, b)
         far = float(d.max()) if len(d) else 0.0
@@ -921,6 +936,7 @@ def verify_program(
         "max_direction_error_deg": float(derr.max()) if len(derr) else 0.0,
         "max_extrusion_error_mm": float(eerr.max()) if len(eerr) else 0.0,
         "travel_mismatches": trav_bad,
+        "approach_moves": approach,
         "split_moves_off_segment": off_seg,
         "max_split_distance_mm": far,
         "worst_tip_deviation_mm": float(dev.max()) if len(dev) else 0.0,

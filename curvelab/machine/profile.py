@@ -49,6 +49,8 @@ class MachineProfile:
     print_feed, travel_feed : float, mm/min — tip speed over the part
     nozzle_temp, bed_temp : float, degrees Celsius
     prime_mm, retract_mm : float, mm of filament
+    approach_mm : float, mm — the first point is reached and the last left along the nozzle
+        axis from this far
     c_unwind : str — "rotate", "reset" or "none"
     c_unwind_turns : float — unwind at a travel once |C| is beyond this many turns
     start_code, end_code : str — templates with ``{nozzle} {bed} {prime} {retract}``
@@ -63,6 +65,7 @@ class MachineProfile:
     bed_temp: float
     prime_mm: float
     retract_mm: float
+    approach_mm: float
     c_unwind: str
     c_unwind_turns: float
     start_code: str
@@ -84,6 +87,7 @@ class MachineProfile:
             ("temperatures.bed", self.bed_temp, 0.0, 200.0),
             ("extruder.prime", self.prime_mm, 0.0, 100.0),
             ("extruder.retract", self.retract_mm, 0.0, 100.0),
+            ("moves.approach", self.approach_mm, 0.0, 500.0),
             ("rotary.unwind_turns", self.c_unwind_turns, 0.5, 1e4),
         ):
             if not lo <= v <= hi:
@@ -199,6 +203,7 @@ def profile_from_dict(data: dict, source: str = "profile") -> MachineProfile:
             bed_temp=float(d["temperatures"]["bed"]),
             prime_mm=float(d["extruder"]["prime"]),
             retract_mm=float(d["extruder"]["retract"]),
+            approach_mm=float(d["moves"]["approach"]),
             c_unwind=rot["unwind"],
             c_unwind_turns=float(rot["unwind_turns"]),
             start_code=d["gcode"]["start"],
