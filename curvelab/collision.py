@@ -1,122 +1,179 @@
 """Nozzle gouging and collision against the part printed so far (DESIGN.md "Collision").
 
 Takes a :class:`~curvelab.toolpath.Toolpath` (points and nozzle vectors P_V, part frame, mm), a
-:class:`Nozzle` (flat tip, cone, cylindrical holder) and a :class:`PrintedPart` built once from
-the toolpath; gives, per toolpath point, whether the nozzle solid placed there (tip on the
-point, axis along P_V) meets material printed before it, which part of the nozzle does (the
-cone: *gouging*; the holder: *collision*; or the platform plane), and one witness point.
+:class:`Nozzle` (an axially symmetric hot end: flat tip, cone, hex, heater block, heat break,
+heat sink; E3D V6-class by default) and a :class:`PrintedPart` built once from the toolpath;
+gives, per toolpath point, whether the nozzle solid placed there (tip on the point, axis along
+P_V) meets material printed before it, which part of the nozzle does (tip or cone: *gouging*;
+hex, heater block, heat break or heat sink: *collision*; or the platform plane), and one
+witness point (:class:`CollisionReport`, with a diagnosis by kind, part, layer and island).
 
 What is printed before point i is what the path has laid down before it: the beads of every
 printing move up to i, earlier layers and the same layer alike (the printed shell of g
 contours, or the full layer with ``fill``; never material not yet printed). Each bead is its
 top centre line (where the tip passed, the side a nozzle meets first), a segment tested
 *exactly*: in the nozzle frame its height along the axis is linear and its squared distance
-from the axis quadratic in the segment parameter, so "deeper than ``tolerance`` inside the cone
-or the holder" is the minimum of a quadratic over an interval. Beads less than ``ignore``
-(default: the local layer thickness) above the tip plane do not count: that is the layer being
-laid, which the flat tip face irons, and what lies under it.
+from the axis quadratic in the segment parameter, and every part of the nozzle is a frustum
+(radius linear in height), so "deeper than ``tolerance`` inside a part" is the minimum of a
+quadratic over an interval. Beads less than ``ignore`` (default: the local layer thickness)
+above the tip plane do not count: that is the layer being laid, which the flat tip face irons,
+and what lies under it.
 
-Candidates come from KD-trees (``scipy.spatial.cKDTree``) over bead midpoints, queried with
-balls that bound pieces of the nozzle (all but the one at the tip lie above the tip plane, so
-the bulk of the part never becomes a candidate), over prefixes of the print order (Fenwick
-blocks), in batches of whole layers. Results do not depend on those search settings.
+Candidates come from a bounding-volume hierarchy over the bead pieces *in print order*: a
+complete binary tree whose leaves are runs of consecutive pieces, each node an axis-aligned
+box and the time its first piece was laid. It is walked breadth first for many points at once
+(numpy, no Python loop per point); a node is dropped when it was laid after the point, lies
+wholly below the point's ignore plane, beyond the nozzle's height, or farther from its axis
+than the nozzle is wide over the node's height range. The bulk of the part lies below the tip
+plane, so most nodes go at once. Results do not depend on the search settings (leaf size,
+batch); ``method="brute"`` tests every piece laid before each point, for checking.
 
 :func:`auto_orient` searches alpha (beta = 1 - alpha) of Eq. 12 per model for the fewest hits,
 preferring the smallest alpha, under the overhang criterion (by default no more violations
-than plain normals give).
+than plain normals give). Per-point repair of the directions is
+:func:`curvelab.repair.repair_orientation`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from itertools import chain
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from curvelab.errors import InputError
 
 __all__ = [
     "Nozzle",
+    "V6_BODY",
     "PrintedPart",
     "CollisionReport",
     "OrientResult",
     "nozzle_contains",
     "sample_triangles",
+    "checked_points",
     "check_collisions",
     "auto_orient",
+    "KIND_NAMES",
 ]
 
 NONE, GOUGE, COLLISION, PLATFORM = 0, 1, 2, 3
 KIND_NAMES = {GOUGE: "cone", COLLISION: "holder", PLATFORM: "platform"}
+METHODS = ("bvh", "brute")
+
+# E3D V6 above the nozzle's hex, as cylinders about the nozzle axis: (name, diameter mm,
+# height mm), bottom to top. Read off E3D's published V6 drawings (heater block 16 x 20 x
+# 11.5 mm, heat sink 22.3 mm across its fins and 26 mm tall, about 2.5 mm of heat break
+# between them). The block is taken as the cylinder through its corners (half-diagonal of
+# 16 x 20 mm about the nozzle: 12.8 mm), so any rotation of the block about the axis is inside.
+# The groove mount, the carriage and the part-cooling duct above or around the sink belong to
+# the machine and are not modelled.
+V6_BODY = (
+    ("heater block", 25.6, 11.5),
+    ("heat break", 6.0, 2.5),
+    ("heat sink", 22.3, 26.0),
+)
+
+
+def _positive(name: str, v, *, zero: bool = False) -> None:
+    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    if not (ok and (v >= 0 if zero else v > 0)):
+        raise InputError(f"{name}: must be a finite length {'>=' if zero else '>'} 0 mm, got {v!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
 class Nozzle:
-    """An axially symmetric nozzle: a flat tip, a cone, a cylindrical holder above it.
+    """An axially symmetric hot end: a flat tip, a cone, a hex, then cylindrical body stages.
 
     In the nozzle frame (tip at the origin, axis ``d`` = P_V pointing away from the part), a
     point at height ``a = (q - tip) . d`` and radius ``r`` from the axis is inside when
-    ``0 <= a <= cone_height`` and ``r <= tip_diameter/2 + a tan(cone_half_angle)`` (the cone), or
-    ``cone_height < a <= cone_height + holder_height`` and ``r <= holder_diameter/2`` (the
-    holder). Lengths in mm, the angle in degrees. Defaults: a sharpened 1 mm nozzle (not from
-    the paper).
+    ``0 <= a <= height`` and ``r <= radius(a)``: the cone ``tip_diameter/2 + a
+    tan(cone_half_angle)`` up to ``cone_height``, then the holder (the nozzle's hex) of
+    ``holder_diameter`` for ``holder_height``, then each ``body`` stage ``(name, diameter,
+    height)`` in turn. Lengths in mm, the angle in degrees.
+
+    Defaults: an E3D V6 with a 1.0 mm nozzle (the paper's 1 mm line width), approximate
+    dimensions read off E3D's V6 drawings: a flat tip face of 1.5 mm around the bore, a 45 deg
+    cone 2 mm tall, the 7 mm hex (8.1 mm across corners) 3 mm tall, then :data:`V6_BODY`
+    (heater block, heat break, heat sink; 42 mm above the hex). ``body=()`` gives the plain
+    cone-and-holder nozzle of earlier versions.
+
+    The lowest half of the cone is reported as the *tip*, the rest as the *cone* (both
+    gouging, kind 1); the hex and the body as the *holder* (collision, kind 2).
     """
 
-    tip_diameter: float = 1.5  # flat face around the 1 mm bore, mm
-    cone_half_angle: float = 30.0  # deg
-    cone_height: float = 10.0  # mm
-    holder_diameter: float = 20.0  # heater block / holder, mm
-    holder_height: float = 40.0  # mm
+    tip_diameter: float = 1.5  # flat face around the 1.0 mm bore, mm
+    cone_half_angle: float = 45.0  # E3D V6 nozzle cone, deg
+    cone_height: float = 2.0  # tip face to the hex, mm
+    holder_diameter: float = 8.1  # the 7 mm hex across its corners, mm
+    holder_height: float = 3.0  # hex height (below the heater block), mm
+    body: tuple = V6_BODY  # (name, diameter mm, height mm) stages above the hex
 
     def __post_init__(self):
         for name in ("tip_diameter", "cone_height", "holder_diameter"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise InputError(f"{name}: must be a finite length > 0 mm, got {v!r}")
-        if not (
-            isinstance(self.holder_height, int | float)
-            and math.isfinite(self.holder_height)
-            and self.holder_height >= 0
-        ):
-            raise InputError(f"holder_height: must be >= 0 mm, got {self.holder_height!r}")
+            _positive(name, getattr(self, name))
+        _positive("holder_height", self.holder_height, zero=True)
         if not (0 <= self.cone_half_angle < 89):
             raise InputError(
                 f"cone_half_angle: must be in [0, 89) deg, got {self.cone_half_angle!r}"
             )
+        body = tuple(tuple(s) for s in self.body)
+        for k, s in enumerate(body):
+            if len(s) != 3 or not isinstance(s[0], str):
+                raise InputError(f"body: stage {k} must be (name, diameter, height), got {s!r}")
+            _positive(f"body[{k}] diameter", s[1])
+            _positive(f"body[{k}] height", s[2])
+        object.__setattr__(self, "body", body)
+
+    def parts(self) -> list[tuple[str, float, float, float, float]]:
+        """Frustum parts ``(name, a0, a1, r0, r1)`` bottom to top (heights ``a``, radii mm)."""
+        k = math.tan(math.radians(self.cone_half_angle))
+        r_tip = self.tip_diameter / 2
+        h = self.cone_height
+        out = [
+            ("tip", 0.0, h / 2, r_tip, r_tip + k * h / 2),
+            ("cone", h / 2, h, r_tip + k * h / 2, r_tip + k * h),
+        ]
+        a = h
+        stages = [("hex", self.holder_diameter, self.holder_height)] + list(self.body)
+        for name, dia, height in stages:
+            if height > 0:
+                out.append((name, a, a + height, dia / 2, dia / 2))
+                a += height
+        return out
+
+    @property
+    def part_names(self) -> tuple[str, ...]:
+        return tuple(p[0] for p in self.parts())
 
     @property
     def height(self) -> float:
-        return self.cone_height + self.holder_height
+        return self.parts()[-1][2]
+
+    @property
+    def max_radius(self) -> float:
+        return max(max(p[3], p[4]) for p in self.parts())
+
+    def _radius_bound(self) -> tuple[np.ndarray, np.ndarray]:
+        """Part tops ``(p,)`` and the widest radius up to each ``(p,)``: a bound on the radius
+        below any height (for pruning)."""
+        parts = self.parts()
+        tops = np.array([p[2] for p in parts])
+        return tops, np.maximum.accumulate(np.array([max(p[3], p[4]) for p in parts]))
+
+    def part_kinds(self) -> np.ndarray:
+        """Kind code per part: GOUGE (1) for the tip and cone, COLLISION (2) above."""
+        return np.array([GOUGE if n in ("tip", "cone") else COLLISION for n in self.part_names])
 
     def radius(self, a: np.ndarray) -> np.ndarray:
         """Profile radius at axial height ``a`` (mm); -inf outside ``[0, height]``."""
         a = np.asarray(a, dtype=float)
-        r = np.where(
-            a <= self.cone_height,
-            self.tip_diameter / 2 + a * math.tan(math.radians(self.cone_half_angle)),
-            self.holder_diameter / 2,
-        )
+        parts = self.parts()
+        tops = np.array([p[2] for p in parts])
+        j = np.minimum(np.searchsorted(tops, a, side="left"), len(parts) - 1)
+        a0, a1, r0, r1 = (np.array([p[i] for p in parts])[j] for i in (1, 2, 3, 4))
+        r = r0 + (r1 - r0) * (a - a0) / np.where(a1 > a0, a1 - a0, 1.0)
         return np.where((a >= 0) & (a <= self.height), r, -np.inf)
-
-    def pieces(self) -> list[tuple[float, float, float, float]]:
-        """Axial pieces ``(a0, a1, r0, r1)``, each about as long as it is wide."""
-        out = []
-        a = 0.0
-        while a < self.cone_height - 1e-9:
-            r0 = float(self.radius(a))
-            step = max(r0, 0.5)
-            a1 = min(self.cone_height, a + step)
-            out.append((a, a1, r0, float(self.radius(a1))))
-            a = a1
-        R = self.holder_diameter / 2
-        a = self.cone_height
-        while a < self.height - 1e-9:
-            a1 = min(self.height, a + 2 * R)
-            out.append((a, a1, R, R))
-            a = a1
-        return out
 
 
 def nozzle_contains(
@@ -126,7 +183,8 @@ def nozzle_contains(
 
     Parameters
     ----------
-    tip : (3,) or (k,3) tip positions, mm; axis : (3,) or (k,3) unit nozzle axes (P_V)
+    tip : (3,) or (k,3) tip positions, mm
+    axis : (3,) or (k,3) unit nozzle axes (P_V)
     Q : (k,3) points, mm
 
     Returns
@@ -175,128 +233,44 @@ def sample_triangles(V: np.ndarray, F: np.ndarray, spacing: float):
     return np.vstack(P), np.concatenate(fid), np.vstack(bary)
 
 
-class _PrefixIndex:
-    """KD-trees over the first ``m`` rows of a point array, for any ``m``: aligned blocks of
-    sizes ``b * 2^k`` (a Fenwick decomposition, built on demand) plus one filtered block."""
-
-    def __init__(self, P: np.ndarray, block: int | None = None):
-        self.P = np.ascontiguousarray(P, dtype=float)
-        n = len(self.P)
-        self.block = max(2048, n // 32) if block is None else int(block)
-        self._trees: dict[tuple[int, int], cKDTree] = {}
-
-    def _tree(self, start: int, size: int) -> cKDTree:
-        key = (start, size)
-        if key not in self._trees:
-            self._trees[key] = cKDTree(self.P[start : start + size])
-        return self._trees[key]
-
-    def blocks(self, m: int):
-        """(start, size, limit) triples covering rows [0, m); limit < size for the partial one."""
-        m = min(int(m), len(self.P))
-        out = []
-        q, rem = divmod(m, self.block)
-        start = 0
-        for k in reversed(range(q.bit_length())):
-            if q >> k & 1:
-                size = self.block << k
-                out.append((start, size, size))
-                start += size
-        if rem:
-            size = min(self.block, len(self.P) - start)
-            out.append((start, size, rem))
-        return out
-
-    def query(self, X: np.ndarray, r: np.ndarray, m: int):
-        """(i, j) pairs with ``|X[i] - P[j]| <= r[i]`` and ``j < m``."""
-        I, J = [], []
-        for start, size, limit in self.blocks(m):
-            res = self._tree(start, size).query_ball_point(X, r, return_sorted=False)
-            cnt = np.fromiter(map(len, res), dtype=np.int64, count=len(res))
-            if cnt.sum() == 0:
-                continue
-            j = np.fromiter(chain.from_iterable(res), dtype=np.int64, count=int(cnt.sum()))
-            i = np.repeat(np.arange(len(X)), cnt)
-            if limit < size:
-                keep = j < limit
-                i, j = i[keep], j[keep]
-            I.append(i)
-            J.append(j + start)
-        if not I:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        return np.concatenate(I), np.concatenate(J)
+def _morton(X: np.ndarray, bits: int = 16) -> np.ndarray:
+    """Z-order keys ``(k,)`` uint64 of points ``X (k,3)`` on a ``2^bits`` grid over their box."""
+    lo = X.min(axis=0)
+    span = max(float((X.max(axis=0) - lo).max()), 1e-12)
+    q = np.minimum(((X - lo) / span * (2**bits - 1)).astype(np.uint64), 2**bits - 1)
+    key = np.zeros(len(X), np.uint64)
+    for b in range(bits):
+        for j in range(3):
+            key |= ((q[:, j] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + j)
+    return key
 
 
-def _chords(start, end, laid, k: int, deviation: float):
-    """Merge runs of ``k`` consecutive pieces into chords where every joint lies within
-    ``deviation`` of the chord; groups that do not are halved until they do (or are single)."""
-    n = len(start)
-    if n == 0 or k <= 1:
-        return start, end, laid
-    cont = np.r_[False, np.all(np.abs(start[1:] - end[:-1]) < 1e-12, axis=1)]  # joins previous
-    run = np.cumsum(~cont) - 1
-    pos = np.arange(n) - np.flatnonzero(~cont)[run]
-    groups = []  # (first piece, count)
-    first = np.flatnonzero(pos % k == 0)
-    count = np.diff(np.r_[first, n])
-    # a group may not cross a run boundary
-    run_end = np.r_[np.flatnonzero(~cont)[1:], n]
-    count = np.minimum(count, run_end[run[first]] - first)
-    todo = (first, count)
-    while len(todo[0]):
-        f, c = todo
-        a, b = start[f], end[f + c - 1]
-        ab = b - a
-        L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-        gid = np.repeat(np.arange(len(f)), np.maximum(c - 1, 0))
-        joint = f[gid] + (np.arange(len(gid)) - np.repeat(np.cumsum(c - 1) - (c - 1), c - 1)) + 1
-        ok = np.ones(len(f), bool)
-        if len(gid):
-            w = start[joint] - a[gid]
-            t = np.einsum("ij,ij->i", w, ab[gid]) / L2[gid]
-            d = np.linalg.norm(w - t[:, None] * ab[gid], axis=1)
-            bad = np.zeros(len(f), bool)
-            np.logical_or.at(bad, gid, (d > deviation) | (t < 0) | (t > 1))
-            ok = ~bad
-        groups.append((f[ok], c[ok]))
-        f, c = f[~ok], c[~ok]
-        h = (c + 1) // 2
-        nf, nc = np.r_[f, f + h], np.r_[h, c - h]
-        todo = (nf[nc > 0], nc[nc > 0])
-    f = np.concatenate([g[0] for g in groups])
-    c = np.concatenate([g[1] for g in groups])
-    order = np.argsort(f, kind="stable")
-    f, c = f[order], c[order]
-    return start[f], end[f + c - 1], laid[f + c - 1]
+_MARGIN = 1e-3  # mm, slack of the float32 pruning tests (coordinates up to ~1000 mm)
 
 
 class PrintedPart:
-    """The beads a toolpath lays down, as segments that know when they were laid.
+    """The beads a toolpath lays down, as segments that know when they were laid, indexed.
 
     Every printing move (one into a point with ``travel == False``) is a bead centre-line
     segment, split into pieces no longer than ``max_piece``; the bead on the move into point m
     is printed once the nozzle reaches m. The segments follow the beads' tops (where the tip
     passed), the side the nozzle meets first, and are tested exactly (no sampling). They do not
     depend on the nozzle vectors, so one part serves every orientation of the same path
-    (:func:`auto_orient`).
+    (:func:`auto_orient`, :func:`curvelab.repair.repair_orientation`).
+
+    The pieces are kept in print order and indexed by a complete binary tree of axis-aligned
+    boxes over runs of ``leaf`` consecutive pieces (see the module docstring).
 
     Parameters
     ----------
     tp : Toolpath (only ``points``, ``travel`` and ``thickness`` are used)
-    max_piece : float, longest segment piece, mm (bounds the KD-tree search radius)
+    max_piece : float, longest segment piece, mm
     up : (3,) build direction for the platform test (default +z)
     floor : float, platform height along ``up``, mm (default: the lowest point minus its
         layer thickness)
     platform : bool, test the platform plane
-    chords : pieces per chord on the coarser levels (the cone's upper part uses the first, the
-        holder the last); a chord replaces its pieces only where they all lie within
-        ``deviation`` (mm) of it, and counts as laid when its last piece is
+    leaf : int, pieces per leaf box (speed only)
     """
-
-    @staticmethod
-    def _level(start, end, laid):
-        half = 0.5 * float(np.linalg.norm(end - start, axis=1).max()) if len(laid) else 0.0
-        return start, end, laid, _PrefixIndex(0.5 * (start + end)), half
 
     def __init__(
         self,
@@ -306,11 +280,12 @@ class PrintedPart:
         up=None,
         floor: float | None = None,
         platform: bool = True,
-        chords: tuple = (4, 8),
-        deviation: float = 0.05,
+        leaf: int = 4,
     ):
         if not (isinstance(max_piece, int | float) and math.isfinite(max_piece) and max_piece > 0):
             raise InputError(f"max_piece: must be > 0 mm, got {max_piece!r}")
+        if not (isinstance(leaf, int | np.integer) and leaf >= 1):
+            raise InputError(f"leaf: must be an integer >= 1, got {leaf!r}")
         P = np.asarray(tp.points, float)
         tr = np.asarray(tp.travel, bool)
         self.n_points = len(P)
@@ -328,20 +303,192 @@ class PrintedPart:
             self.start = a + t0[:, None] * (b - a)
             self.end = a + t1[:, None] * (b - a)
             self.laid = m[move]
+            self._layer_of_piece = np.asarray(tp.layer)[self.laid]
         else:
             self.start = self.end = np.zeros((0, 3))
             self.laid = np.zeros(0, np.int64)
-        # coarser levels: chords over runs of consecutive pieces, each within `deviation` of
-        # the pieces it stands for, for the wide parts of the nozzle
-        self.levels = [self._level(self.start, self.end, self.laid)]
-        for k in chords:
-            self.levels.append(self._level(*_chords(self.start, self.end, self.laid, k, deviation)))
-        self.deviation = float(deviation)
+        self.leaf = int(leaf)
+        self._build_tree()
         if floor is None:
             h = P @ self.up - np.asarray(tp.thickness, float) if len(P) else np.zeros(1)
             floor = float(h.min())
         self.floor = float(floor)
         self.platform = bool(platform)
+
+    def _build_tree(self) -> None:
+        """Boxes per tree level (root first): ``(lo (2^k,3), hi (2^k,3), first laid (2^k,))``.
+
+        Pieces are ordered layer by layer in print order (runs of one layer index) and, within
+        a layer, along a Morton (Z-order) curve of their midpoints, so that a node is a compact
+        patch of one layer (tight boxes) and its first-laid time still bounds when it matters.
+        """
+        s = len(self.laid)
+        if s:
+            lay = np.asarray(self._layer_of_piece)
+            run = np.cumsum(np.r_[0, lay[1:] != lay[:-1]])
+            order = np.lexsort((_morton(0.5 * (self.start + self.end)), run))
+            self.start, self.end, self.laid = self.start[order], self.end[order], self.laid[order]
+        n_leaves = max(1, -(-s // self.leaf))
+        depth = max(0, (n_leaves - 1).bit_length())
+        width = 1 << depth
+        pad = width * self.leaf - s
+        lo = np.minimum(self.start, self.end)
+        hi = np.maximum(self.start, self.end)
+        lo = np.vstack([lo, np.full((pad, 3), np.inf)]).reshape(width, self.leaf, 3).min(axis=1)
+        hi = np.vstack([hi, np.full((pad, 3), -np.inf)]).reshape(width, self.leaf, 3).max(axis=1)
+        big = np.iinfo(np.int64).max
+        first = np.r_[self.laid, np.full(pad, big)].reshape(width, self.leaf).min(axis=1)
+        levels = [(lo, hi, first)]
+        while len(levels[-1][0]) > 1:
+            lo, hi, first = levels[-1]
+            levels.append(
+                (
+                    np.minimum(lo[0::2], lo[1::2]),
+                    np.maximum(hi[0::2], hi[1::2]),
+                    np.minimum(first[0::2], first[1::2]),
+                )
+            )
+        with np.errstate(invalid="ignore"):
+            self.levels = [
+                (
+                    0.5 * (lo + hi),
+                    0.5 * (hi - lo),
+                    np.sqrt(0.25 * ((hi - lo) ** 2).sum(axis=1)),
+                    first,
+                )
+                for lo, hi, first in levels[::-1]
+            ]
+        for c, e, r, f in self.levels:  # empty padding nodes: first laid = max, never kept
+            empty = f == big
+            c[empty], e[empty], r[empty] = 0.0, 0.0, 0.0
+        f4 = np.float32
+        self._levels32 = [
+            (*(c[:, j].astype(f4) for j in range(3)), *(e[:, j].astype(f4) for j in range(3)))
+            + (r.astype(f4), f)
+            for c, e, r, f in self.levels
+        ]
+
+    def hits(
+        self,
+        nozzle: Nozzle,
+        tips: np.ndarray,
+        axes: np.ndarray,
+        when: np.ndarray,
+        lower: np.ndarray,
+        *,
+        tolerance: float = 0.1,
+        method: str = "bvh",
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The highest nozzle part that meets beads laid up to ``when``, per query.
+
+        Parameters
+        ----------
+        nozzle : Nozzle
+        tips : (k,3) tip positions, mm
+        axes : (k,3) unit nozzle axes
+        when : (k,) int64, beads laid into points ``<= when`` count
+        lower : (k,) float, mm: beads must reach higher than this above the tip plane
+        tolerance : float, mm: and deeper than this into the nozzle
+        method : "bvh" (the tree) or "brute" (every bead piece laid before; for checking)
+
+        Returns
+        -------
+        part : (k,) int64 index into ``nozzle.parts()`` (-1: none)
+        witness : (k,3) float64 a bead point inside that part (NaN where none), mm
+        """
+        if method not in METHODS:
+            raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+        k = len(tips)
+        part = np.full(k, -1, np.int64)
+        wit = np.full((k, 3), np.nan)
+        if k == 0 or len(self.laid) == 0:
+            return part, wit
+        lower = np.maximum(np.asarray(lower, float), tolerance)
+        if method == "bvh":
+            qi, sj = self._candidates(nozzle, tips, axes, when, lower)
+        else:
+            qi, sj = self._all_laid_before(nozzle, tips, when)
+        if len(qi) == 0:
+            return part, wit
+        w0 = self.start[sj] - tips[qi]
+        dw = self.end[sj] - self.start[sj]
+        p, t = _segment_hits(w0, dw, axes[qi], lower[qi], nozzle, tolerance, query=qi)
+        ok = p >= 0
+        qi, p, q = qi[ok], p[ok], self.start[sj[ok]] + t[ok, None] * dw[ok]
+        if len(qi) == 0:
+            return part, wit
+        order = np.lexsort((-p, qi))  # per query, the highest part first
+        qi, p, q = qi[order], p[order], q[order]
+        first = np.r_[True, qi[1:] != qi[:-1]]
+        part[qi[first]] = p[first]
+        wit[qi[first]] = q[first]
+        return part, wit
+
+    def _all_laid_before(self, nozzle: Nozzle, tips, when):
+        """(query, piece) pairs for every piece laid up to ``when`` within the nozzle's reach."""
+        reach = math.hypot(nozzle.height, nozzle.max_radius)
+        mid = 0.5 * (self.start + self.end)
+        half = 0.5 * np.linalg.norm(self.end - self.start, axis=1)
+        Q, S = [], []
+        for i in range(len(tips)):
+            d = np.linalg.norm(mid - tips[i], axis=1)
+            j = np.flatnonzero((d <= reach + half) & (self.laid <= when[i]))
+            Q.append(np.full(len(j), i, np.int64))
+            S.append(j)
+        return np.concatenate(Q), np.concatenate(S)
+
+    def _candidates(self, nozzle: Nozzle, tips, axes, when, lower):
+        """(query, piece) pairs that survive the tree walk: a superset of the hits.
+
+        Each query walks the tree breadth first; a node goes when its first piece was laid
+        after the query's time, its box lies wholly below the query's ignore plane or above
+        the nozzle, or its bounding ball lies farther from the axis than the widest part of
+        the nozzle below the box's top. The tests run in float32 with a margin of
+        ``_MARGIN`` mm, so rounding never drops a node that a float64 test would keep.
+        """
+        k = len(tips)
+        f4 = np.float32
+        T = [np.ascontiguousarray(tips[:, j], f4) for j in range(3)]
+        D = [np.ascontiguousarray(axes[:, j], f4) for j in range(3)]
+        lo_q = (np.asarray(lower, float) - _MARGIN).astype(f4)
+        top = f4(nozzle.height + _MARGIN)
+        tops, cummax = nozzle._radius_bound()
+        tops = tops.astype(f4)
+        cummax = (cummax + _MARGIN).astype(f4)
+        q = np.arange(k)
+        node = np.zeros(k, np.int64)
+        last = len(self._levels32) - 1
+        for depth, (cx, cy, cz, ex, ey, ez, rad, first) in enumerate(self._levels32):
+            dx, dy, dz = D[0][q], D[1][q], D[2][q]
+            wx, wy, wz = cx[node] - T[0][q], cy[node] - T[1][q], cz[node] - T[2][q]
+            ac = wx * dx + wy * dy + wz * dz
+            ext = ex[node] * np.abs(dx) + ey[node] * np.abs(dy) + ez[node] * np.abs(dz)
+            ahi = ac + ext
+            keep = (ahi > lo_q[q]) & (ac - ext < top) & (first[node] <= when[q])
+            r = np.flatnonzero(keep)
+            q, node = q[r], node[r]
+            ac, ahi = ac[r], ahi[r]
+            rc2 = wx[r] ** 2 + wy[r] ** 2 + wz[r] ** 2 - ac * ac
+            j = np.minimum(np.searchsorted(tops, ahi, side="left"), len(tops) - 1)
+            bound = cummax[j] + rad[node]
+            r = np.flatnonzero(rc2 < bound * bound)
+            q, node = q[r], node[r]
+            if depth < last:
+                q = np.repeat(q, 2)
+                node = np.repeat(2 * node, 2) + np.tile([0, 1], len(node))
+        L = self.leaf
+        sj = (node[:, None] * L + np.arange(L)[None, :]).ravel()
+        qi = np.repeat(q, L)
+        ok = sj < len(self.laid)
+        qi, sj = qi[ok], sj[ok]
+        ok = self.laid[sj] <= when[qi]
+        qi, sj = qi[ok], sj[ok]
+        # pieces wholly below the ignore plane or above the nozzle
+        d = axes[qi]
+        a0 = np.einsum("ij,ij->i", self.start[sj] - tips[qi], d)
+        a1 = np.einsum("ij,ij->i", self.end[sj] - tips[qi], d)
+        ok = (np.maximum(a0, a1) > lower[qi]) & (np.minimum(a0, a1) < nozzle.height)
+        return qi[ok], sj[ok]
 
 
 @dataclass(frozen=True, eq=False)
@@ -350,11 +497,14 @@ class CollisionReport:
 
     Attributes
     ----------
-    kind : (n,) int8, 0 none, 1 cone (gouging), 2 holder (collision), 3 platform
+    kind : (n,) int8, 0 none, 1 cone or tip (gouging), 2 holder (collision), 3 platform
     witness : (n,3) float64 a printed point inside the nozzle (NaN where none), mm
     per_layer : dict layer index -> number of points with a hit
     checked : int, toolpath points tested (printing moves and their endpoints)
     complete : bool, False when the check stopped early at ``max_hits``
+    part : (n,) int8 index into ``nozzle.part_names`` of the highest part hit (-1: none or
+        the platform)
+    per_island : dict (layer, island) -> number of points with a hit
     """
 
     kind: np.ndarray
@@ -363,6 +513,8 @@ class CollisionReport:
     checked: int
     nozzle: Nozzle = field(repr=False, default=None)
     complete: bool = True
+    part: np.ndarray | None = field(repr=False, default=None)
+    per_island: dict = field(default_factory=dict)
 
     @property
     def hit(self) -> np.ndarray:
@@ -373,101 +525,48 @@ class CollisionReport:
         return int((self.kind > 0).sum())
 
     def counts(self) -> dict:
-        """Points per hit kind: ``{"cone": .., "holder": .., "platform": ..}``."""
+        """Points per hit kind: ``{"cone": .., "holder": .., "platform": ..}`` (cone: gouging,
+        the tip included)."""
         return {name: int((self.kind == k).sum()) for k, name in KIND_NAMES.items()}
 
+    def by_part(self) -> dict:
+        """Points per nozzle part hit (the highest one per point), then ``platform``."""
+        names = self.nozzle.part_names if self.nozzle is not None else ()
+        out = {}
+        if self.part is not None:
+            for j, name in enumerate(names):
+                out[name] = int((self.part == j).sum())
+        out["platform"] = int((self.kind == PLATFORM).sum())
+        return out
+
+    def by_kind(self) -> dict:
+        """Points per kind with the tip apart: ``{"tip", "cone", "holder", "platform"}``."""
+        tip = self.by_part().get("tip", 0)
+        c = self.counts()
+        return {
+            "tip": tip,
+            "cone": c["cone"] - tip,
+            "holder": c["holder"],
+            "platform": c["platform"],
+        }
+
     def summary(self) -> dict:
+        """Counts for the toolpath report: hits by kind and by nozzle part, the checked points,
+        the layers and islands with hits and the five worst of each (JSON-ready)."""
         worst = sorted(self.per_layer.items(), key=lambda kv: -kv[1])[:5]
+        worst_i = sorted(self.per_island.items(), key=lambda kv: -kv[1])[:5]
         return {
             "hits": self.hits,
             **self.counts(),
+            "by_kind": self.by_kind(),
+            "by_part": self.by_part(),
             "checked": self.checked,
             "layers_with_hits": len(self.per_layer),
             "worst_layers": dict(worst),
+            "islands_with_hits": len(self.per_island),
+            "worst_islands": {f"layer {a} island {b}": c for (a, b), c in worst_i},
             "complete": self.complete,
         }
-
-
-def _enclosing(rims, floor):
-    """Ball ``(c, R)`` on the axis holding the rims ``[(a, r)]``: the smallest one if it stays
-    above height ``floor``, else the one tangent to the tip plane at the tip (radius c)."""
-    a = np.array([p[0] for p in rims])
-    r = np.array([p[1] for p in rims])
-    lo, hi = float(a.min()), float(a.max())
-    for _ in range(60):  # ternary search on a convex function of c
-        m1, m2 = lo + (hi - lo) / 3, hi - (hi - lo) / 3
-        f1 = np.max((m1 - a) ** 2 + r * r)
-        f2 = np.max((m2 - a) ** 2 + r * r)
-        lo, hi = (lo, m2) if f1 <= f2 else (m1, hi)
-    c = 0.5 * (lo + hi)
-    R = float(np.sqrt(np.max((c - a) ** 2 + r * r)))
-    if c - R >= floor:
-        return c, R
-    t = float(np.max((a * a + r * r) / (2 * a)))
-    return t, t
-
-
-def _ball_plan(nozzle: Nozzle, tolerance: float, factor: float = 2.0):
-    """Balls ``(centre height, radius, part)`` on the axis that hold the nozzle solid above the
-    tip plane (``a > tolerance``); ``part`` is GOUGE (cone) or COLLISION (holder), holder first.
-
-    The solid is cut into pieces (geometric lengths up the cone, the holder radius along the
-    holder). The flat tip face (up to a third of its diameter) gets its own smallest ball;
-    other pieces of the cone whose narrowest radius lies in one band ``[r, factor r)`` share a
-    ball, and so do pieces of the holder two radii long: the
-    smallest enclosing one if it stays above the tip plane, else one *tangent to the tip plane
-    at the tip* (centre c, radius c, c >= (a^2 + r^2) / (2a) on every rim: enough, that bound
-    being convex in a for cones and cylinders). Material below the tip plane, the bulk of the
-    printed part, so never becomes a candidate.
-    """
-    t = max(tolerance, 1e-3)
-    cuts = [t, min(nozzle.cone_height, max(2 * t, nozzle.tip_diameter / 3))]
-    while cuts[-1] < nozzle.cone_height - 1e-9:
-        cuts.append(min(nozzle.cone_height, max(cuts[-1] * 1.5, cuts[-1] + 0.5)))
-    pieces = [
-        (a, b, float(nozzle.radius(a)), float(nozzle.radius(b)))
-        for a, b in zip(cuts[:-1], cuts[1:], strict=True)
-    ]
-    R = nozzle.holder_diameter / 2
-    a = nozzle.cone_height
-    while a < nozzle.height - 1e-9:
-        b = min(nozzle.height, a + R)
-        pieces.append((a, b, R, R))
-        a = b
-    r_tip = nozzle.tip_diameter / 2
-    groups: list[list] = []
-    for num, p in enumerate(pieces):
-        holder = p[0] >= nozzle.cone_height
-        if num == 0:  # the flat tip face gets a ball of its own
-            key = ("tip",)
-        elif holder:  # two holder radii of length per ball
-            key = ("holder", int((p[0] - nozzle.cone_height + 1e-9) // (2 * R)))
-        else:
-            key = (
-                "cone",
-                int(math.floor(math.log(max(min(p[2], p[3]), r_tip) / r_tip, factor) + 1e-9)),
-            )
-        if groups and groups[-1][0] == key:
-            groups[-1][1].append(p)
-        else:
-            groups.append([key, [p]])
-    out = []
-    for key, ps in groups:
-        rims = [(p[0], p[2]) for p in ps] + [(p[1], p[3]) for p in ps]
-        c, Rb = _enclosing(rims, -np.inf if key[0] == "tip" else 0.0)
-        out.append((c, Rb, COLLISION if key[0] == "holder" else GOUGE))
-    # holder balls first: a point with a holder hit needs no cone test
-    return sorted(out, key=lambda b: -b[2])
-
-
-def _cluster_bounds(n: int, size: int, starts: np.ndarray):
-    """Consecutive groups of at most ``size`` points that do not cross any of ``starts``."""
-    bounds = np.append(np.union1d(np.asarray(starts, np.int64), [0]), n)
-    out = []
-    for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True):
-        for a in range(int(s0), int(s1), size):
-            out.append((a, min(a + size, int(s1))))
-    return np.array(out, dtype=np.int64).reshape(-1, 2)
 
 
 def _min_quadratic(q2, q1, q0, lo, hi):
@@ -481,55 +580,77 @@ def _min_quadratic(q2, q1, q0, lo, hi):
     return np.where(lo <= hi, v, np.inf), cand[r, k]
 
 
-def _segment_hits(w0, dw, d, floor, nozzle: Nozzle, tol: float, only: int | None = None):
-    """Which segments ``tip + w0 + t dw`` (t in [0,1]) reach deeper than ``tol`` into the nozzle
-    (axis ``d``) higher than ``floor`` (per row, mm) above the tip plane; kind and t per row.
+def _segment_hits(w0, dw, d, lower, nozzle: Nozzle, tol: float, query=None):
+    """The highest nozzle part (axis ``d``, tip at the origin) that segments ``w0 + t dw``
+    (t in [0,1]) reach deeper than ``tol`` into, higher than ``lower`` (per row, mm) above the
+    tip plane: part index (-1 none) and t per row.
 
-    In the nozzle frame ``a(t)`` is linear and ``r(t)^2`` quadratic, so each part (cone:
-    ``r < r_tip - tol + a tan(theta)``; holder: ``r < R - tol``) is a quadratic inequality on the
-    interval where the segment lies within the part's height range: the minimum of a quadratic
-    over an interval. ``only``: test just that part (GOUGE or COLLISION).
+    In the nozzle frame ``a(t)`` is linear and ``r(t)^2`` quadratic; each part is a frustum
+    ``r < r0 - tol + k (a - a0)`` on ``a0 < a < a1``, so the test is a quadratic inequality on
+    the interval where the segment lies within the part's height range: the minimum of a
+    quadratic over an interval. Only rows whose height range meets a part are tested against
+    it; with ``query`` (row -> query id), parts are tried top down and a row whose query
+    already met a higher part is skipped (its answer cannot change the query's highest part).
     """
     n = len(w0)
     a0 = np.einsum("ij,ij->i", w0, d)
     da = np.einsum("ij,ij->i", dw, d)
-    A = np.einsum("ij,ij->i", dw, dw)
-    B = 2 * np.einsum("ij,ij->i", w0, dw)
-    C = np.einsum("ij,ij->i", w0, w0)
-    kind = np.zeros(n, np.int8)
+    amin, amax = np.minimum(a0, a0 + da), np.maximum(a0, a0 + da)
+    part = np.full(n, -1, np.int64)
     tbest = np.zeros(n)
-    k = math.tan(math.radians(nozzle.cone_half_angle))
-    lo_cone = np.maximum(tol, floor)
-    parts = [
-        (GOUGE, lo_cone, nozzle.cone_height, nozzle.tip_diameter / 2 - tol, k),
-        (
-            COLLISION,
-            np.maximum(lo_cone, nozzle.cone_height),
-            nozzle.height - tol,
-            nozzle.holder_diameter / 2 - tol,
-            0.0,
-        ),
-    ]
-    flat = np.abs(da) < 1e-300
-    inv = 1.0 / np.where(flat, 1.0, da)
-    for code, alo, ahi, b, kk in parts:
-        if only is not None and code != only:
+    parts = nozzle.parts()
+    H = nozzle.height
+    done = None
+    if query is not None:
+        done = np.zeros(int(query.max()) + 1 if n else 0, bool)
+    for j in reversed(range(len(parts))):
+        _, pa0, pa1, r0, r1 = parts[j]
+        alo_all = np.maximum(lower, pa0)
+        ahi = min(pa1, H - tol)
+        sel = (amax > alo_all) & (amin < ahi)
+        if done is not None:
+            sel &= ~done[query]
+        r = np.flatnonzero(sel)
+        if len(r) == 0:
             continue
-        # slab alo < a(t) < ahi
-        ta = np.where(flat, -np.inf, (alo - a0) * inv)
-        tb = np.where(flat, np.inf, (ahi - a0) * inv)
+        kk = (r1 - r0) / (pa1 - pa0)
+        b = r0 - kk * pa0 - tol
+        x0, xa, alo = a0[r], da[r], alo_all[r]
+        W, D = w0[r], dw[r]
+        A = np.einsum("ij,ij->i", D, D)
+        B = 2 * np.einsum("ij,ij->i", W, D)
+        C = np.einsum("ij,ij->i", W, W)
+        flat = np.abs(xa) < 1e-300
+        inv = 1.0 / np.where(flat, 1.0, xa)
+        ta = np.where(flat, -np.inf, (alo - x0) * inv)
+        tb = np.where(flat, np.inf, (ahi - x0) * inv)
         lo = np.maximum(0.0, np.minimum(ta, tb))
         hi = np.minimum(1.0, np.maximum(ta, tb))
-        hi = np.where(flat & ~((a0 > alo) & (a0 < ahi)), -1.0, hi)
+        hi = np.where(flat & ~((x0 > alo) & (x0 < ahi)), -1.0, hi)
         # f(t) = r^2 - (b + kk a)^2 with r^2 = |w|^2 - a^2; b + kk a > 0 on the slab
-        g0, g1 = b + kk * a0, kk * da
+        g0, g1 = b + kk * x0, kk * xa
         v, tt = _min_quadratic(
-            A - da * da - g1 * g1, B - 2 * a0 * da - 2 * g0 * g1, C - a0 * a0 - g0 * g0, lo, hi
+            A - xa * xa - g1 * g1, B - 2 * x0 * xa - 2 * g0 * g1, C - x0 * x0 - g0 * g0, lo, hi
         )
-        hit = (v < 0) & (kind == 0)
-        kind[hit] = code
-        tbest[hit] = tt[hit]
-    return kind, tbest
+        new = r[v < 0]
+        part[new] = j
+        tbest[new] = tt[v < 0]
+        if done is not None:
+            done[query[new]] = True
+    return part, tbest
+
+
+def checked_points(tp, *, include_travel: bool = False) -> np.ndarray:
+    """Indices of the points :func:`check_collisions` tests: the ends of printing moves (every
+    point with ``include_travel``), ``(k,)`` int64 ascending."""
+    n = len(tp)
+    tr = np.asarray(tp.travel, bool)
+    test = ~tr
+    if n:
+        test[:-1] |= ~tr[1:]
+    if include_travel:
+        test[:] = True
+    return np.flatnonzero(test)
 
 
 def check_collisions(
@@ -540,10 +661,11 @@ def check_collisions(
     tolerance: float = 0.1,
     ignore: float | None = None,
     include_travel: bool = False,
-    cluster: int = 1,
     batch: int = 1024,
     max_hits: int | None = None,
     stride: int = 1,
+    points: np.ndarray | None = None,
+    method: str = "bvh",
     progress=None,
 ) -> CollisionReport:
     """Test the nozzle at every toolpath point against the beads printed before it.
@@ -558,13 +680,13 @@ def check_collisions(
         laid, which the flat tip face irons, and what lies under it (default: each point's local
         layer thickness); higher ones count wherever they meet the nozzle
     include_travel : bool, also test travel-only points (lifts); off by default
-    cluster : int, consecutive points that share one KD-tree query (speed only: the test is
-        exact for each point)
-    batch : int, points (whole layers) per KD-tree query; the beads laid within a batch after
-        a point are candidates that the time filter then drops (speed only)
+    batch : int, points per tree walk (speed and memory only)
     max_hits : int, optional: stop once more points than this have hits (the report then has
-        ``complete = False`` and counts only the layers checked so far)
+        ``complete = False`` and counts only the points checked so far)
     stride : int, test every stride-th point only (a quick estimate; 1 = every point)
+    points : (k,) int, optional: test these point indices instead (``stride`` then applies
+        to them)
+    method : "bvh" (default) or "brute" (every bead laid before each point; slow, for checking)
     progress : callable wrapping an iterable, optional
 
     Returns
@@ -578,118 +700,77 @@ def check_collisions(
         raise InputError(f"tolerance: must be >= 0 mm, got {tolerance!r}")
     if not (isinstance(stride, int | np.integer) and stride >= 1):
         raise InputError(f"stride: must be an integer >= 1, got {stride!r}")
+    if not (isinstance(batch, int | np.integer) and batch >= 1):
+        raise InputError(f"batch: must be an integer >= 1, got {batch!r}")
+    if method not in METHODS:
+        raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    if points is None:
+        idx = checked_points(tp, include_travel=include_travel)
+    else:
+        idx = np.unique(np.asarray(points, np.int64))
+        if len(idx) and (idx[0] < 0 or idx[-1] >= n):
+            bad = int(((idx < 0) | (idx >= n)).sum())
+            raise InputError(f"points: {bad} indices outside [0, {n})")
+    idx = idx[::stride]
+    tips = np.asarray(tp.points, float)[idx]
+    axes = np.asarray(tp.directions, float)[idx]
+    lower = tp.thickness[idx] if ignore is None else np.full(len(idx), float(ignore))
+    found = np.full(len(idx), -1, np.int64)
+    wit = np.full((len(idx), 3), np.nan)
+    chunks = list(range(0, len(idx), int(batch)))
+    it = chunks if progress is None else progress(chunks, desc="collision")
+    complete = True
+    done = len(idx)
+    for s0 in it:
+        s = slice(s0, s0 + int(batch))
+        found[s], wit[s] = part.hits(
+            nozzle, tips[s], axes[s], idx[s], lower[s], tolerance=tolerance, method=method
+        )
+        if max_hits is not None and int((found[: s0 + int(batch)] >= 0).sum()) > max_hits:
+            complete = False
+            done = min(len(idx), s0 + int(batch))
+            break
+    kinds = nozzle.part_kinds()
+    code = np.where(found >= 0, kinds[np.maximum(found, 0)], NONE).astype(np.int8)
+    code[done:] = NONE
+    found[done:] = -1
+    if part.platform and done:
+        low = _lowest(nozzle, tips[:done], axes[:done], part.up) - part.floor
+        plat = np.flatnonzero((low < -tolerance) & (code[:done] == NONE))
+        code[plat] = PLATFORM
+        wit[plat] = tips[plat] - (tips[plat] @ part.up - part.floor)[:, None] * part.up
     kind = np.zeros(n, np.int8)
     witness = np.full((n, 3), np.nan)
-    tr = np.asarray(tp.travel, bool)
-    printed = ~tr  # end points of printing moves
-    if n:
-        printed[:-1] |= ~tr[1:]  # and their start points
-    test = np.ones(n, bool) if include_travel else printed
-    if stride > 1:
-        sel = np.flatnonzero(test)
-        test[:] = False
-        test[sel[::stride]] = True
-    idx = np.flatnonzero(test)
-    tips = tp.points[idx]
-    axes = tp.directions[idx]
-    floor = tp.thickness[idx] if ignore is None else np.full(len(idx), float(ignore))
-    found = np.zeros(len(idx), np.int8)
-    wit = np.full((len(idx), 3), np.nan)
-    plan = _ball_plan(nozzle, tolerance)
-    lay = tp.layer[idx]
-    layer_start = np.flatnonzero(np.r_[True, lay[1:] != lay[:-1]]) if len(idx) else np.zeros(0)
-    # batches of whole layers, about `batch` points: "laid before" is one prefix per batch
-    batches = []
-    b0 = 0
-    for s in [int(x) for x in layer_start[1:]] + [len(idx)]:
-        if s - b0 >= batch or s == len(idx):
-            if s > b0:
-                batches.append((b0, s))
-            b0 = s
-    it = batches if progress is None else progress(batches, desc="collision")
-    complete = True
-    for s0, s1 in it:
-        inner = layer_start[(layer_start > s0) & (layer_start < s1)] - s0
-        for c, R, code in plan:
-            wide = R >= 3.0 * nozzle.tip_diameter / 2  # wide balls: coarser chords, clusters
-            size = max(1, int(cluster) * (1 if not wide else (2 if code == GOUGE else 4)))
-            cb = _cluster_bounds(s1 - s0, size, inner) + s0
-            gid = np.repeat(np.arange(len(cb)), cb[:, 1] - cb[:, 0])
-            cnt = (cb[:, 1] - cb[:, 0]).astype(float)
-            C = tips[s0:s1] + c * axes[s0:s1]
-            csum = np.zeros((len(cb), 3))
-            np.add.at(csum, gid, C)
-            cen = csum / cnt[:, None]
-            spread = np.zeros(len(cb))
-            np.maximum.at(spread, gid, np.linalg.norm(C - cen[gid], axis=1))
-            open_ = np.zeros(len(cb), bool)  # clusters with a point not yet hit
-            np.logical_or.at(open_, gid, found[s0:s1] == 0)
-            live = np.flatnonzero(open_)
-            if len(live) == 0:
-                break
-            lv = 0 if not wide else min(len(part.levels) - 1, 1 if code == GOUGE else 2)
-            p_start, p_end, p_laid, p_index, p_half = part.levels[lv]
-            m = int(np.searchsorted(p_laid, idx[s1 - 1], side="right"))
-            if m == 0:
-                continue
-            gi, jj = p_index.query(cen[live], (R + spread + p_half)[live], m)
-            if len(gi) == 0:
-                continue
-            gi = live[gi]
-            k = cb[gi, 1] - cb[gi, 0]
-            ii = np.repeat(cb[gi, 0], k) + (np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k))
-            jj = np.repeat(jj, k)
-            keep = p_laid[jj] <= idx[ii]
-            keep &= found[ii] == 0  # holder balls come first: a hit point is settled
-            ii, jj = ii[keep], jj[keep]
-            if len(ii) == 0:
-                continue
-            w0 = p_start[jj] - tips[ii]
-            dw = p_end[jj] - p_start[jj]
-            kd, tt = _segment_hits(w0, dw, axes[ii], floor[ii], nozzle, tolerance, only=code)
-            ok = kd > 0
-            if not ok.any():
-                continue
-            hi, kd = ii[ok], kd[ok]
-            hq = p_start[jj[ok]] + tt[ok, None] * dw[ok]
-            order = np.lexsort((-kd, hi))  # per point, the holder before the cone
-            hi, kd, hq = hi[order], kd[order], hq[order]
-            first = np.r_[True, hi[1:] != hi[:-1]]
-            hi, kd, hq = hi[first], kd[first], hq[first]
-            better = kd > found[hi]
-            found[hi[better]] = kd[better]
-            wit[hi[better]] = hq[better]
-        if max_hits is not None and int((found > 0).sum()) > max_hits:
-            complete = False
-            break
-    if part.platform and len(idx):
-        low = _lowest(nozzle, tips, axes, part.up) - part.floor
-        plat = (low < -tolerance) & (found == 0)
-        found[plat] = PLATFORM
-        wit[plat] = tips[plat] - (tips[plat] @ part.up - part.floor)[:, None] * part.up
-    kind[idx] = found
-    witness[idx] = wit
-    per = {}
-    if n:
+    part_hit = np.full(n, -1, np.int8)
+    kind[idx] = code
+    witness[idx] = np.where((code > 0)[:, None], wit, np.nan)
+    part_hit[idx] = found
+    per, per_isl = {}, {}
+    if n and kind.any():
         hk, hc = np.unique(tp.layer[kind > 0], return_counts=True)
         per = {int(a): int(b) for a, b in zip(hk, hc, strict=True)}
+        li = np.stack([tp.layer[kind > 0], tp.island[kind > 0]], axis=1)
+        pk, pc = np.unique(li, axis=0, return_counts=True)
+        per_isl = {(int(a), int(b)): int(c) for (a, b), c in zip(pk, pc, strict=True)}
     return CollisionReport(
         kind=kind,
         witness=witness,
         per_layer=per,
-        checked=int(test.sum()),
+        checked=int(min(done, len(idx))),
         nozzle=nozzle,
         complete=complete,
+        part=part_hit,
+        per_island=per_isl,
     )
 
 
 def _lowest(nozzle: Nozzle, tips, axes, up):
-    """Lowest height along ``up`` of the nozzle solid at each tip (exact for cones/cylinders)."""
+    """Lowest height along ``up`` of the nozzle solid at each tip (exact for frustums)."""
     c = np.clip(axes @ up, -1.0, 1.0)
     s = np.sqrt(np.maximum(0.0, 1.0 - c * c))
     h0 = tips @ up
     best = np.full(len(tips), np.inf)
-    for a0, a1, r0, r1 in nozzle.pieces():
+    for _, a0, a1, r0, r1 in nozzle.parts():
         for a, r in ((a0, r0), (a1, r1)):
             best = np.minimum(best, h0 + a * c - r * s)
     return best

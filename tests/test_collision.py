@@ -10,11 +10,12 @@ import pytest
 from curvelab.collision import (
     COLLISION,
     GOUGE,
+    V6_BODY,
     Nozzle,
     PrintedPart,
-    _ball_plan,
     auto_orient,
     check_collisions,
+    checked_points,
     nozzle_contains,
 )
 from curvelab.errors import InputError
@@ -82,7 +83,10 @@ def wall_then_floor(tilt_deg: float, toward_wall: bool = True):
     return _tp(P, D, np.concatenate(L), np.concatenate(T))
 
 
-SLIM = Nozzle(holder_diameter=4.0, cone_half_angle=10.0)  # reaches 2.5 mm sideways at most
+# a long slim nozzle without a body: reaches 2.5 mm sideways at most
+SLIM = Nozzle(
+    cone_half_angle=10.0, cone_height=10.0, holder_diameter=4.0, holder_height=40.0, body=()
+)
 
 
 def test_nozzle_solid_analytic():
@@ -92,6 +96,7 @@ def test_nozzle_solid_analytic():
         cone_height=5.0,
         holder_diameter=20.0,
         holder_height=10.0,
+        body=(("block", 30.0, 4.0),),
     )
     tip, ax = np.zeros(3), np.array([0, 0, 1.0])
     Q = np.array(
@@ -101,26 +106,32 @@ def test_nozzle_solid_analytic():
             [3.1, 0, 2.0],  # outside the cone
             [9.9, 0, 6.0],  # in the holder
             [0, 0, -0.2],  # under the tip
-            [0, 0, 15.1],  # above the holder
+            [14.9, 0, 18.0],  # in the block (r 15, 15 to 19 mm up)
+            [0, 0, 19.1],  # above the block
         ]
     )
-    assert nozzle_contains(nz, tip, ax, Q).tolist() == [True, True, False, True, False, False]
+    assert nozzle_contains(nz, tip, ax, Q).tolist() == [True, True, False, True, False, True, False]
     assert nozzle_contains(nz, tip, ax, Q[1:2], tolerance=0.2).tolist() == [False]
-    assert np.allclose(nz.radius(np.array([0.0, 5.0, 6.0])), [1.0, 6.0, 10.0])
+    assert np.allclose(nz.radius(np.array([0.0, 5.0, 6.0, 16.0])), [1.0, 6.0, 10.0, 15.0])
+    assert nz.height == pytest.approx(19.0)
+    assert nz.part_names == ("tip", "cone", "hex", "block")
 
 
-def test_ball_plan_covers_the_nozzle():
+def test_default_nozzle_is_the_documented_v6():
     nz = Nozzle()
-    plan = _ball_plan(nz, 0.1)
-    rng = np.random.default_rng(0)
-    a = rng.uniform(0.1, nz.height, 20000)
-    r = np.sqrt(rng.uniform(0, 1, len(a))) * nz.radius(a)
-    covered = np.zeros(len(a), bool)
-    for c, R, _ in plan:
-        covered |= (a - c) ** 2 + r**2 <= R**2 * (1 + 1e-12)
-    assert covered.all()
-    # every ball except the tip's stays at or above the tip plane
-    assert sum(c - R < -1e-9 for c, R, _ in plan) == 1
+    names = nz.part_names
+    assert names == ("tip", "cone", "hex", "heater block", "heat break", "heat sink")
+    assert nz.body == V6_BODY
+    # the heater block is the cylinder through the corners of a 16 x 20 mm block
+    assert 2 * nz.radius(np.array([nz.parts()[3][1] + 1.0]))[0] == pytest.approx(
+        2 * math.hypot(8, 10), abs=0.1
+    )
+    assert nz.height == pytest.approx(2 + 3 + 11.5 + 2.5 + 26)
+    assert (nz.part_kinds() == [GOUGE, GOUGE] + [COLLISION] * 4).all()
+    with pytest.raises(InputError, match=r"body\[0\] diameter"):
+        Nozzle(body=(("block", -1.0, 2.0),))
+    with pytest.raises(InputError, match="body: stage 0"):
+        Nozzle(body=((1.0, 2.0),))
 
 
 def test_flat_plate_has_no_hits():
@@ -148,7 +159,7 @@ def test_a_nozzle_tilted_into_a_wall_collides_and_away_from_it_does_not():
     # tilted the other way: clear
     tp2 = wall_then_floor(60.0, toward_wall=False)
     assert check_collisions(tp2, PrintedPart(tp2, platform=False)).hits == 0
-    # upright: the 20 mm holder (radius 10) reaches over the wall 3 mm away
+    # upright: the heater block (radius 12.8, from 5 mm up) reaches over the wall 3 mm away
     tp3 = wall_then_floor(0.0)
     rep3 = check_collisions(tp3, PrintedPart(tp3, platform=False))
     assert rep3.hit[floor].all() and (rep3.kind[floor] == COLLISION).all()
@@ -166,12 +177,78 @@ def test_the_platform_counts_when_the_nozzle_leans_over_it():
 
 def test_results_do_not_depend_on_the_search_settings():
     tp = wall_then_floor(35.0)
-    ref = check_collisions(tp, PrintedPart(tp, platform=False, chords=()))
-    for kw in ({"cluster": 3}, {"batch": 16}, {"batch": 100000}):
+    ref = check_collisions(tp, PrintedPart(tp, platform=False, leaf=1))
+    for kw in ({"batch": 3}, {"batch": 100000}):
         rep = check_collisions(tp, PrintedPart(tp, platform=False), **kw)
-        assert np.array_equal(rep.kind > 0, ref.kind > 0), kw
+        assert np.array_equal(rep.kind, ref.kind), kw
+    for leaf in (2, 16, 1000):
+        rep = check_collisions(tp, PrintedPart(tp, platform=False, leaf=leaf))
+        assert np.array_equal(rep.kind, ref.kind), leaf
     rep = check_collisions(tp, PrintedPart(tp, platform=False, max_piece=0.2))
     assert np.array_equal(rep.kind > 0, ref.kind > 0)
+
+
+def _random_path(seed: int, n_layers: int = 12):
+    """Wavy stacked loops with noisy, often strongly tilted nozzle axes: many hits of every
+    part of the nozzle, and many near misses."""
+    rng = np.random.default_rng(seed)
+    P, L, T = [], [], []
+    t = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    for k in range(n_layers):
+        for ring in (8.0, 9.0, 10.0):
+            r = ring + 0.8 * np.sin(3 * t + k)
+            z = 0.5 * (k + 1) + 0.6 * np.cos(2 * t)
+            P.append(np.stack([r * np.cos(t), r * np.sin(t), z], axis=1))
+            L.append(np.full(len(t), k))
+            tr = np.zeros(len(t), bool)
+            tr[0] = True
+            T.append(tr)
+    P = np.vstack(P)
+    D = np.array([0, 0, 1.0]) + rng.normal(scale=0.6, size=(len(P), 3))
+    D /= np.linalg.norm(D, axis=1, keepdims=True)
+    return _tp(P, D, np.concatenate(L), np.concatenate(T))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_tree_agrees_with_the_brute_force_checker(seed):
+    tp = _random_path(seed)
+    part = PrintedPart(tp, up=(0, 0, 1), floor=-0.5)
+    for nz in (Nozzle(), SLIM):
+        fast = check_collisions(tp, part, nz)
+        brute = check_collisions(tp, part, nz, method="brute")
+        assert fast.hits > 50 and fast.hits < fast.checked  # both cases occur
+        assert np.array_equal(fast.kind, brute.kind)
+        assert np.array_equal(fast.part, brute.part)
+        hit = fast.kind > 0
+        # witnesses are printed points inside the nozzle part reported, by the tolerance
+        i = np.flatnonzero(hit & (fast.kind != 3))
+        w = fast.witness[i] - tp.points[i]
+        a = np.einsum("ij,ij->i", w, tp.directions[i])
+        r = np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w) - a * a, 0))
+        pa = np.array([p[1:] for p in nz.parts()])[fast.part[i]]
+        assert ((a >= pa[:, 0] - 1e-9) & (a <= pa[:, 1] + 1e-9)).all()
+        rp = pa[:, 2] + (pa[:, 3] - pa[:, 2]) * (a - pa[:, 0]) / (pa[:, 1] - pa[:, 0])
+        assert (r < rp - 0.1 + 1e-9).all()
+    # a sample of points
+    sample = checked_points(tp)[::7]
+    s = check_collisions(tp, part, Nozzle(), points=sample, method="brute")
+    assert s.checked == len(sample)
+    assert np.array_equal(s.kind[sample], check_collisions(tp, part, Nozzle()).kind[sample])
+
+
+def test_the_report_diagnoses_kind_part_layer_and_island():
+    tp = wall_then_floor(0.0)  # upright: the heater block reaches over the wall 3 mm away
+    rep = check_collisions(tp, PrintedPart(tp, platform=False))
+    s = rep.summary()
+    floor = tp.layer == 100
+    assert s["hits"] == int(floor.sum()) == s["by_kind"]["holder"]
+    assert s["by_part"]["heater block"] + s["by_part"]["heat sink"] == s["hits"]
+    assert s["by_kind"]["tip"] == s["by_kind"]["cone"] == s["by_kind"]["platform"] == 0
+    assert s["worst_islands"] == {"layer 100 island 0": s["hits"]}
+    assert rep.per_island == {(100, 0): s["hits"]}
+    import json
+
+    json.dumps(s)  # the toolpath report writes it
 
 
 def test_only_beads_laid_before_count():
@@ -207,6 +284,14 @@ def test_bad_inputs_name_the_argument():
         Nozzle(cone_half_angle=95)
     with pytest.raises(InputError, match="max_piece"):
         PrintedPart(tp, max_piece=0)
+    with pytest.raises(InputError, match="leaf"):
+        PrintedPart(tp, leaf=0)
+    with pytest.raises(InputError, match="method"):
+        check_collisions(tp, part, method="kdtree")
+    with pytest.raises(InputError, match="points: 1 indices"):
+        check_collisions(tp, part, points=[0, len(tp)])
+    with pytest.raises(InputError, match="batch"):
+        check_collisions(tp, part, batch=0)
 
 
 def _facing_geometry():
