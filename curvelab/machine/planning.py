@@ -430,10 +430,13 @@ class _Pass:
 
 
 def _check_servo_size(total_s: float, cell: Cell) -> int:
-    k = int(np.ceil(total_s * cell.servo_rate - 1e-9)) if np.isfinite(total_s) else -1
+    """The number of servo steps of a ``total_s`` s path, refused above the memory limit."""
+    if not np.isfinite(total_s):
+        raise InputError(f"plan: the timed path lasts {total_s} s (check the cell's rates)")
+    k = int(np.ceil(total_s * cell.servo_rate - 1e-9))
     need = (k + 1) * SERVO_BYTES_PER_SAMPLE / 1e6
     limit = cell.planning.max_memory_mb
-    if k < 0 or need > limit:
+    if need > limit:
         raise InputError(
             f"plan: {total_s:.4g} s at {cell.servo_rate:g} Hz is {k + 1} servo samples, "
             f"~{need:.0f} MB to plan, over planning.max_memory_mb = {limit:g}; split the toolpath "
