@@ -19,7 +19,14 @@ from pathlib import Path
 
 from curvelab.errors import InputError
 
-__all__ = ["MARKER", "atomic_dir", "atomic_write", "check_output_path", "folder_kind"]
+__all__ = [
+    "MARKER",
+    "atomic_dir",
+    "atomic_write",
+    "check_output_dir",
+    "check_output_path",
+    "folder_kind",
+]
 
 
 def _umask() -> int:
@@ -115,6 +122,24 @@ def check_output_path(path) -> Path:
     return Path(text)
 
 
+def check_output_dir(path, *, kind: str | None = None, inputs=(), overwrite: bool = False) -> Path:
+    """Every check :func:`atomic_dir` makes, done now and creating nothing: call it before a
+    long computation so a bad ``--out`` fails at once. Returns ``path`` as a Path."""
+    path = check_output_path(path)
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        raise InputError(f"output folder {str(path)!r} exists and is not a folder")
+    if path.exists():
+        _refuse_replace(path, kind, inputs, overwrite)
+    p = path.parent
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    if not p.is_dir():
+        raise InputError(f"output folder {str(p)!r} is not a folder")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise _parent_error(p)
+    return path
+
+
 @contextlib.contextmanager
 def atomic_dir(
     path, *, kind: str | None = None, inputs=(), overwrite: bool = False
@@ -155,14 +180,8 @@ def atomic_dir(
     >>> with atomic_dir("out/kitten", kind="run") as tmp:  # doctest: +SKIP
     ...     (tmp / "summary.json").write_text("{}")
     """
-    path = check_output_path(path)
+    path = check_output_dir(path, kind=kind, inputs=inputs, overwrite=overwrite)
     parent = path.parent
-    if path.is_symlink() or (path.exists() and not path.is_dir()):
-        raise InputError(f"output folder {str(path)!r} exists and is not a folder")
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"output folder {str(parent)!r} is not a folder")
-    if path.exists():
-        _refuse_replace(path, kind, inputs, overwrite)
     created = _make_parents(parent)
     if not os.access(parent, os.W_OK | os.X_OK):
         _remove_empty(created)

@@ -107,13 +107,6 @@ class TableConfig:
     seed: int = 0
 
 
-def _checkout_data() -> Path | None:
-    """``../shared/data`` beside a source checkout (where ``pyproject.toml`` sits next to the
-    package); None for an installed package, which has no such neighbour."""
-    root = Path(__file__).resolve().parents[1]
-    return root.parent / "shared" / "data" if (root / "pyproject.toml").is_file() else None
-
-
 def data_root(data=None) -> Path:
     """The folder holding the table models.
 
@@ -121,7 +114,7 @@ def data_root(data=None) -> Path:
     ----------
     data : str or os.PathLike, optional
         The folder (``curvelab tables --data DIR``). Without it: the environment variable
-        ``CURVELAB_DATA``; without that, ``../shared/data`` beside a source checkout.
+        ``CURVELAB_DATA``; without either, an error says to give one.
 
     Raises
     ------
@@ -134,9 +127,6 @@ def data_root(data=None) -> Path:
     else:
         src = "--data"
     if data is None:
-        default = _checkout_data()
-        if default is not None and default.is_dir():
-            return default
         raise InputError(f"table models: no data folder; pass --data DIR or set {DATA_ENV}")
     path = Path(data)
     if not path.is_dir():
@@ -320,7 +310,7 @@ def run_tables(models=None, *, quick: bool = True, progress=None, data=None, **k
     """Both tables on the given model names (default: all three).
 
     ``data``: the folder of the table models (:func:`data_root`: ``--data``, else
-    ``$CURVELAB_DATA``, else ``../shared/data`` beside a source checkout); ``**kw`` override
+    ``$CURVELAB_DATA``); ``**kw`` override
     :class:`TableConfig` fields (``workers``, ``seed``, ...).
     """
     cfg = table_config(quick, **kw)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,9 @@ CUBE_F = np.array(
 )  # fmt: skip
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+# The table models live in ../shared/data beside the checkout; curvelab itself takes that
+# folder from --data or CURVELAB_DATA (the notebooks' kernels inherit it from this process).
+os.environ.setdefault("CURVELAB_DATA", str(SHARED))
 
 # Kuhn subdivision of the unit cube into 6 positively oriented tets along the 0-7 diagonal.
 _CUBE = np.array(

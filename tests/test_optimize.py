@@ -401,7 +401,7 @@ def test_optimize_rbf_returns_design_field_and_result(part):
     assert fld.phi.max() == pytest.approx(e.geodesic.phi.max(), rel=1e-9)  # layer budget
 
 
-def test_tables_data_root_from_argument_environment_or_checkout(tmp_path, monkeypatch, capsys):
+def test_tables_data_root_from_argument_or_environment(tmp_path, monkeypatch, capsys):
     from curvelab import tables
     from curvelab.cli import main
 
@@ -414,8 +414,7 @@ def test_tables_data_root_from_argument_environment_or_checkout(tmp_path, monkey
     monkeypatch.setenv(tables.DATA_ENV, str(tmp_path / "none"))
     with pytest.raises(InputError, match=r"CURVELAB_DATA: .*none' is not a folder"):
         tables.data_root()
-    monkeypatch.delenv(tables.DATA_ENV)
-    monkeypatch.setattr(tables, "_checkout_data", lambda: None)  # as when installed as a wheel
+    monkeypatch.delenv(tables.DATA_ENV)  # no default built from the package's location
     with pytest.raises(InputError, match="no data folder; pass --data DIR or set CURVELAB_DATA"):
         tables.data_root()
     assert main(["tables", "--models", "genus2"]) == 2

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import shutil
-from dataclasses import asdict, dataclass
 from pathlib import Path
-
-import numpy as np
 
 from curvelab.cli.common import add_model_args, load_model_from_args
 from curvelab.errors import InputError
@@ -20,7 +15,6 @@ __all__ = [
     "parse_weights",
     "params_from_args",
     "checkpoint_paths",
-    "write_optimize_folder",
 ]
 
 CHECKPOINT = "checkpoint.npz"  # in a finished optimize folder; ``.NAME.checkpoint.npz`` beside it
@@ -132,18 +126,10 @@ def params_from_args(args):
 
 
 def check_output(out, **kw) -> None:
-    """Apply every check of :func:`curvelab.outputs.atomic_dir` to ``out`` now, before any
-    work, and keep nothing (the temporary folder and any parents it made are removed)."""
-    from curvelab.outputs import atomic_dir
+    """Every check of :func:`curvelab.outputs.atomic_dir` on ``out``, now, before any work."""
+    from curvelab.outputs import check_output_dir
 
-    class _Checked(Exception):
-        pass
-
-    try:
-        with atomic_dir(out, **kw):
-            raise _Checked
-    except _Checked:
-        pass
+    check_output_dir(out, **kw)
 
 
 def checkpoint_paths(out: Path, resume: bool) -> tuple[Path, Path | None]:
@@ -169,6 +155,7 @@ def checkpoint_paths(out: Path, resume: bool) -> tuple[Path, Path | None]:
 
 
 def cmd_optimize(args) -> int:
+    from curvelab.folders.optimize import write_optimize_folder
     from curvelab.optimize import optimize_model
     from curvelab.outputs import atomic_dir
 
@@ -200,129 +187,8 @@ def cmd_optimize(args) -> int:
     return 0
 
 
-# ----------------------------------------------------------------------------------------------
-# The optimize folder: a run folder (curvelab.folders.run) plus the GA's files
-
-
-def _csv(rows: list[dict], cols: list[str] | None = None) -> str:
-    buf = io.StringIO()
-    if not rows:
-        return ""
-    cols = cols or list(rows[0])
-    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow(r)
-    return buf.getvalue()
-
-
-def _jsonable(v):
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    return v
-
-
-def _pareto_rows(run) -> list[dict]:
-    res = run.result
-    rows = []
-    for i, (d, s) in enumerate(zip(res.designs, res.scores, strict=True)):
-        f = run.full.get(i)
-        rows.append(
-            {"index": i, "N_B": d.n_centres, "VE_est": s.VE, "VU_est": s.VU, "VO": s.VO,
-             "SE_est": s.SE, "thickness_violation": s.thickness_violation,
-             "feasible": bool(res.feasible[i]), "chosen": i == run.chosen,
-             "VE_full": f.VE if f else "", "VU_full": f.VU if f else "",
-             "VO_full": f.VO if f else ""}
-        )  # fmt: skip
-    return rows
-
-
-def _evaluation_rows(result) -> list[dict]:
-    return [
-        {"VE_est": s.VE, "VU_est": s.VU, "VO": s.VO, "SE_est": s.SE,
-         "thickness_violation": s.thickness_violation}
-        for _, s in result.all_scores
-    ]  # fmt: skip
-
-
-def _summary_extra(run, *, workers: int, dask) -> dict:
-    params, res = run.params, run.result
-    p = asdict(params)
-    p["nb"] = list(params.nb)
-    return {
-        "optimize": {
-            "params": p,
-            "n_evals": res.n_evals,
-            "generations": len(res.history),
-            "seconds_optimize": round(run.seconds_optimize, 2),
-            "workers": workers,
-            "dask": dask,
-            "resumed": run.resumed,
-            "chosen_index": int(run.chosen),
-            "chosen_by": "full metric" if run.rerank > 0 else "in-loop estimate",
-            "N_B": run.design.n_centres,
-        },
-        "metrics_full": {"rbf": run.metrics.totals(), "geodesic": run.baseline_full.as_dict()},
-        "metrics_estimate": {
-            "rbf": res.scores[run.chosen].as_dict(),
-            "geodesic": res.baseline.as_dict(),
-        },
-        "beats_geodesic": run.beats_geodesic,
-    }
-
-
-def write_optimize_folder(folder, run, *, model_path, workers: int = 1, dask=None) -> None:
-    """Write an :class:`curvelab.optimize.OptimizeRun` into ``folder`` (empty, temporary): the
-    run folder of the chosen field plus ``design.json``, ``metrics.csv``, ``pareto.csv``,
-    ``evaluations.csv``, ``history.csv`` and ``pareto.json``."""
-    from curvelab.optimize import pareto_front_data
-    from curvelab.outputs import atomic_write
-    from curvelab.pipeline import SliceResult
-
-    try:
-        from curvelab.folders.run import write_run
-    except ImportError:  # TEMPORARY: until curvelab.folders.run is committed
-        from curvelab.cli.slice import write_run
-
-    folder, mesh, params = Path(folder), run.mesh, run.params
-    fields = {"method": "rbf", "layer_height": params.rbf.layer_height,
-              "base_tol": params.base_tol, "t_factor": params.t_factor}  # fmt: skip
-    slice_result = SliceResult(
-        mesh=mesh, field=run.field, layers=run.layers, params=_RunParams(**fields),
-        timings={"optimize_s": run.seconds_optimize},
-    )  # fmt: skip
-    extra = _summary_extra(run, workers=workers, dask=dask)
-    write_run(folder, slice_result, model_path=model_path, extra=extra)
-    design = run.design
-    design_doc = {
-        **design.to_dict(),
-        "N_B": design.n_centres,
-        "model": {"source": mesh.source, "up": mesh.up.tolist(), "scale": mesh.scale},
-        "rbf_params": asdict(params.rbf),
-        "weight_range": [params.rbf.r_min, params.rbf.r_max],
-    }
-    front = {k: _jsonable(v) for k, v in pareto_front_data(run.result).items()}
-    atomic_write(folder / "design.json", json.dumps(design_doc, indent=2))
-    atomic_write(folder / "metrics.csv", _csv(run.metrics.to_rows()))
-    atomic_write(folder / "pareto.csv", _csv(_pareto_rows(run)))
-    atomic_write(folder / "evaluations.csv", _csv(_evaluation_rows(run.result)))
-    atomic_write(folder / "history.csv", _csv(run.result.history))
-    atomic_write(folder / "pareto.json", json.dumps(front, indent=1))
-
-
-@dataclass(frozen=True)
-class _RunParams:
-    """The slice parameters a run folder records."""
-
-    method: str
-    layer_height: float  # mm
-    base_tol: float  # mm
-    t_factor: float
-
-
 def cmd_tables(args) -> int:
+    from curvelab.folders._common import to_json
     from curvelab.outputs import atomic_dir, atomic_write
     from curvelab.tables import run_tables, to_csv, to_markdown
 
@@ -336,6 +202,6 @@ def cmd_tables(args) -> int:
         with atomic_dir(args.out, **where) as tmp:
             atomic_write(tmp / "tables.md", md)
             atomic_write(tmp / "tables.csv", to_csv(result))
-            atomic_write(tmp / "tables.json", json.dumps(result, indent=1, default=_jsonable))
+            atomic_write(tmp / "tables.json", json.dumps(result, indent=1, default=to_json))
     print(md, end="")
     return 0

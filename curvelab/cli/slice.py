@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
@@ -98,7 +97,7 @@ def register(sub) -> None:
     p.add_argument(
         "--data",
         default=None,
-        help="with 'bundled': the folder to write (default $CURVELAB_DATA or ./data)",
+        help="with 'bundled': the folder to write (default ./data)",
     )
     p.set_defaults(func=cmd_model)
 
@@ -177,10 +176,8 @@ def cmd_model(args) -> int:
     from curvelab.io import write_tet
 
     if args.name == "bundled":
-        root = args.data
-        if root is None and not os.environ.get(models.DATA_ENV):
-            root = "data"
-        Path(root or os.environ[models.DATA_ENV]).mkdir(parents=True, exist_ok=True)
+        root = "data" if args.data is None else args.data
+        Path(root).mkdir(parents=True, exist_ok=True)
         for filename, (name, opts) in models.BUNDLED.items():
             mesh = models.make(name, **opts)
             path = models.bundled_path(filename, root)

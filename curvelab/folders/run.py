@@ -198,20 +198,6 @@ def write_run(
 # Reading
 
 
-def _read_field(path: Path, n_vertices: int, n_tets: int) -> dict:
-    try:
-        from curvelab.io import read_field_vtu
-    except ImportError:  # TEMPORARY until io.read_field_vtu lands
-        import meshio
-
-        fm = meshio.read(path)
-        return {
-            "point_data": dict(fm.point_data),
-            "cell_data": {k: v[0] for k, v in fm.cell_data.items()},
-        }
-    return read_field_vtu(path, n_vertices=n_vertices, n_tets=n_tets)
-
-
 def read_run(run_dir) -> Run:
     """Mesh, field and summary of a run folder (the layers on demand: :meth:`Run.layers`).
 
@@ -222,7 +208,7 @@ def read_run(run_dir) -> Run:
         missing, unreadable, of the wrong type or holds non-finite values.
     """
     from curvelab.field import Field, gradient_operator
-    from curvelab.io import read_tet
+    from curvelab.io import read_field_vtu, read_tet
     from curvelab.tetmesh import TetMesh, parse_up
 
     run = Path(run_dir)
@@ -246,7 +232,7 @@ def read_run(run_dir) -> Run:
     except InputError as exc:
         raise InputError(f"model.up: {exc.detail}", src) from None
     mesh = TetMesh(V=V, T=T, up=up_vec, scale=float(scale), source=source)
-    fd = _read_field(run / FIELD, mesh.n_vertices, mesh.n_tets)
+    fd = read_field_vtu(run / FIELD, n_vertices=mesh.n_vertices, n_tets=mesh.n_tets)
     pd, cd = fd["point_data"], fd["cell_data"]
     if "phi" not in pd:
         raise InputError("field.vtu has no 'phi' point data matching model.tet", str(run))
