@@ -116,8 +116,10 @@ def main() -> None:
         f"worst turn {s['worst_turn_deg']:.2f} deg, nozzle-vector error at the points "
         f"{s['max_direction_error_deg']:.3f} deg (singular cone {s['singular_deg']} deg), "
         f"C {s['c_turns']:.2f} turns max, {s['c_unwinds']} unwinds, "
-        f"print time {s['print_time_s'] / 3600:.2f} h (toolpath estimate, tip length only: "
-        f"{print_time(tp, params)['total_s'] / 3600:.2f} h)"
+        f"print time {s['print_time_s'] / 3600:.2f} h, of which the tip path alone needs "
+        f"{s['print_time_tip_only_s'] / 3600:.2f} h (toolpath.print_time: "
+        f"{print_time(tp, params)['total_s'] / 3600:.2f} h); the rest is rotation at "
+        f"{prof.machine.rotary_feed:g} deg/min"
     )
     print(
         "axis ranges: "

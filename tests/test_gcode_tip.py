@@ -401,3 +401,25 @@ def test_split_moves_checks_its_input_and_gives_up_loudly():
         tip_deviation(np.zeros((1, 5)), np.zeros((2, 5)), m)
     out = split_moves(tp.points, M, m)
     assert out["deviation"].max() <= TOL and out["pieces"].sum() == len(out["M"])
+
+
+@pytest.mark.parametrize("mode", ["effective", "inverse_time"])
+def test_print_time_counts_the_tip_path_and_the_rotation(mode):
+    # 10 mm at 1200 mm/min (0.5 s), then a 90 deg turn of C on the spot at 3600 deg/min (1.5 s)
+    t = math.radians(30)
+    N = np.array(
+        [
+            [math.sin(t), 0, math.cos(t)],
+            [math.sin(t), 0, math.cos(t)],
+            [0, math.sin(t), math.cos(t)],
+        ]
+    )
+    P = np.array([[0.0, 0, 0], [10.0, 0, 0], [10.0, 0, 0]])
+    tp = _tp(P, N, E=np.array([0.0, 0.3, 0.3]))
+    prof = replace(_profile(feed_mode=mode), approach_mm=0.0)
+    assert (prof.print_feed, prof.machine.rotary_feed) == (1200.0, 3600.0)
+    text, s = write_program(tp, prof)
+    assert s["moves_split"] > 0  # the turn on the spot is split: the point is 10 mm off axis
+    assert s["print_time_s"] == pytest.approx(2.0, rel=1e-4)
+    assert s["print_time_tip_only_s"] == pytest.approx(0.5, rel=1e-6)
+    assert verify_program(text, tp, prof)["ok"]

@@ -694,7 +694,7 @@ def write_program(
     summary : dict — lines, moves, moves_split (moves added by splitting), worst tip deviation
         (mm) and turn (deg) over all moves, largest nozzle-vector error at the toolpath points
         (deg, from holding C near +z), axis ranges, C turns and unwinds, print time (s, from
-        the written feeds, no acceleration)
+        the written feeds, no acceleration) and the part of it the tip path alone needs
 
     Raises
     ------
@@ -775,6 +775,10 @@ def write_program(
         "c_turns": float(np.abs(W[:, 4]).max() / 360.0),
         "c_unwinds": unwinds,
         "print_time_s": _program_seconds(machine, feeds, dMw),
+        # the same moves if only the tip path counted: the rest is rotation at rotary_feed
+        "print_time_tip_only_s": float(
+            60.0 * (tip / np.where(tr, profile.travel_feed, profile.print_feed)).sum()
+        ),
         "tol_mm": float(tol),
         "max_turn_deg": float(max_turn_deg),
         "singular_deg": float(machine.singular_deg),
@@ -962,10 +966,14 @@ def _segment_distance(X, A, B) -> np.ndarray:
     return np.linalg.norm(X - A - u[:, None] * d, axis=1)
 
 
+_SAME_POINT_MM = 1e-3  # tips closer than this are one point to the matching (digits: 1e-4)
+
+
 def _match_points(W, WN, P, N, tol) -> np.ndarray:
     """For each toolpath point, in order, the written move that reaches it: the first run of
-    consecutive moves within ``tol`` after the previous match, its closest member (ties: the
-    closest nozzle vector). -1 where none is found (and for every later point)."""
+    consecutive moves within ``tol`` after the previous match; of its members as close as the
+    closest (within ``_SAME_POINT_MM``, the written digits) the one with the closest nozzle
+    vector. -1 where none is found (and for every later point)."""
     match = np.full(len(P), -1, dtype=np.int64)
     Wl, Pl = W.tolist(), P.tolist()
     t2, m, j = tol * tol, len(Wl), 0
@@ -983,8 +991,8 @@ def _match_points(W, WN, P, N, tol) -> np.ndarray:
         while run[-1] + 1 < m and d2(run[-1] + 1, p) <= t2:
             run.append(run[-1] + 1)
         r = np.array(run)
-        dist = np.array([d2(jj, p) for jj in run])
-        near = r[dist <= dist.min() + 1e-12]
+        dist = np.sqrt([d2(jj, p) for jj in run])
+        near = r[dist <= dist.min() + _SAME_POINT_MM]  # a turn on the spot: all of its moves
         best = near[np.argmax(WN[near] @ N[i])] if len(near) > 1 else near[0]
         match[i] = int(best)
         j = int(best) + 1
