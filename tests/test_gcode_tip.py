@@ -385,6 +385,10 @@ def test_tolerance_settings_are_checked():
         write_program(tp, _profile(), tol=0.0)
     with pytest.raises(InputError, match="tol"):
         write_program(tp, _profile(), tol=1e-5)  # below the written digits
+    empty = _tp(np.zeros((1, 3)), [[0, 0, 1.0]])
+    empty = replace(empty, points=np.zeros((0, 3)), directions=np.zeros((0, 3)))
+    with pytest.raises(InputError, match="toolpath: no points"):
+        write_program(empty, _profile())
     with pytest.raises(InputError, match="samples"):
         tip_deviation(np.zeros((1, 5)), np.zeros((1, 5)), TableTable(), samples=1)
 

@@ -710,33 +710,10 @@ def write_program(
     machine = profile.machine
     if singular_deg is not None:
         machine = replace(machine, singular_deg=float(singular_deg))
-    R, t = part_to_table(up, floor)
-    Q = np.asarray(tp.points, dtype=float) @ R.T + t
-    N = np.asarray(tp.directions, dtype=float) @ R.T
-    M = inverse_kinematics(Q, N, machine, check_limits=False)
-    n = len(M)
-    travel = np.asarray(tp.travel, bool).copy()
-    E = np.asarray(tp.extrusion, dtype=float)
-    if n == 0:
+    if len(tp.points) == 0:
         raise InputError("toolpath: no points")
-    travel[0] = True
-    reset, unwinds = None, 0
-    if profile.c_unwind != "none":
-        off = _unwind(M[:, 4], travel, profile.c_unwind_turns)
-        jumps = 1 + np.flatnonzero(np.diff(off) != 0)
-        unwinds = len(jumps)
-        if profile.c_unwind == "reset":
-            reset = np.full(n, np.nan)
-            reset[jumps] = M[jumps - 1, 4] + off[jumps]  # the previous C, renumbered
-        M[:, 4] += off
-    pid = np.arange(n)  # the toolpath point of each pose
-    lift = float(profile.approach_mm)
-    if lift > 0:  # reach the first point and leave the last along the nozzle axis
-        Ma, Md = M[0] + [0, 0, lift, 0, 0], M[-1] + [0, 0, lift, 0, 0]
-        Qa, Qd = _tips(np.array([Ma, Md]), machine.centre)[0]
-        M, Q, N = np.vstack([Ma, M, Md]), np.vstack([Qa, Q, Qd]), np.vstack([N[:1], N, N[-1:]])
-        E, travel, pid = np.r_[E[0], E, E[-1]], np.r_[True, travel, True], np.r_[0, pid, n - 1]
-        reset = None if reset is None else np.r_[np.nan, reset, np.nan]
+    Q, N, M, E, travel, reset, pid, unwinds = _program_poses(tp, profile, machine, up, floor)
+    n = len(tp.points)
     if split:
         sp = split_moves(Q, M, machine, tol=tol, max_turn_deg=max_turn_deg, reset_c=reset)
     else:  # one move per point; the deviation is still measured
@@ -788,6 +765,38 @@ def write_program(
         "collisions": int(collisions),
     }
     return "\n".join(lines) + "\n", summary
+
+
+def _program_poses(tp, profile, machine, up, floor):
+    """Tips ``Q``, nozzle vectors ``N`` (table frame), machine poses ``M`` (C unwound), E,
+    travel flags, ``G92`` C resets (or None), toolpath point of each pose and the number of
+    unwinds; with the approach and departure poses when ``profile.approach_mm > 0``."""
+    R, t = part_to_table(up, floor)
+    Q = np.asarray(tp.points, dtype=float) @ R.T + t
+    N = np.asarray(tp.directions, dtype=float) @ R.T
+    M = inverse_kinematics(Q, N, machine, check_limits=False)
+    n = len(M)
+    travel = np.asarray(tp.travel, bool).copy()
+    travel[0] = True
+    E = np.asarray(tp.extrusion, dtype=float)
+    reset, unwinds = None, 0
+    if profile.c_unwind != "none":
+        off = _unwind(M[:, 4], travel, profile.c_unwind_turns)
+        jumps = 1 + np.flatnonzero(np.diff(off) != 0)
+        unwinds = len(jumps)
+        if profile.c_unwind == "reset":
+            reset = np.full(n, np.nan)
+            reset[jumps] = M[jumps - 1, 4] + off[jumps]  # the previous C, renumbered
+        M[:, 4] += off
+    pid = np.arange(n)
+    lift = float(profile.approach_mm)
+    if lift > 0:  # reach the first point and leave the last along the nozzle axis
+        Ma, Md = M[0] + [0, 0, lift, 0, 0], M[-1] + [0, 0, lift, 0, 0]
+        Qa, Qd = _tips(np.array([Ma, Md]), machine.centre)[0]
+        M, Q, N = np.vstack([Ma, M, Md]), np.vstack([Qa, Q, Qd]), np.vstack([N[:1], N, N[-1:]])
+        E, travel, pid = np.r_[E[0], E, E[-1]], np.r_[True, travel, True], np.r_[0, pid, n - 1]
+        reset = None if reset is None else np.r_[np.nan, reset, np.nan]
+    return Q, N, M, E, travel, reset, pid, unwinds
 
 
 def _unit(V: np.ndarray) -> np.ndarray:
