@@ -34,6 +34,9 @@ __all__ = [
     "layers_of",
     "slice_model",
     "evaluate_metrics",
+    "rbf_field",
+    "Comparison",
+    "compare_methods",
     "plan_toolpath",
     "toolpath_gcode",
 ]
@@ -160,6 +163,66 @@ def evaluate_metrics(mesh: TetMesh, field: Field, layers, params=None, *, worker
 
     params = MetricParams() if params is None else params
     return evaluate_layers(mesh, field, layers, params, workers=workers, progress=progress)
+
+
+def rbf_field(mesh: TetMesh, params, *, metric_params=None, rerank: int = 3, **kw):
+    """An optimised RBF weight field (§3.1): ``(design, field, OptimizeResult)`` from a seeded
+    NSGA-II run, the final choice re-scored with the full metric (``rerank`` designs)."""
+    from curvelab.optimize import optimize_rbf
+
+    return optimize_rbf(mesh, params, metric_params=metric_params, rerank=rerank, **kw)
+
+
+@dataclass(frozen=True, eq=False)
+class Comparison:
+    """Several fields of one model, measured alike: ``metrics`` method -> LayerMetrics,
+    ``layers`` method -> list of Layer, ``timings`` method -> seconds per step."""
+
+    metrics: dict
+    layers: dict
+    timings: dict
+
+
+def compare_methods(
+    mesh: TetMesh,
+    methods,
+    slice_params: SliceParams,
+    metric_params=None,
+    *,
+    rbf_params=None,
+    workers: int = 1,
+    progress=None,
+) -> Comparison:
+    """Slice ``mesh`` with each of ``methods`` (planar, geodesic, rbf) at the same layer height
+    and measure every result with the same metric (Table 1)."""
+    from dataclasses import replace
+
+    methods = list(methods)
+    for m in methods:
+        P.check_choice("methods", m, FIELD_METHODS)
+    if len(set(methods)) != len(methods):
+        raise InputError(f"methods: {','.join(methods)} names a method twice")
+    if "rbf" in methods and rbf_params is None:
+        raise InputError("methods: rbf needs the optimiser's parameters (rbf_params)")
+    metrics, layers, timings = {}, {}, {}
+    for method in methods:
+        t0 = time.perf_counter()
+        if method == "rbf":
+            _, fld, _ = rbf_field(mesh, rbf_params, metric_params=metric_params)
+            lay = layers_of(
+                mesh, fld, slice_params.layer_height, max_layers=slice_params.max_layers
+            )
+        else:
+            res = slice_model(mesh, replace(slice_params, method=method), progress=progress)
+            fld, lay = res.field, res.layers
+        t1 = time.perf_counter()
+        m = evaluate_metrics(mesh, fld, lay, metric_params, workers=workers, progress=progress)
+        metrics[method], layers[method] = m, lay
+        timings[method] = {
+            "slice": round(t1 - t0, 3),
+            **{k: round(v, 3) for k, v in m.timings.items()},
+        }
+    return Comparison(metrics=metrics, layers=layers, timings=timings)
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,8 +1,8 @@
 """``curvelab metrics`` and ``curvelab compare``: manufacturability metrics on the command line.
 
 ``metrics RUN_DIR_OR_MODEL``: the per-layer table and totals (V_O, V_U, VE, S_E, thickness) of a
-run folder written by ``curvelab slice`` (its mesh and field; layers are cut again from the
-field at the run's layer height) or of a model sliced here with ``--method``. Writes
+run folder written by ``curvelab slice`` (its own layers; cut again only for another
+``--layer-height``) or of a model sliced here with ``--method``. Writes
 ``metrics.csv`` (one row per layer) and ``metrics.json`` (totals, parameters, rows) into
 ``--out`` (default: ``RUN_DIR/metrics`` for a run folder, nothing for a model).
 
@@ -13,8 +13,6 @@ Table-1-style Markdown table; writes ``compare.md``, ``compare.csv``, ``compare.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import os
 import time
@@ -23,7 +21,7 @@ from pathlib import Path
 from curvelab.cli.common import add_model_args, load_model_from_args
 from curvelab.errors import InputError
 
-__all__ = ["register", "cmd_metrics", "cmd_compare", "markdown_table"]
+__all__ = ["register", "cmd_metrics", "cmd_compare"]
 
 DEFAULT_WORKERS = max(1, min(4, os.cpu_count() or 1))
 
@@ -116,6 +114,7 @@ def register(sub) -> None:
     p.add_argument(
         "--out", default=None, help="output folder (written atomically; default RUN_DIR/metrics)"
     )
+    p.add_argument("--overwrite", action="store_true", help="replace --out even if not ours")
     _add_metric_args(p)
     p.set_defaults(func=cmd_metrics)
 
@@ -139,6 +138,7 @@ def register(sub) -> None:
         default=None,
         help="output folder (written atomically; default out/compare_<model>)",
     )
+    p.add_argument("--overwrite", action="store_true", help="replace --out even if not ours")
     _add_metric_args(p)
     p.set_defaults(func=cmd_compare)
 
@@ -165,23 +165,6 @@ def _slice_params(method: str, layer_height):
     return SliceParams(method=method, layer_height=layer_height)
 
 
-def _rows_csv(rows: list[dict]) -> str:
-    from curvelab.metrics import row_fields
-
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=row_fields(), lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    return buf.getvalue()
-
-
-def _evaluate(mesh, field, layers, params, args):
-    from curvelab.metrics import evaluate_layers
-
-    return evaluate_layers(mesh, field, layers, params, workers=args.workers, progress=None)
-
-
 def _print_totals(name: str, tot: dict, as_json: bool, extra: dict) -> None:
     if as_json:
         print(json.dumps({**extra, **tot}, indent=2, allow_nan=False))
@@ -194,110 +177,56 @@ def _print_totals(name: str, tot: dict, as_json: bool, extra: dict) -> None:
     )
 
 
+def _sliced_target(args):
+    """``(mesh, field, layers, layer_height, source, default out)`` of a run folder (its own
+    layers, cut again only for another ``--layer-height``) or of a model sliced here."""
+    from curvelab import pipeline
+
+    target = Path(args.model)
+    if target.is_dir():
+        from curvelab.folders.run import read_run
+
+        run = read_run(target)
+        lh = run.layer_height if args.layer_height is None else args.layer_height
+        same = args.layer_height is None or lh == run.layer_height
+        layers = run.layers() if same else pipeline.layers_of(run.mesh, run.field, lh)
+        src = {"run": str(target.resolve()), "model": run.summary.get("model", {}).get("path")}
+        return run.mesh, run.field, layers, lh, src, target / "metrics"
+    sp = _slice_params(args.method, args.layer_height)
+    res = pipeline.slice_model(load_model_from_args(args), sp)
+    src = {"model": str(target.resolve())}
+    return res.mesh, res.field, res.layers, sp.layer_height, src, None
+
+
 def cmd_metrics(args) -> int:
-    from curvelab.io import atomic_dir, atomic_write
+    from curvelab import pipeline
+    from curvelab.folders.metrics import write_metrics_dir
+    from curvelab.outputs import atomic_dir, check_output_dir
 
     params = _params(args)
-    target = Path(args.model)
+    if args.out:
+        check_output_dir(args.out, kind="metrics", inputs=[args.model], overwrite=args.overwrite)
     t0 = time.perf_counter()
-    if target.is_dir():
-        from curvelab.cli.common import load_run
-        from curvelab.layers import layer_values, slice_field
-
-        mesh, field, summary = load_run(target)
-        lh = args.layer_height
-        if lh is None:
-            lh = float(
-                summary.get("params", {}).get(
-                    "layer_height", _slice_params("planar", None).layer_height
-                )
-            )
-        if not (lh > 0):
-            raise InputError(f"--layer-height: must be > 0 mm, got {lh}")
-        layers = slice_field(mesh, field.phi, layer_values(field.phi, lh), grad=field.grad)
-        method = field.method
-        source = {"run": str(target.resolve()), "model": summary.get("model", {}).get("path")}
-        out = Path(args.out) if args.out else target / "metrics"
-    else:
-        from curvelab.pipeline import slice_model
-
-        sp = _slice_params(args.method, args.layer_height)
-        mesh = load_model_from_args(args)
-        res = slice_model(mesh, sp)
-        field, layers, lh, method = res.field, res.layers, sp.layer_height, sp.method
-        source = {"model": str(target.resolve())}
-        out = Path(args.out) if args.out else None
-    t_slice = time.perf_counter() - t0
-    m = _evaluate(mesh, field, layers, params, args)
-    tot = m.totals()
-    extra = {
-        **source,
-        "method": method,
-        "layer_height_mm": lh,
-        "up": mesh.up.tolist(),
-        "scale": float(mesh.scale),
-        "tets": int(mesh.n_tets),
-    }
+    mesh, field, layers, lh, source, default_out = _sliced_target(args)
+    slice_s = time.perf_counter() - t0
+    m = pipeline.evaluate_metrics(mesh, field, layers, params, workers=args.workers)
+    extra = {**source, "method": field.method, "layer_height_mm": lh, "up": mesh.up.tolist()}
+    extra |= {"scale": float(mesh.scale), "tets": int(mesh.n_tets)}
+    out = Path(args.out) if args.out else default_out
     if out is not None:
-        from dataclasses import asdict
-
-        doc = {
-            **extra,
-            "totals": tot,
-            "params": asdict(m.params),
-            "timings_s": {
-                **{k: round(v, 4) for k, v in m.timings.items()},
-                "slice": round(t_slice, 4),
-            },
-            "layers": m.to_rows(),
-        }
-        with atomic_dir(out) as tmp:
-            atomic_write(tmp / "metrics.csv", _rows_csv(m.to_rows()))
-            atomic_write(tmp / "metrics.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    _print_totals(f"{mesh.source} ({method})", tot, args.json, extra)
+        with atomic_dir(out, kind="metrics", inputs=[args.model], overwrite=args.overwrite) as tmp:
+            write_metrics_dir(tmp, m, extra, slice_s=slice_s)
+    _print_totals(f"{mesh.source} ({field.method})", m.totals(), args.json, extra)
     if out is not None and not args.json:
         print(f"per-layer table: {out / 'metrics.csv'}")
     return 0
 
 
-COLUMNS = (
-    ("method", "method"),
-    ("layers", "n_layers"),
-    ("V_O", "V_O"),
-    ("overhang area (mm^2)", "overhang_area_mm2"),
-    ("V_U", "V_U"),
-    ("VE (mm^3)", "VE_mm3"),
-    ("S_E", "S_E"),
-    ("thickness violations", "n_thickness_violations"),
-    ("degenerate layers", "n_degenerate"),
-)
-
-
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.1f}"
-    return str(v)
-
-
-def markdown_table(results: dict) -> str:
-    """A Markdown table, one row per method, of the totals in ``results`` (method -> totals)."""
-    head = "| " + " | ".join(c for c, _ in COLUMNS) + " |"
-    sep = "|" + "|".join("---" if i == 0 else "---:" for i in range(len(COLUMNS))) + "|"
-    lines = [head, sep]
-    for method, tot in results.items():
-        lines.append(
-            "| " + " | ".join(_fmt({**tot, "method": method}[k]) for _, k in COLUMNS) + " |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def _rbf_field_and_layers(mesh, slice_params, args, metric_params):
-    """The RBF column: a seeded NSGA-II run (curvelab.optimize), its chosen field and layers."""
-    from curvelab.layers import layer_values, slice_field
-    from curvelab.optimize import OptimizeParams, optimize_rbf
+def _rbf_params(args, slice_params):
+    from curvelab.optimize import OptimizeParams
     from curvelab.rbf import RBFParams
 
-    params = OptimizeParams(
+    return OptimizeParams(
         rbf=RBFParams(layer_height=slice_params.layer_height),
         nb=(args.nb, args.nb),
         pop_size=args.pop,
@@ -306,75 +235,40 @@ def _rbf_field_and_layers(mesh, slice_params, args, metric_params):
         base_tol=slice_params.base_tol,
         t_factor=slice_params.t_factor,
     )
-    _, field, _ = optimize_rbf(mesh, params, metric_params=metric_params, rerank=3)
-    values = layer_values(field.phi, slice_params.layer_height)
-    return field, slice_field(mesh, field.phi, values, grad=field.grad)
 
 
 def cmd_compare(args) -> int:
-    from curvelab.io import atomic_dir, atomic_write
-    from curvelab.pipeline import METHODS, slice_model
+    from dataclasses import asdict
+
+    from curvelab import pipeline
+    from curvelab.folders.metrics import write_compare_dir
+    from curvelab.outputs import atomic_dir, check_output_dir
 
     methods = [m.strip() for m in str(args.methods).split(",") if m.strip()]
     if not methods:
         raise InputError("--methods: give at least one method, e.g. planar,geodesic")
-    known = (*METHODS, "rbf")
+    known = ("planar", "geodesic", "rbf")
     bad = [m for m in methods if m not in known]
     if bad:
         raise InputError(f"--methods: unknown method {bad[0]!r} (known: {', '.join(known)})")
     if len(set(methods)) != len(methods):
         raise InputError(f"--methods: {args.methods!r} names a method twice")
-    params = _params(args)
-    slice_params = {
-        m: _slice_params("geodesic" if m == "rbf" else m, args.layer_height) for m in methods
-    }
+    params, sp = _params(args), _slice_params("geodesic", args.layer_height)
+    rbf = _rbf_params(args, sp) if "rbf" in methods else None
     out = Path(args.out) if args.out else Path("out") / f"compare_{Path(args.model).stem}"
+    where = {"kind": "compare", "inputs": [args.model], "overwrite": args.overwrite}
+    check_output_dir(out, **where)
     mesh = load_model_from_args(args)
-    results, tables, timings = {}, {}, {}
-    for method in methods:
-        t0 = time.perf_counter()
-        if method == "rbf":
-            field, layers = _rbf_field_and_layers(mesh, slice_params[method], args, params)
-        else:
-            res = slice_model(mesh, slice_params[method])
-            field, layers = res.field, res.layers
-        t1 = time.perf_counter()
-        m = _evaluate(mesh, field, layers, params, args)
-        results[method] = m.totals()
-        tables[method] = m.to_rows()
-        timings[method] = {
-            "slice": round(t1 - t0, 3),
-            **{k: round(v, 3) for k, v in m.timings.items()},
-        }
-    lh = slice_params[methods[0]].layer_height
+    comp = pipeline.compare_methods(mesh, methods, sp, params, rbf_params=rbf, workers=args.workers)
     title = (
         f"{mesh.source}: {mesh.n_tets} tets, up {mesh.up.tolist()}, scale {mesh.scale:g}, "
-        f"layer height {lh} mm, C_V with L_ref = {params.curvature_length:g} mm"
+        f"layer height {sp.layer_height} mm, C_V with L_ref = {params.curvature_length:g} mm"
     )
-    md = f"{title}\n\n" + markdown_table(results)
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow([k for _, k in COLUMNS])
-    for method, tot in results.items():
-        w.writerow([{**tot, "method": method}[k] for _, k in COLUMNS])
-    from dataclasses import asdict
-
-    doc = {
-        "model": str(Path(args.model).resolve()),
-        "tets": int(mesh.n_tets),
-        "up": mesh.up.tolist(),
-        "scale": float(mesh.scale),
-        "layer_height_mm": lh,
-        "params": asdict(params),
-        "totals": results,
-        "timings_s": timings,
-    }
-    with atomic_dir(out) as tmp:
-        atomic_write(tmp / "compare.md", md)
-        atomic_write(tmp / "compare.csv", buf.getvalue())
-        atomic_write(tmp / "compare.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
-        for method, rows in tables.items():
-            atomic_write(tmp / f"layers_{method}.csv", _rows_csv(rows))
+    extra = {"model": str(Path(args.model).resolve()), "tets": int(mesh.n_tets)}
+    extra |= {"up": mesh.up.tolist(), "scale": float(mesh.scale)}
+    extra |= {"layer_height_mm": sp.layer_height, "params": asdict(params)}
+    with atomic_dir(out, **where) as tmp:
+        md, doc = write_compare_dir(tmp, comp, title=title, extra=extra)
     if args.json:
         print(json.dumps(doc, indent=2, allow_nan=False))
         return 0

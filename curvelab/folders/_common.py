@@ -11,7 +11,7 @@ import numpy as np
 
 from curvelab.errors import InputError
 
-__all__ = ["read_summary", "stamp", "get", "read_npz", "to_json"]
+__all__ = ["read_summary", "stamp", "get", "read_npz", "to_json", "markdown_table"]
 
 
 def stamp(kind: str, fmt: int) -> dict:
@@ -111,3 +111,23 @@ def to_json(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(type(o).__name__)
+
+
+def markdown_table(header, rows, *, right=None) -> str:
+    """A Markdown table: ``header`` names, ``rows`` of cells (already formatted or numbers).
+
+    ``right``: column indices aligned right (default every column but the first).
+    """
+    header = [str(h) for h in header]
+    right = set(range(1, len(header))) if right is None else set(right)
+    lines = ["| " + " | ".join(header) + " |"]
+    lines.append("|" + "|".join("---:" if i in right else "---" for i in range(len(header))) + "|")
+    for row in rows:
+        lines.append("| " + " | ".join(_cell(v) for v in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.1f}" if abs(v) >= 100 else f"{v:.4g}"
+    return "" if v is None else str(v)
