@@ -9,8 +9,9 @@ import pytest
 from test_robot_plan import dome_spiral, two_squares
 
 from curvelab.cli import main
-from curvelab.cli.robot import TOOLPATH_COLUMNS, read_toolpath
 from curvelab.folders.plan import read_plan
+from curvelab.folders.toolpath import COLUMNS as TOOLPATH_COLUMNS
+from curvelab.folders.toolpath import read_toolpath
 from curvelab.machine.cell import cell_from_dict, cell_to_toml, default_cell
 
 
@@ -169,7 +170,7 @@ def test_missing_inputs(tmp_path, capsys):
 
 
 def test_build_direction_from_the_run_summary(tmp_path, capsys):
-    from curvelab.cli.robot import toolpath_up
+    from curvelab.folders.toolpath import toolpath_up
 
     run = tmp_path / "run"
     (run / "toolpath").mkdir(parents=True)

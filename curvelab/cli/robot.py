@@ -14,23 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import zipfile
-import zlib
-from pathlib import Path
 
 import numpy as np
 
-from curvelab.errors import CurvelabError, InputError
+from curvelab.errors import InputError
+from curvelab.folders.toolpath import read_toolpath, toolpath_up
 
-__all__ = [
-    "register",
-    "read_toolpath",
-    "toolpath_up",
-    "TOOLPATH_COLUMNS",
-]
-
-TOOLPATH_COLUMNS = ("x", "y", "z", "nx", "ny", "nz", "E", "h", "layer", "island", "travel")
-TOOLPATH_NAMES = ("toolpath.csv", "toolpath.npz")
+__all__ = ["register"]
 
 
 def register(sub) -> None:
@@ -88,88 +78,6 @@ def register(sub) -> None:
 # --------------------------------------------------------------------------- toolpath input
 
 
-def _find_toolpath(path: Path) -> Path:
-    if path.is_dir():
-        for name in TOOLPATH_NAMES:
-            for cand in (path / name, path / "toolpath" / name):
-                if cand.is_file():
-                    return cand
-        found = sorted(path.glob("*toolpath*.csv")) + sorted(path.glob("*toolpath*.npz"))
-        if len(found) == 1:
-            return found[0]
-        raise InputError(
-            f"no toolpath.csv or toolpath.npz in the folder ({len(found)} candidates)", str(path)
-        )
-    if not path.is_file():
-        raise InputError("toolpath file not found", str(path))
-    return path
-
-
-def read_toolpath(path):
-    """Read a toolpath CSV (``x,y,z,nx,ny,nz,E,h,layer,island,travel``) or ``.npz`` (Toolpath
-    field names), or the one inside a run folder, as a :class:`curvelab.toolpath.Toolpath`."""
-    from curvelab.toolpath import Toolpath
-
-    path = _find_toolpath(Path(path))
-    src = str(path)
-    if path.suffix.lower() == ".npz":
-        with np.load(path, allow_pickle=False) as d:
-            names = ("points", "directions", "thickness", "extrusion", "layer", "island", "travel")
-            missing = [k for k in names if k not in d]
-            if missing:
-                raise InputError(
-                    f"{len(missing)} Toolpath arrays missing (first: {missing[0]})", src
-                )
-            arr = {k: np.asarray(d[k]) for k in names}
-        return Toolpath(**arr)
-    with open(path) as fh:
-        header = fh.readline().strip().split(",")
-    if tuple(h.strip() for h in header) != TOOLPATH_COLUMNS:
-        raise InputError(
-            f"header must be {','.join(TOOLPATH_COLUMNS)}, got {','.join(header)[:80]}", src
-        )
-    try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except ValueError as exc:
-        raise InputError(f"not a numeric CSV ({' '.join(str(exc).split())[:120]})", src) from None
-    if data.shape[1] != len(TOOLPATH_COLUMNS):
-        raise InputError(f"expected {len(TOOLPATH_COLUMNS)} columns, got {data.shape[1]}", src)
-    if len(data) < 2:
-        raise InputError(f"needs at least 2 points, got {len(data)}", src)
-    return Toolpath(
-        points=data[:, 0:3].copy(),
-        directions=data[:, 3:6].copy(),
-        extrusion=data[:, 6].copy(),
-        thickness=data[:, 7].copy(),
-        layer=data[:, 8].astype(np.int64),
-        island=data[:, 9].astype(np.int64),
-        travel=data[:, 10] != 0,
-    )
-
-
-def toolpath_up(source, up=None) -> np.ndarray:
-    """The build direction: ``up`` if given, else ``model.up`` from a ``summary.json`` next to
-    the toolpath (its folder or the run folder above), else +z."""
-    from curvelab.tetmesh import parse_up
-
-    if up is not None:
-        return parse_up(up)
-    source = Path(source)
-    folder = source if source.is_dir() else source.parent
-    for cand in (folder / "summary.json", folder.parent / "summary.json"):
-        if cand.is_file():
-            try:
-                model = json.loads(cand.read_text()).get("model", {})
-            except (json.JSONDecodeError, AttributeError):
-                raise InputError("unreadable JSON", str(cand)) from None
-            if "up" in model:
-                return parse_up(model["up"])
-    return np.array([0.0, 0.0, 1.0])
-
-
-# --------------------------------------------------------------------------- commands
-
-
 def _seconds(text: str) -> float:
     try:
         v = float(text)
@@ -178,17 +86,6 @@ def _seconds(text: str) -> float:
     if not (0 < v <= 600):
         raise argparse.ArgumentTypeError(f"expected seconds in (0, 600], got {text!r}")
     return v
-
-
-def _read_toolpath_input(source):
-    """:func:`read_toolpath`, with a damaged or foreign file as one :class:`InputError`."""
-    try:
-        return read_toolpath(source)
-    except CurvelabError:
-        raise
-    except (ValueError, EOFError, KeyError, TypeError, zipfile.BadZipFile, zlib.error) as exc:
-        why = " ".join(str(exc).split())[:80]
-        raise InputError(f"not a readable toolpath file ({why})", str(source)) from None
 
 
 def cmd_plan(args) -> int:
@@ -200,7 +97,7 @@ def cmd_plan(args) -> int:
 
     inputs = [args.input] + ([args.cell] if args.cell else [])
     with plan_dir(args.out, inputs=inputs, overwrite=args.overwrite) as tmp:
-        toolpath = _read_toolpath_input(args.input)
+        toolpath = read_toolpath(args.input)
         cell = load_cell(args.cell)
         up = toolpath_up(args.input, args.up)
         plan = plan_robot(toolpath, cell, up=up, center=not args.no_center, progress=progress)

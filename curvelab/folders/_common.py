@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +88,15 @@ def read_npz(path: Path, required: dict[str, int], *, what: str) -> dict[str, np
             data = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise InputError(f"{what} lacks {path.name}", str(path.parent)) from None
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+    except (
+        ValueError,
+        OSError,
+        zipfile.BadZipFile,
+        zlib.error,
+        EOFError,
+        KeyError,
+        TypeError,
+    ) as exc:
         why = "holds Python objects" if "pickle" in str(exc) else "not a readable .npz file"
         raise InputError(why, str(path)) from None
     for name, ndim in required.items():

@@ -17,12 +17,14 @@ Layout (format 1)::
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from curvelab.errors import InputError
-from curvelab.folders._common import read_npz, read_summary, stamp, to_json
+from curvelab.folders._common import read_summary, stamp, to_json
 
 __all__ = [
     "KIND",
@@ -186,25 +188,24 @@ def _from_csv(path: Path):
 
 
 def _from_npz(path: Path):
+    """The arrays as stored (the consumers validate values: :mod:`curvelab.machine.planning`)."""
     from curvelab.toolpath import Toolpath
 
-    ranks = {"points": 2, "directions": 2, "thickness": 1, "extrusion": 1}
-    ranks |= {"layer": 1, "island": 1, "travel": 1}
-    a = read_npz(path, ranks, what="toolpath")
-    n = len(a["points"])
-    if n < 2 or any(len(a[k]) != n for k in ARRAYS) or a["points"].shape[1:] != (3,):
-        raise InputError(f"toolpath arrays disagree in length or shape ({n} points)", str(path))
-    if a["directions"].shape[1:] != (3,):
-        raise InputError("directions: expected (n,3)", str(path))
-    return Toolpath(
-        points=a["points"].astype(float),
-        directions=a["directions"].astype(float),
-        thickness=a["thickness"].astype(float),
-        extrusion=a["extrusion"].astype(float),
-        layer=a["layer"].astype(np.int64),
-        island=a["island"].astype(np.int64),
-        travel=a["travel"].astype(bool),
-    )
+    src = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            missing = [k for k in ARRAYS if k not in d.files]
+            if missing:
+                raise InputError(
+                    f"{len(missing)} Toolpath arrays missing (first: {missing[0]})", src
+                )
+            arr = {k: np.asarray(d[k]) for k in ARRAYS}
+    except InputError:
+        raise
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
+        why = "holds Python objects" if "pickle" in str(exc) else " ".join(str(exc).split())[:80]
+        raise InputError(f"not a readable toolpath file ({why})", src) from None
+    return Toolpath(**arr)
 
 
 def read_toolpath(path):
