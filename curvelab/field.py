@@ -11,6 +11,7 @@ Discretisation: piecewise-linear finite elements. ``G (3m,n)`` is the per-tet gr
 ``L = G^T W G`` the cotangent stiffness (W = tet volumes), ``div X = G^T W X`` its consistent
 divergence, ``M`` the lumped mass. :class:`FieldSolver` factorises both systems once; every
 further field (the optimiser evaluates hundreds) is one right-hand side and two triangular solves.
+The factorisation is CHOLMOD's when ``cholespy`` is installed, SciPy's SuperLU otherwise.
 """
 
 from __future__ import annotations
@@ -25,9 +26,12 @@ from curvelab.errors import InputError
 from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = [
+    "SOLVERS",
     "Field",
     "FieldSolver",
+    "available_solvers",
     "gradient_operator",
+    "mean_edge_length",
     "geodesic_field",
     "planar_field",
     "weighted_field",
@@ -62,13 +66,13 @@ class Field:
         return self.grad / np.where(n > 0, n, 1.0)
 
 
-def gradient_operator(V: np.ndarray, T: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
-    """Per-tet gradient of piecewise-linear vertex functions.
+def _barycentric_gradients(V: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gradients of the four barycentric (hat) functions of each tet.
 
     Returns
     -------
-    G : (3m, n) sparse; ``(G @ f).reshape(m, 3)`` is the gradient of ``f`` in tet ``i``
-    vol : (m,) tet volumes (positive for positively oriented tets), mm^3
+    g : (m,4,3) float64, ``g[i, j]`` is the gradient of vertex ``T[i, j]``'s hat function, 1/mm
+    vol : (m,) float64 signed tet volumes, mm^3
     """
     x0 = V[T[:, 0]]
     D = np.stack([V[T[:, 1]] - x0, V[T[:, 2]] - x0, V[T[:, 3]] - x0], axis=1)  # (m,3,3) rows
@@ -77,25 +81,145 @@ def gradient_operator(V: np.ndarray, T: np.ndarray) -> tuple[sp.csr_matrix, np.n
     g = np.empty((len(T), 4, 3))
     g[:, 1:, :] = np.transpose(Dinv, (0, 2, 1))
     g[:, 0, :] = -g[:, 1:, :].sum(axis=1)
+    return g, vol
+
+
+def gradient_operator(V: np.ndarray, T: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Per-tet gradient of piecewise-linear vertex functions.
+
+    Returns
+    -------
+    G : (3m, n) sparse; ``(G @ f).reshape(m, 3)`` is the gradient of ``f`` in tet ``i``
+    vol : (m,) tet volumes (positive for positively oriented tets), mm^3
+    """
+    g, vol = _barycentric_gradients(V, T)
+    return _gradient_matrix(g, T, len(V)), vol
+
+
+def _gradient_matrix(g: np.ndarray, T: np.ndarray, n: int) -> sp.csr_matrix:
+    """``G (3m, n)`` from the hat gradients ``g (m,4,3)``, built directly in CSR form."""
     m = len(T)
-    rows = (3 * np.arange(m)[:, None, None] + np.arange(3)[None, None, :]).repeat(4, axis=1)
-    cols = np.broadcast_to(T[:, :, None], (m, 4, 3))
-    G = sp.csr_matrix((g.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * m, len(V)))
-    return G, vol
+    # Row 3i+k holds d/dx_k of the four hat functions of tet i: 4 entries per row, in tet order.
+    indices = np.repeat(T.astype(np.int64), 3, axis=0).reshape(-1)  # (3m*4,)
+    data = np.transpose(g, (0, 2, 1)).reshape(-1)  # (m,3,4) -> row-major per row
+    indptr = np.arange(0, 12 * m + 1, 4, dtype=np.int64)
+    G = sp.csr_matrix((data, indices, indptr), shape=(3 * m, n))
+    G.sum_duplicates()  # a degenerate tet may repeat a vertex
+    return G
 
 
-def _factor_spd(A: sp.spmatrix):
-    """Sparse LU of a symmetric positive definite matrix with a symmetric ordering.
+def _stiffness(g: np.ndarray, vol: np.ndarray, T: np.ndarray, n: int) -> sp.csc_matrix:
+    """Cotangent stiffness ``L = G^T W G (n, n)`` assembled from the 4x4 element matrices."""
+    K = np.einsum("mik,mjk->mij", g, g) * vol[:, None, None]  # (m,4,4)
+    rows = np.repeat(T, 4, axis=1).reshape(-1)
+    cols = np.tile(T, (1, 4)).reshape(-1)
+    return sp.csc_matrix((K.reshape(-1), (rows, cols)), shape=(n, n))
+
+
+def mean_edge_length(V: np.ndarray, T: np.ndarray) -> float:
+    """Mean length of the unique edges of a tet mesh, mm (same value as
+    :func:`curvelab.tetmesh.mean_edge_length`; edges found by one integer-key sort)."""
+    E = T[:, [0, 0, 0, 1, 1, 2]], T[:, [1, 2, 3, 2, 3, 3]]
+    a = np.minimum(E[0], E[1]).reshape(-1).astype(np.int64)
+    b = np.maximum(E[0], E[1]).reshape(-1).astype(np.int64)
+    key = np.unique(a * len(V) + b)
+    a, b = np.divmod(key, len(V))
+    return float(np.linalg.norm(V[a] - V[b], axis=1).mean())
+
+
+#: Linear solvers for the two SPD systems, in order of preference for ``solver="auto"``
+#: (measured in bench/bench_scale.py): CHOLMOD through ``cholespy`` when it is installed,
+#: else SciPy's SuperLU. ``"amg"`` (pyamg smoothed aggregation + CG) is kept for measurement.
+SOLVERS = ("cholmod", "superlu", "amg")
+
+
+def available_solvers() -> tuple[str, ...]:
+    """The entries of :data:`SOLVERS` whose packages import here."""
+    out = []
+    for name, module in (("cholmod", "cholespy"), ("superlu", "scipy"), ("amg", "pyamg")):
+        try:
+            __import__(module)
+        except ImportError:
+            continue
+        out.append(name)
+    return tuple(out)
+
+
+def _pick_solver(solver: str) -> str:
+    if solver not in ("auto",) + SOLVERS:
+        raise InputError(f"solver: expected one of auto, {', '.join(SOLVERS)}, got {solver!r}")
+    have = available_solvers()
+    if solver == "auto":
+        return "cholmod" if "cholmod" in have else "superlu"
+    if solver not in have:
+        raise InputError(f"solver: {solver!r} needs a package that is not installed")
+    return solver
+
+
+class _SuperLU:
+    """Sparse LU of an SPD matrix with a symmetric ordering.
 
     SuperLU in symmetric mode (minimum degree on A^T + A, no off-diagonal pivoting) keeps the
     fill of a Cholesky factor; its default partial pivoting is ~50x slower on these systems.
     """
-    return spla.splu(
-        A.tocsc(),
-        permc_spec="MMD_AT_PLUS_A",
-        diag_pivot_thresh=0.0,
-        options={"SymmetricMode": True},
-    )
+
+    def __init__(self, A: sp.spmatrix):
+        self._lu = spla.splu(
+            A.tocsc(),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self._lu.solve(np.asarray(b, dtype=float))
+
+
+class _Cholmod:
+    """Supernodal Cholesky factor (CHOLMOD, through ``cholespy``)."""
+
+    def __init__(self, A: sp.spmatrix):
+        from cholespy import CholeskySolverD, MatrixType
+
+        A = sp.csr_matrix(A)
+        self._n = A.shape[0]
+        self._f = CholeskySolverD(
+            self._n,
+            A.indptr.astype(np.int32),
+            A.indices.astype(np.int32),
+            np.ascontiguousarray(A.data, dtype=np.float64),
+            MatrixType.CSR,
+        )
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        x = np.zeros_like(b)
+        self._f.solve(b, x)
+        return x
+
+
+class _AMG:
+    """Smoothed-aggregation AMG as a CG preconditioner (pyamg), relative residual ``tol``."""
+
+    def __init__(self, A: sp.spmatrix, tol: float = 1e-12):
+        import pyamg
+
+        self._ml = pyamg.smoothed_aggregation_solver(sp.csr_matrix(A), symmetry="symmetric")
+        self._tol = tol
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        b = np.asarray(b, dtype=float)
+        return self._ml.solve(b, tol=self._tol, accel="cg", maxiter=1000)
+
+    def v_cycle(self, b: np.ndarray) -> np.ndarray:
+        """One V-cycle from zero (the floor of one preconditioner application)."""
+        return self._ml.solve(np.asarray(b, dtype=float), maxiter=1, cycle="V")
+
+
+def _factor_spd(A: sp.spmatrix, solver: str = "auto"):
+    """A solver object with ``.solve(b)`` for the SPD matrix ``A`` (see :data:`SOLVERS`)."""
+    kind = _pick_solver(solver)
+    return {"cholmod": _Cholmod, "superlu": _SuperLU, "amg": _AMG}[kind](A)
 
 
 class FieldSolver:
@@ -115,6 +239,10 @@ class FieldSolver:
     decay_span : float
         Lower bound ``sqrt(t) >= diag / decay_span`` so that the heat at the far end of the
         part (~exp(-decay_span)) stays well above double round-off on finely meshed parts.
+    solver : str
+        Linear solver for the heat and Poisson systems: ``"auto"`` (CHOLMOD when ``cholespy``
+        is installed, else SuperLU), or one of :data:`SOLVERS`. All give the same ``phi`` to
+        round-off (``"amg"`` to its 1e-12 relative residual); see tests/test_field.py.
 
     Examples
     --------
@@ -123,7 +251,13 @@ class FieldSolver:
     """
 
     def __init__(
-        self, mesh: TetMesh, base: np.ndarray, *, t_factor: float = 2.0, decay_span: float = 30.0
+        self,
+        mesh: TetMesh,
+        base: np.ndarray,
+        *,
+        t_factor: float = 2.0,
+        decay_span: float = 30.0,
+        solver: str = "auto",
     ):
         base = np.unique(np.asarray(base, dtype=np.int64))
         n = mesh.n_vertices
@@ -137,31 +271,37 @@ class FieldSolver:
             raise InputError(f"t_factor: must be > 0, got {t_factor}")
         if not (np.isfinite(decay_span) and decay_span > 0):
             raise InputError(f"decay_span: must be > 0, got {decay_span}")
+        self.solver = _pick_solver(solver)
         self.decay_span = float(decay_span)
         self.mesh = mesh
         self.base = base
         self.t_factor = float(t_factor)
-        self.G, self.vol = gradient_operator(mesh.V, mesh.T)
+        T = np.asarray(mesh.T, dtype=np.int64)
+        g, self.vol = _barycentric_gradients(mesh.V, T)
+        self.G = _gradient_matrix(g, T, n)
         self._Wv = np.repeat(self.vol, 3)
-        self.GtW = (self.G.T.multiply(self._Wv[None, :])).tocsr()  # div X = GtW @ X.ravel()
-        self.L = (self.GtW @ self.G).tocsc()
-        self.mass = np.bincount(mesh.T.ravel(), np.repeat(self.vol / 4.0, 4), minlength=n)
+        self.GtW = self.G.T.multiply(self._Wv[None, :]).tocsr()  # div X = GtW @ X.ravel()
+        self.L = _stiffness(g, self.vol, T, n)
+        self.mass = np.bincount(T.ravel(), np.repeat(self.vol / 4.0, 4), minlength=n)
         self.interior = np.setdiff1d(np.arange(n), base)
         self._heat_lu = None
-        self._poisson_lu = _factor_spd(self.L[self.interior][:, self.interior])
+        self._poisson_lu = _factor_spd(self.L[self.interior][:, self.interior], self.solver)
         self._H = None
+        self._h = None
 
     # -- heat step ---------------------------------------------------------------------------
     @property
     def t(self) -> float:
-        h = self.mesh.mean_edge_length
+        if self._h is None:
+            self._h = mean_edge_length(self.mesh.V, self.mesh.T)
+        h = self._h
         return max(self.t_factor * h, self.mesh.bbox_diagonal() / self.decay_span) ** 2
 
     def heat(self) -> np.ndarray:
         """Heat after one implicit step from the base, ``(M + t L) u = delta_base``; ``(n,)``."""
         if self._heat_lu is None:
             A = (sp.diags(self.mass) + self.t * self.L).tocsc()
-            self._heat_lu = _factor_spd(A)
+            self._heat_lu = _factor_spd(A, self.solver)
         delta = np.zeros(self.mesh.n_vertices)
         delta[self.base] = self.mass[self.base]
         return self._heat_lu.solve(delta)
@@ -204,7 +344,8 @@ class FieldSolver:
         return phi
 
     def solve_floor(self, b: np.ndarray) -> np.ndarray:
-        """The bare triangular solves of the Poisson factorisation (benchmark floor)."""
+        """The bare solve of the Poisson system on interior values ``b`` (benchmark floor: two
+        triangular solves for a factorisation, the whole CG for ``"amg"``)."""
         return self._poisson_lu.solve(b)
 
     def field(self, weight: np.ndarray | None = None, method: str | None = None) -> Field:

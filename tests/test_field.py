@@ -2,10 +2,17 @@
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from conftest import box_mesh
 from curvelab.errors import InputError
-from curvelab.field import FieldSolver, geodesic_field, gradient_operator, planar_field
+from curvelab.field import (
+    FieldSolver,
+    available_solvers,
+    geodesic_field,
+    gradient_operator,
+    planar_field,
+)
 from curvelab.tetmesh import TetMesh, find_base
 
 
@@ -98,3 +105,83 @@ def test_plain_t_equal_h_squared_fails_the_invariant_on_the_kitten(kitten):
     solver = FieldSolver(kitten, find_base(kitten), t_factor=1.0, decay_span=1e9)
     phi = solver.field().phi
     assert np.mean(phi < kitten.height - 2 * kitten.mean_edge_length) > 0.05
+
+
+def test_stiffness_is_the_product_of_the_operators():
+    # L is assembled from element matrices; it must be G^T W G (its definition) to round-off
+    from curvelab.field import _barycentric_gradients, _stiffness
+
+    V, T = box_mesh(3, 4, 5, jitter=0.3)
+    G, vol = gradient_operator(V, T)
+    g, vol2 = _barycentric_gradients(V, T)
+    L = _stiffness(g, vol2, T, len(V))
+    W = sp.diags(np.repeat(vol, 3))
+    ref = (G.T @ W @ G).toarray()
+    np.testing.assert_allclose(L.toarray(), ref, atol=1e-13 * np.abs(ref).max())
+    np.testing.assert_allclose(L.toarray(), L.toarray().T, atol=1e-15 * np.abs(ref).max())
+
+
+def test_mean_edge_length_matches_the_tetmesh_definition():
+    from curvelab.field import mean_edge_length
+    from curvelab.tetmesh import mean_edge_length as reference
+
+    V, T = box_mesh(3, 2, 4, jitter=0.3)
+    assert mean_edge_length(V, T) == pytest.approx(reference(V, T), rel=1e-14)
+
+
+@pytest.mark.parametrize("solver", available_solvers())
+def test_every_solver_gives_the_superlu_field(solver):
+    # SuperLU is today's solver; CHOLMOD agrees to round-off, AMG-CG to its 1e-12 residual
+    V, T = box_mesh(4, 4, 8, size=(10, 10, 20), jitter=0.25)
+    mesh = TetMesh(V, T)
+    base = find_base(mesh, 1e-9)
+    ref = FieldSolver(mesh, base, solver="superlu").field()
+    f = FieldSolver(mesh, base, solver=solver).field()
+    scale = np.abs(ref.phi).max()
+    np.testing.assert_allclose(f.phi, ref.phi, atol=1e-9 * scale)
+    w = np.random.default_rng(0).uniform(0.5, 2.0, len(T))
+    np.testing.assert_allclose(
+        FieldSolver(mesh, base, solver=solver).field(w).phi,
+        FieldSolver(mesh, base, solver="superlu").field(w).phi,
+        atol=1e-9 * scale,
+    )
+
+
+def test_solver_choice_is_checked():
+    V, T = box_mesh(2, 2, 2)
+    mesh = TetMesh(V, T)
+    with pytest.raises(InputError, match="solver: expected one of"):
+        FieldSolver(mesh, [0], solver="lapack")
+    auto = FieldSolver(mesh, [0]).solver
+    assert auto == ("cholmod" if "cholmod" in available_solvers() else "superlu")
+
+
+def test_missing_optional_solver_falls_back_to_superlu(monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_cholespy(name, *args, **kwargs):
+        if name == "cholespy":
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_cholespy)
+    V, T = box_mesh(2, 2, 2)
+    mesh = TetMesh(V, T)
+    assert "cholmod" not in available_solvers()
+    assert FieldSolver(mesh, [0]).solver == "superlu"
+    with pytest.raises(InputError, match="not installed"):
+        FieldSolver(mesh, [0], solver="cholmod")
+
+
+@pytest.mark.slow
+def test_kitten_field_is_the_same_with_every_solver(kitten):
+    base = find_base(kitten)
+    ref = FieldSolver(kitten, base, solver="superlu").field().phi
+    # direct solvers: round-off; AMG-CG: its 1e-12 residual does not resolve the heat far from
+    # the base (~1e-13 of its peak), so the direction there moves: 1e-4 mm on a 96 mm field
+    tol = {"cholmod": 1e-10, "superlu": 0.0, "amg": 2e-6}
+    for solver in available_solvers():
+        phi = FieldSolver(kitten, base, solver=solver).field().phi
+        assert np.abs(phi - ref).max() <= tol[solver] * np.abs(ref).max(), solver

@@ -1,0 +1,213 @@
+"""Peer benchmark: curvelab against compas_slicer on the same surfaces, side by side.
+
+Both tools go from a closed triangle surface to toolpath points in ONE process each, with the
+same layer height and up axis:
+
+* compas_slicer 0.8.0 (``../shared/peers/``): heat-geodesic field on the surface (one
+  multi-source solve, the correct configuration), iso-curves, RDP, print points;
+* curvelab: ``pipeline.load_model`` (surface -> TetGen, default resolution: ~97k tets for the
+  kitten), ``pipeline.slice_model`` (geodesic field, layers), ``pipeline.plan_toolpath``
+  (remesh, one contour, nozzle vectors; no collision check).
+
+Runs are interleaved A B A B; each pair prints the wall-time and peak-memory (max RSS of the
+child process: its own ``getrusage(RUSAGE_SELF).ru_maxrss`` at exit) ratios
+curvelab / compas_slicer, and curvelab's stage split. The field is checked: the fraction of
+vertices whose field value lies more than 1 mm below their height (compas_slicer's
+``field_below_height_frac`` uses the same 1 mm margin above its base band).
+
+compas_slicer is installed into its own virtualenv under ``.peers/`` (git-ignored; never a
+project dependency) on the first run.
+
+Run: ``.venv/bin/python bench/bench_peer.py [--pairs 2] [--models kitten,3holes]
+[--curvelab-root DIR]`` (``--curvelab-root``: run another checkout's ``curvelab`` package, e.g.
+the code before a change, for before/after tables).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+PEERS = SHARED / "peers"
+VENV = ROOT / ".peers" / "compas_slicer"
+WHEEL = "compas_slicer-0.8.0-py3-none-any.whl"
+
+#: name -> (surface file, up axis for curvelab, compas_slicer's --up, scale flags for each side)
+MODELS = {
+    "kitten": ("kitten_nf20k.off", "+y", "y", ["--scale", "46.0792"], ["--fit-extent", "92"]),
+    "3holes": ("3holes_genus3.off", "+z", "z", ["--scale", "100"], ["--scale", "100"]),
+}
+
+
+def ensure_peer() -> Path:
+    """The compas_slicer virtualenv's python, creating it from the shared wheel if missing."""
+    py = VENV / "bin" / "python"
+    if py.exists():
+        return py
+    print(f"installing compas_slicer into {VENV} ...", flush=True)
+    subprocess.run(["python3", "-m", "venv", str(VENV)], check=True)
+    subprocess.run([str(VENV / "bin" / "pip"), "install", "-q", str(PEERS / WHEEL)], check=True)
+    return py
+
+
+def run_child(cmd: list[str], env=None) -> tuple[float, float, str]:
+    """Run ``cmd``; returns (wall seconds, peak RSS MB of that child, stdout)."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    out, err = p.communicate()
+    wall = time.perf_counter() - t0
+    # RUSAGE_CHILDREN's ru_maxrss is the max over all children so far, so each child reports
+    # its own getrusage(RUSAGE_SELF) peak on stderr at exit
+    rss_mb = float("nan")
+    if p.returncode != 0:
+        raise RuntimeError(f"{cmd[:3]} failed ({p.returncode}):\n{err[-2000:]}")
+    for line in err.splitlines():  # written by the child itself (see curvelab_once / peer)
+        if line.startswith("MAXRSS_KB "):
+            rss_mb = int(line.split()[1]) / 1024
+    return wall, rss_mb, out
+
+
+def result_line(out: str) -> dict:
+    for line in out.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[len("RESULT ") :])
+    raise RuntimeError("no RESULT line in the output")
+
+
+# -- the curvelab side (runs in its own process) -----------------------------------------------
+def curvelab_once(path: str, up: str, scale: float) -> dict:
+    """Surface file to toolpath points through the pipeline API; per-stage seconds."""
+    t_start = time.perf_counter()
+
+    from curvelab import pipeline
+    from curvelab.pipeline import SliceParams
+    from curvelab.toolpath import ToolpathParams
+
+    timings = {"import": time.perf_counter() - t_start}
+    t = time.perf_counter()
+    mesh = pipeline.load_model(path, up=up, scale=scale)
+    timings["load_tetgen"] = time.perf_counter() - t
+    sliced = pipeline.slice_model(mesh, SliceParams(layer_height=1.0))
+    timings["field"] = sliced.timings["field_s"]
+    timings["layers"] = sliced.timings["layers_s"]
+    t = time.perf_counter()
+    tp = pipeline.plan_toolpath(
+        mesh, sliced.layers, ToolpathParams(alpha=0, beta=1, contours=1), collision=False
+    )
+    timings["toolpath"] = time.perf_counter() - t
+    for k, v in tp.timings.items():
+        timings["  " + k.removesuffix("_s")] = v
+    timings["process_total"] = time.perf_counter() - t_start
+    # compas_slicer's check: below (height - top of the base band - 1 mm)
+    band = float(mesh.height[sliced.field.base].max()) if len(sliced.field.base) else 0.0
+    below = sliced.field.phi < mesh.height - band - 1.0
+    return {
+        "n_tets": int(mesh.n_tets),
+        "n_vertices": int(mesh.n_vertices),
+        "n_layers": len(sliced.layers),
+        "n_points": int(len(tp.toolpath.points)),
+        "field_below_height_frac": round(float(below.mean()), 4),
+        "times_s": {k: round(v, 3) for k, v in timings.items()},
+    }
+
+
+def _print_own_rss():
+    import resource
+
+    print(f"MAXRSS_KB {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}", file=sys.stderr)
+
+
+# -- driver ------------------------------------------------------------------------------------
+def peer_cmd(py: Path, model: str) -> list[str]:
+    surface, _, up, _, peer_scale = MODELS[model]
+    code = (
+        "import runpy, sys, resource, atexit\n"
+        "atexit.register(lambda: print('MAXRSS_KB', resource.getrusage(resource.RUSAGE_SELF)"
+        ".ru_maxrss, file=sys.stderr))\n"
+        f"sys.argv = {[str(PEERS / 'run_compas_slicer.py'), str(SHARED / 'data' / surface)]!r}"
+        f" + {peer_scale + ['--up', up, '--layer-height', '1.0', '--quiet', '--out']!r}"
+        " + [sys.argv[1]]\n"
+        f"runpy.run_path({str(PEERS / 'run_compas_slicer.py')!r}, run_name='__main__')\n"
+    )
+    return [str(py), "-c", code, str(ROOT / "out" / "peer_compas_slicer" / model)]
+
+
+def curvelab_cmd(model: str) -> list[str]:
+    surface, up, _, scale, _ = MODELS[model]
+    return [
+        sys.executable,
+        __file__,
+        "--one",
+        str(SHARED / "data" / surface),
+        "--up",
+        up,
+        *scale,
+    ]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", type=int, default=2, help="A B pairs per model")
+    ap.add_argument("--models", default="kitten,3holes")
+    ap.add_argument("--curvelab-root", default=None, help="checkout whose curvelab package runs")
+    ap.add_argument("--no-peer", action="store_true", help="curvelab only (no ratios)")
+    ap.add_argument("--one", default=None, help=argparse.SUPPRESS)  # child: one curvelab run
+    ap.add_argument("--up", default="+z", help=argparse.SUPPRESS)
+    ap.add_argument("--scale", type=float, default=1.0, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.one:
+        print("RESULT " + json.dumps(curvelab_once(a.one, a.up, a.scale)), flush=True)
+        _print_own_rss()
+        return
+    env = dict(os.environ)
+    root = Path(a.curvelab_root).resolve() if a.curvelab_root else ROOT
+    env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
+    print(f"curvelab from {root}")
+    py = None if a.no_peer else ensure_peer()
+    for model in a.models.split(","):
+        rows = []
+        for pair in range(a.pairs):
+            cw, cm, cout = run_child(curvelab_cmd(model), env=env)
+            cres = result_line(cout)
+            if py is not None:
+                pw, pm, pout = run_child(peer_cmd(py, model))
+                pres = result_line(pout)
+            else:
+                pw, pm, pres = float("nan"), float("nan"), {}
+            rows.append((cw, cm, pw, pm))
+            print(
+                f"{model} pair {pair + 1}: curvelab {cw:6.2f} s {cm:6.0f} MB | compas_slicer "
+                f"{pw:6.2f} s {pm:6.0f} MB | wall ratio {cw / pw:.2f}, memory ratio {cm / pm:.2f}"
+            )
+            print(
+                f"  curvelab: {cres['n_tets']} tets, {cres['n_layers']} layers, "
+                f"{cres['n_points']} points, below height (1 mm) "
+                f"{cres['field_below_height_frac']:.2%}; stages "
+                + ", ".join(f"{k.strip()} {v:.2f}" for k, v in cres["times_s"].items())
+            )
+            if pres:
+                print(
+                    f"  compas_slicer: {pres.get('n_isocurve_levels')} levels, "
+                    f"{pres.get('n_printpoints')} points, below height "
+                    f"{pres.get('field_below_height_frac', float('nan')):.2%}; stages "
+                    + ", ".join(f"{k} {v:.2f}" for k, v in pres["times_s"].items())
+                )
+        med = [statistics.median(r[i] for r in rows) for i in range(4)]
+        print(
+            f"{model} median over {a.pairs}: curvelab {med[0]:.2f} s {med[1]:.0f} MB, "
+            f"compas_slicer {med[2]:.2f} s {med[3]:.0f} MB; ratios of the pair medians: wall "
+            f"{statistics.median(r[0] / r[2] for r in rows):.2f}, memory "
+            f"{statistics.median(r[1] / r[3] for r in rows):.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
