@@ -40,7 +40,7 @@ _OUTPUTS = {
     "run": "run",
     "metrics": "metrics.json",
     "toolpath": "toolpath",
-    "gcode": "print.gcode",
+    "gcode": ("print.gcode", "gcode.json"),
     "robot": "robot",
     "pictures": ("layers.png", "toolpath.png"),
 }
@@ -50,9 +50,10 @@ _OUTPUTS = {
 class JobSpec:
     """What to compute. ``slice``, ``metrics``, ``toolpath`` are the stages' parameter objects
     (:class:`~curvelab.pipeline.SliceParams`, :class:`~curvelab.metrics.MetricParams`,
-    :class:`~curvelab.toolpath.ToolpathParams`); ``machine`` a
-    :class:`~curvelab.machine.gcode.TableTable` for G-code (None: none); ``cell`` a cell file
-    path or None for the default cell, used when ``robot``."""
+    :class:`~curvelab.toolpath.ToolpathParams`); ``profile`` a
+    :class:`~curvelab.machine.profile.MachineProfile` for G-code (None: no G-code) and ``gcode``
+    the options of :func:`curvelab.pipeline.gcode_program`; ``cell`` a cell file path or None
+    for the default cell, used when ``robot``."""
 
     model: str
     up: object = "+z"
@@ -65,7 +66,8 @@ class JobSpec:
     nozzle: object = None
     orient: str = "fixed"
     collision: bool = True
-    machine: object = None
+    profile: object = None  # MachineProfile: write G-code (None: none)
+    gcode: dict = field(default_factory=dict)  # options of pipeline.gcode_program
     robot: bool = False
     cell: str | None = None
     pictures: bool = True
@@ -143,8 +145,8 @@ def stage_keys(spec: JobSpec) -> dict[str, str]:
     )  # fmt: skip
     keys["metrics"] = _key(keys["run"], spec.metrics)
     keys["toolpath"] = _key(keys["run"], spec.toolpath, spec.nozzle, spec.orient, spec.collision)
-    if spec.machine is not None:
-        keys["gcode"] = _key(keys["toolpath"], spec.machine)
+    if spec.profile is not None:
+        keys["gcode"] = _key(keys["toolpath"], spec.profile, spec.gcode)
     if spec.robot:
         cell = None if spec.cell is None else _file_hash(spec.cell)
         keys["robot"] = _key(keys["toolpath"], cell)
@@ -167,7 +169,7 @@ def _old_keys(out: Path) -> dict:
 def _reuse(out: Path, tmp: Path, stage: str) -> bool:
     names = _OUTPUTS[stage]
     names = names if isinstance(names, tuple) else (names,)
-    if not all((out / n).exists() for n in names if stage != "pictures"):
+    if stage != "pictures" and not all((out / n).exists() for n in names):
         return False
     for n in names:
         src = out / n
@@ -262,22 +264,24 @@ def _stage_toolpath(st: _State) -> None:
 
 
 def _stage_gcode(st: _State) -> None:
+    from curvelab import pipeline
     from curvelab.io import atomic_write
-    from curvelab.machine.gcode import toolpath_gcode
 
     run, tp = st.run(), st.toolpath()
     ts = _toolpath_summary(st)
-    params = ts.get("params", {})
-    text = toolpath_gcode(
+    params, coll = ts.get("params", {}), ts.get("collision") or {}
+    text, summary = pipeline.gcode_program(
         tp,
-        st.spec.machine,
-        print_feed=60 * float(params.get("print_speed", 20.0)),
-        travel_feed=60 * float(params.get("travel_speed", 60.0)),
-        up=run.mesh.up,
+        run.mesh,
+        st.spec.profile,
+        speeds=(float(params.get("print_speed", 20.0)), float(params.get("travel_speed", 60.0))),
         floor=float((run.mesh.V @ run.mesh.up).min()),
+        collisions=int(coll.get("hits", 0) or 0),
         header=f"curvelab plan {Path(st.spec.model).name}",
+        **st.spec.gcode,
     )
     atomic_write(st.tmp / "print.gcode", text)
+    atomic_write(st.tmp / "gcode.json", json.dumps(summary, indent=1, default=to_json))
 
 
 def _stage_robot(st: _State) -> None:
@@ -348,9 +352,10 @@ def _numbers(tmp: Path) -> dict:
         "print_time_h": tp["print_time"]["total_s"] / 3600.0,
         "filament_mm": tp["extrusion_mm"],
     }
-    if (tmp / "print.gcode").is_file():
-        with open(tmp / "print.gcode") as fh:
-            out["gcode_lines"] = sum(1 for _ in fh)
+    if (tmp / "gcode.json").is_file():
+        g = json.loads((tmp / "gcode.json").read_text())
+        out["gcode_lines"] = g.get("lines")
+        out["gcode_worst_tip_deviation_mm"] = g.get("worst_tip_deviation_mm")
     rep = tmp / "robot" / "report.json"
     if rep.is_file():
         r = json.loads(rep.read_text())

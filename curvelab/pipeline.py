@@ -39,6 +39,7 @@ __all__ = [
     "compare_methods",
     "plan_toolpath",
     "toolpath_gcode",
+    "gcode_program",
 ]
 
 METHODS = ("planar", "geodesic")  # fields slice_model computes itself
@@ -362,16 +363,73 @@ def plan_toolpath(
     )
 
 
-def toolpath_gcode(result: ToolpathResult, mesh: TetMesh, machine, *, header: str = "") -> str:
-    """5-axis table-table G-code of a planned toolpath (:mod:`curvelab.machine.gcode`)."""
-    from curvelab.machine.gcode import toolpath_gcode as _gcode
-
-    return _gcode(
+def toolpath_gcode(result: ToolpathResult, mesh: TetMesh, profile=None, **kw) -> tuple[str, dict]:
+    """:func:`gcode_program` of a planned toolpath (its speeds, platform and collision count)."""
+    coll = result.collision
+    return gcode_program(
         result.toolpath,
-        machine,
-        print_feed=60 * result.params.print_speed,
-        travel_feed=60 * result.params.travel_speed,
-        up=mesh.up,
+        mesh,
+        profile,
+        speeds=(result.params.print_speed, result.params.travel_speed),
         floor=result.floor,
-        header=header,
+        collisions=0 if coll is None else int(coll.hits),
+        **kw,
     )
+
+
+def gcode_program(
+    toolpath,
+    mesh: TetMesh,
+    profile=None,
+    *,
+    speeds: tuple[float, float],
+    floor: float,
+    collisions: int = 0,
+    tol: float | None = None,
+    max_turn_deg: float | None = None,
+    singular_deg: float | None = None,
+    allow_collisions: bool = False,
+    verify: bool = False,
+    header: str = "",
+) -> tuple[str, dict]:
+    """A complete 5-axis table-table program: ``(text, summary)``.
+
+    The tip stays within ``tol`` of the path under linear interpolation of the five axes and no
+    move turns the nozzle more than ``max_turn_deg`` (:func:`curvelab.machine.gcode.write_program`,
+    defaults there). The feeds are the toolpath's ``speeds`` (print, travel; mm/s), so the
+    toolpath's and the program's print times start from the same rates. ``collisions`` > 0
+    refuses the program unless ``allow_collisions``. With ``verify`` the program is read back
+    and compared with the toolpath (``summary["verify"]``); a mismatch is an error.
+    """
+    from dataclasses import replace
+
+    from curvelab.machine import gcode
+    from curvelab.machine.profile import load_profile
+
+    profile = load_profile(None) if profile is None else profile
+    profile = replace(profile, print_feed=60.0 * speeds[0], travel_feed=60.0 * speeds[1])
+    kw = {k: v for k, v in {"tol": tol, "max_turn_deg": max_turn_deg}.items() if v is not None}
+    text, summary = gcode.write_program(
+        toolpath,
+        profile,
+        up=mesh.up,
+        floor=floor,
+        singular_deg=singular_deg,
+        collisions=collisions,
+        allow_collisions=allow_collisions,
+        header=header,
+        **kw,
+    )
+    if verify:
+        check = gcode.verify_program(
+            text, toolpath, profile, up=mesh.up, floor=floor, tol=kw.get("tol", gcode.TIP_TOL)
+        )
+        summary["verify"] = check
+        if not check.get("ok"):
+            raise InputError(f"G-code verification failed: {_short(check)}")
+    return text, summary
+
+
+def _short(check: dict) -> str:
+    keys = [k for k, v in check.items() if k != "ok" and not isinstance(v, dict | list)]
+    return ", ".join(f"{k} {check[k]}" for k in keys[:6])

@@ -65,3 +65,38 @@ def test_plan_refuses_a_bad_option_before_any_work(part, tmp_path, capsys):
     assert not (tmp_path / "job").exists()
     assert plan(part, tmp_path / "job", "--method", "rbf", "--pop", "0") == 2
     assert not (tmp_path / "job").exists()
+
+
+def test_gcode_with_collisions_is_refused_unless_allowed(part, tmp_path):
+    from curvelab import pipeline
+    from curvelab.errors import InputError
+    from curvelab.toolpath import ToolpathParams
+
+    mesh = pipeline.load_model(part)
+    sliced = pipeline.slice_model(mesh, pipeline.SliceParams(method="planar"))
+    tp = pipeline.plan_toolpath(mesh, sliced.layers, ToolpathParams(contours=1), collision=False)
+    opts = {"speeds": (20.0, 60.0), "floor": 0.0}
+    with pytest.raises(InputError, match="collision"):
+        pipeline.gcode_program(tp.toolpath, mesh, collisions=3, **opts)
+    text, summary = pipeline.gcode_program(
+        tp.toolpath, mesh, collisions=3, allow_collisions=True, verify=True, **opts
+    )
+    assert summary["verify"]["ok"] and text.count("\n") == summary["lines"]
+
+
+def test_a_refused_program_leaves_no_toolpath_folder(part, tmp_path, monkeypatch, capsys):
+    from curvelab import pipeline
+    from curvelab.errors import InputError
+
+    run = tmp_path / "run"
+    assert main(["slice", str(part), "--method", "planar", "--out", str(run)]) == 0
+
+    def refuse(*a, **k):
+        raise InputError("G-code: the toolpath has 5 collision points (simulated)")
+
+    monkeypatch.setattr(pipeline, "toolpath_gcode", refuse)
+    out, g = tmp_path / "tp", tmp_path / "p.gcode"
+    argv = ["toolpath", str(run), "--alpha", "0", "--gcode", str(g), "--out", str(out)]
+    assert main(argv) == 2
+    assert "collision points" in capsys.readouterr().err
+    assert not out.exists() and not g.exists()

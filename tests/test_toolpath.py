@@ -334,6 +334,7 @@ def test_cli_toolpath_writes_the_outputs(tmp_path, capsys):
         "3",
         "--gcode",
         str(gcode),
+        "--verify",
         "--out",
         str(out),
     ]
@@ -346,9 +347,12 @@ def test_cli_toolpath_writes_the_outputs(tmp_path, capsys):
     rows = (out / "toolpath.csv").read_text().splitlines()
     assert len(rows) == s["points"] + 1
     assert len(list((out / "waypoints").glob("layer_*.txt"))) == s["layers"] == 3
+    # the program (approach moves, start/end code) read back: every toolpath point in order
+    assert s["gcode"]["verify"]["ok"] and s["gcode"]["worst_tip_deviation_mm"] <= 0.05
     back = gcode_to_toolpath(gcode.read_text())
     P = np.loadtxt(out / "toolpath.csv", delimiter=",", skiprows=1)
-    assert np.abs(back["points"] - P[:, :3]).max() < 1e-5
+    d = np.linalg.norm(back["points"][:, None, :] - P[None, :, :3], axis=2).min(axis=0)
+    assert d.max() < 1e-5
     assert "collision points" in capsys.readouterr().out
     # bad combinations exit 2 with one line
     assert (

@@ -45,7 +45,7 @@ def register(sub) -> None:
 def spec_from_args(args):
     from dataclasses import replace
 
-    from curvelab.cli.toolpath import machine_from_args, params_from_args
+    from curvelab.cli.toolpath import gcode_options, params_from_args, profile_from_args
     from curvelab.job import JobSpec
     from curvelab.metrics import MetricParams
     from curvelab.pipeline import SliceParams
@@ -84,7 +84,8 @@ def spec_from_args(args):
         nozzle=nozzle,
         orient=orient,
         collision=not args.no_collision,
-        machine=machine_from_args(args),
+        profile=profile_from_args(args),
+        gcode=gcode_options(args),
         robot=args.robot,
         cell=args.cell,
         workers=args.workers,

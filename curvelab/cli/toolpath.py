@@ -91,15 +91,43 @@ def add_toolpath_args(p, *, orient_required: bool) -> None:
 
 
 def add_machine_args(p):
-    """The table-table machine options; returns the group so the caller adds ``--gcode``."""
-    g = p.add_argument_group("G-code (table-table XYZ + tilt + rotation)")
-    g.add_argument("--axes", default="XYZBC", help="five axis letters, e.g. XYZUV (Open5x)")
-    g.add_argument("--rotation-centre", default="0,0,0", help="x,y,z of the rotary axes, mm")
-    g.add_argument("--tilt-limits", default="-120,120", help="low,high tilt travel, degrees")
-    g.add_argument(
-        "--feed-mode", choices=("effective", "inverse_time", "plain"), default="effective"
+    """The machine-profile options; returns the group so the caller adds ``--gcode``."""
+    g = p.add_argument_group(
+        "G-code (table-table XYZ + tilt + rotation; defaults: the machine profile)"
     )
+    g.add_argument(
+        "--machine-profile",
+        default=None,
+        help="machine profile (.toml; default: the packaged table_table.toml)",
+    )
+    g.add_argument("--axes", default=None, help="five axis letters, e.g. XYZUV (Open5x)")
+    g.add_argument("--rotation-centre", default=None, help="x,y,z of the rotary axes, mm")
+    g.add_argument("--tilt-limits", default=None, help="low,high tilt travel, degrees")
+    g.add_argument("--feed-mode", choices=("effective", "inverse_time", "plain"), default=None)
     g.add_argument("--relative-e", action="store_true", help="M83 relative extrusion")
+    g.add_argument(
+        "--singular-deg",
+        type=float,
+        default=None,
+        help="nozzle within this of vertical: C is held (default: the profile's)",
+    )
+    g.add_argument(
+        "--tip-tol",
+        type=float,
+        default=None,
+        help="largest tip deviation from the path between written moves, mm (default 0.05)",
+    )
+    g.add_argument(
+        "--max-turn", type=float, default=None, help="largest nozzle turn per move, deg (def. 2)"
+    )
+    g.add_argument(
+        "--allow-collisions",
+        action="store_true",
+        help="write the G-code even when the collision check found hits",
+    )
+    g.add_argument(
+        "--verify", action="store_true", help="read the G-code back and compare with the path"
+    )
     return g
 
 
@@ -148,20 +176,42 @@ def params_from_args(args):
     return params, nozzle, "auto" if args.auto_orient else "fixed"
 
 
-def machine_from_args(args):
-    """The table-table machine of the G-code options (None without ``--gcode``)."""
-    from curvelab.machine.gcode import TableTable
+def profile_from_args(args):
+    """The machine profile of the G-code options (None without ``--gcode``): the profile file,
+    with the axis options given on the command line replacing its values."""
+    from dataclasses import replace
+
+    from curvelab.machine.profile import load_profile
 
     if not args.gcode:
         return None
-    return TableTable(
-        axes=tuple(args.axes.strip().upper()),
-        rotation_centre=_floats(args.rotation_centre, 3, "--rotation-centre"),
-        limits=((-np.inf, np.inf),) * 3
-        + (_floats(args.tilt_limits, 2, "--tilt-limits"), (-np.inf, np.inf)),
-        feed_mode=args.feed_mode,
-        relative_e=args.relative_e,
-    )
+    profile = load_profile(args.machine_profile)
+    m = profile.machine
+    over = {}
+    if args.axes is not None:
+        over["axes"] = tuple(args.axes.strip().upper())
+    if args.rotation_centre is not None:
+        over["rotation_centre"] = _floats(args.rotation_centre, 3, "--rotation-centre")
+    if args.tilt_limits is not None:
+        lim = list(m.limits)
+        lim[3] = _floats(args.tilt_limits, 2, "--tilt-limits")
+        over["limits"] = tuple(lim)
+    if args.feed_mode is not None:
+        over["feed_mode"] = args.feed_mode
+    if args.relative_e:
+        over["relative_e"] = True
+    return replace(profile, machine=replace(m, **over)) if over else profile
+
+
+def gcode_options(args) -> dict:
+    """Keyword arguments of :func:`curvelab.pipeline.toolpath_gcode` from the options."""
+    return {
+        "tol": args.tip_tol,
+        "max_turn_deg": args.max_turn,
+        "singular_deg": args.singular_deg,
+        "allow_collisions": args.allow_collisions,
+        "verify": args.verify,
+    }
 
 
 def cmd_toolpath(args) -> int:
@@ -169,10 +219,11 @@ def cmd_toolpath(args) -> int:
     from curvelab.folders.run import read_run
     from curvelab.folders.toolpath import summary_of, write_toolpath_dir
     from curvelab.io import atomic_write
-    from curvelab.outputs import atomic_dir, check_output_path
+    from curvelab.outputs import atomic_dir, check_output_dir, check_output_path
 
     params, nozzle, orient = params_from_args(args)
-    machine = machine_from_args(args)
+    profile = profile_from_args(args)
+    check_output_dir(args.out, kind="toolpath", inputs=[args.run], overwrite=args.overwrite)
     out = check_output_path(args.out)
     gpath = Path(args.gcode) if args.gcode else None
     inside = gpath is not None and gpath.resolve().parent == out.resolve()
@@ -191,11 +242,14 @@ def cmd_toolpath(args) -> int:
         progress=progress,
     )
     a, b = result.alpha, result.beta
-    gcode = None
-    if machine is not None:
+    gcode, gsum = None, None
+    if profile is not None:  # before any output: collisions or a limit refuse the program
         header = f"from {args.run}; alpha {a:.4g} beta {b:.4g}"
-        gcode = pipeline.toolpath_gcode(result, run.mesh, machine, header=header)
+        gcode, gsum = pipeline.toolpath_gcode(
+            result, run.mesh, profile, header=header, **gcode_options(args)
+        )
     summary = summary_of(result, run.mesh, run=args.run)
+    summary["gcode"] = gsum
     files = {gpath.name: gcode} if inside else {}
     with atomic_dir(out, kind="toolpath", inputs=[args.run], overwrite=args.overwrite) as tmp:
         write_toolpath_dir(tmp, result, summary, files=files)
@@ -209,4 +263,9 @@ def cmd_toolpath(args) -> int:
         f"{result.print_time['total_s'] / 3600:.2f} h, "
         f"{result.overhang.violations} overhang violations{c} -> {out}"
     )
+    if gsum is not None:
+        print(
+            f"G-code: {gsum.get('lines')} lines, worst tip deviation "
+            f"{gsum.get('worst_tip_deviation_mm', float('nan')):.3g} mm -> {gpath}"
+        )
     return 0
