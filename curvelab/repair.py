@@ -1,0 +1,562 @@
+"""Per-point repair of the nozzle directions against collisions (DESIGN.md "Collision").
+
+Takes a :class:`~curvelab.toolpath.Toolpath` whose directions come from Eq. 12, a
+:class:`~curvelab.collision.Nozzle`, the local layer normal at every point (the centre of the
+search) and, at layer-boundary points, the part's outward surface normal (for the overhang rule
+of Eq. 11); gives new directions with which no point meets the part printed before it, except
+the points where no admissible direction is free, which are reported as infeasible with their
+layer and position (:class:`RepairResult`).
+
+For a colliding point the candidates are a cap of directions around the local normal (rings
+``step_deg`` apart up to ``cap_deg``); admissible are those within ``tilt_limit_deg`` of the
+build direction and, at a layer-boundary point, less than ``overhang_deg`` from the outward
+normal (θ_B < 135°, paper §3.1). They are tried nearest the Eq. 12 direction first, in
+growing batches for all colliding points at once, against the same :class:`PrintedPart`
+(the beads do not depend on the directions); the first free one is taken. Then the
+directions between repaired points are bent towards them so that the direction turns by at
+most ``max_turn_deg_per_mm`` per mm of path (each point clamped into the cones that the
+repaired points before and after it allow at its path distance); the points that changed are
+checked again, and those that now collide or break the rules are searched in turn (nearest
+the smoothed direction, which their neighbours ask for), as are repaired points that turn too
+fast against a repaired neighbour (searched again nearest the mean direction of the
+neighbours, which is tried first). This repeats until no point changes or ``max_iter``
+rounds.
+
+"Infeasible" means: none of the sampled admissible directions is free. The cap is sampled,
+not searched continuously, so a free direction narrower than ``step_deg`` can be missed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from curvelab.collision import Nozzle, PrintedPart, _lowest, checked_points
+from curvelab.errors import InputError
+
+__all__ = [
+    "RepairResult",
+    "repair_orientation",
+    "cap_directions",
+    "turn_per_mm",
+    "path_frames",
+    "geometry_index",
+    "CAP_DEG",
+    "STEP_DEG",
+    "OVERHANG_DEG",
+    "TILT_LIMIT_DEG",
+    "MAX_TURN_DEG_PER_MM",
+]
+
+CAP_DEG = 60.0  # search cap half-angle around the local layer normal, deg (not from the paper)
+STEP_DEG = 5.0  # angular spacing of the sampled directions, deg
+OVERHANG_DEG = 135.0  # θ_B bound against the outward normal at the layer boundary (paper §3.1)
+TILT_LIMIT_DEG = 120.0  # largest angle from the build direction (table-table B travel), deg
+MAX_TURN_DEG_PER_MM = 10.0  # largest change of direction per mm of path, deg/mm
+
+
+@dataclass(frozen=True, eq=False)
+class RepairResult:
+    """Outcome of :func:`repair_orientation`.
+
+    Attributes
+    ----------
+    toolpath : Toolpath with the new directions (travel lifts follow their anchor points)
+    directions : (n,3) float64 unit nozzle vectors
+    repaired : (r,) int64 points that collided before and are free now
+    infeasible : (m,) int64 points with no free direction in their admissible cap
+    unresolved : (u,) int64 points that still collide though not proved infeasible (the
+        rounds ran out, or smoothing pushed them back); empty when ``converged``
+    infeasible_layer : (m,) int64 their layers
+    infeasible_points : (m,3) float64 their positions, mm
+    changed : (c,) int64 points whose direction changed
+    hits_before, hits_after : int, colliding points before and after
+    max_turn_deg_per_mm : float, the largest direction change per mm of path after repair,
+        over the moves next to a changed point
+    iterations : int, search-and-smooth rounds run
+    converged : bool, the last round changed nothing
+    overhang_before, overhang_after : int, boundary points over ``overhang_deg``
+    timings : dict, seconds: ``check_s`` (first full check), ``repair_s`` (the rest)
+    """
+
+    toolpath: object
+    directions: np.ndarray
+    repaired: np.ndarray
+    infeasible: np.ndarray
+    unresolved: np.ndarray
+    infeasible_layer: np.ndarray
+    infeasible_points: np.ndarray
+    changed: np.ndarray
+    hits_before: int
+    hits_after: int
+    max_turn_deg_per_mm: float
+    iterations: int
+    converged: bool
+    overhang_before: int
+    overhang_after: int
+    timings: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {
+            "hits_before": self.hits_before,
+            "hits_after": self.hits_after,
+            "repaired": len(self.repaired),
+            "infeasible": len(self.infeasible),
+            "unresolved": len(self.unresolved),
+            "changed": len(self.changed),
+            "max_turn_deg_per_mm": self.max_turn_deg_per_mm,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "overhang_before": self.overhang_before,
+            "overhang_after": self.overhang_after,
+            **self.timings,
+        }
+
+
+def _unit(X: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(X, axis=-1, keepdims=True)
+    return X / np.where(n > 0, n, 1.0)
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between unit rows, radians (atan2 form: exact near 0 and pi)."""
+    c = np.einsum("...j,...j->...", a, b)
+    s = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.arctan2(s, c)
+
+
+def _frame(N: np.ndarray):
+    """Two unit vectors ``(k,3)`` completing each unit row of ``N`` to a right-handed frame."""
+    helper = np.where(np.abs(N[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    u = _unit(np.cross(N, helper))
+    return u, np.cross(N, u)
+
+
+def cap_directions(cap_deg: float = CAP_DEG, step_deg: float = STEP_DEG) -> np.ndarray:
+    """Sampled directions of a cap around +z: rings every ``step_deg`` up to ``cap_deg``, each
+    with points about ``step_deg`` apart, ``(k,3)`` unit, the pole first.
+
+    >>> cap_directions(10, 5).shape
+    (20, 3)
+    """
+    out = [np.array([[0.0, 0.0, 1.0]])]
+    for th in np.arange(step_deg, cap_deg + 1e-9, step_deg):
+        t = math.radians(th)
+        m = max(1, round(2 * math.pi * math.sin(t) / math.radians(step_deg)))
+        ph = 2 * math.pi * np.arange(m) / m
+        out.append(
+            np.stack(
+                [math.sin(t) * np.cos(ph), math.sin(t) * np.sin(ph), np.full(m, math.cos(t))],
+                axis=1,
+            )
+        )
+    return np.vstack(out)
+
+
+def turn_per_mm(points: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Direction change per mm of path between consecutive points, deg/mm, ``(n-1,)``; moves
+    shorter than 1e-9 mm give inf where the direction changes and 0 where it does not."""
+    L = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    ang = np.degrees(_angle(directions[1:], directions[:-1]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = ang / L
+    return np.where(L > 1e-9, r, np.where(ang > 1e-9, np.inf, 0.0))
+
+
+def _clamp(d: np.ndarray, c: np.ndarray, ang: np.ndarray) -> np.ndarray:
+    """Rows of ``d`` rotated towards ``c`` until within ``ang`` (radians) of it."""
+    th = _angle(d, c)
+    over = th > ang
+    if not over.any():
+        return d
+    out = d.copy()
+    dd, cc, aa = d[over], c[over], ang[over]
+    u = dd - np.einsum("ij,ij->i", dd, cc)[:, None] * cc
+    nu = np.linalg.norm(u, axis=1)
+    fallback = _frame(cc)[0]
+    u = np.where((nu > 1e-12)[:, None], u / np.where(nu > 1e-12, nu, 1.0)[:, None], fallback)
+    out[over] = np.cos(aa)[:, None] * cc + np.sin(aa)[:, None] * u
+    return out
+
+
+def _smooth(D0, D_fixed, fixed, S, rate, rounds: int = 4):
+    """Directions ``D0`` bent towards the fixed ones: each free point is clamped into the cones
+    ``rate * path distance`` (radians) around the nearest fixed point before and after it."""
+    n = len(D0)
+    D = D0.copy()
+    D[fixed] = D_fixed[fixed]
+    if not fixed.any():
+        return D
+    ar = np.arange(n)
+    prev = np.maximum.accumulate(np.where(fixed, ar, -1))
+    nxt = np.minimum.accumulate(np.where(fixed, ar, n)[::-1])[::-1]
+    free = ~fixed
+    hp = free & (prev >= 0)
+    hn = free & (nxt < n)
+    ap = np.where(hp, rate * (S - S[np.maximum(prev, 0)]), np.inf)
+    an = np.where(hn, rate * (S[np.minimum(nxt, n - 1)] - S), np.inf)
+    cp = D[np.maximum(prev, 0)]
+    cn = D[np.minimum(nxt, n - 1)]
+    near = (ap < math.pi) | (an < math.pi)
+    idx = np.flatnonzero(near)
+    d = D[idx]
+    for _ in range(rounds):
+        d = _clamp(d, cn[idx], an[idx])
+        d = _clamp(d, cp[idx], ap[idx])
+    D[idx] = d
+    return D
+
+
+def _admissible(dirs, up, outward, tilt_rad, over_rad):
+    """(k, m) admissibility of candidate directions ``dirs (k,m,3)``."""
+    ok = _angle(dirs, up[None, None, :]) <= tilt_rad + 1e-12
+    has = np.isfinite(outward[:, 0])
+    if has.any():
+        ang = _angle(dirs[has], outward[has][:, None, :])
+        ok[has] &= ang < over_rad
+    return ok
+
+
+def _free(part, nozzle, tips, axes, when, lower, tol):
+    """Whether the nozzle at each query meets nothing: no bead, and above the platform."""
+    p, _ = part.hits(nozzle, tips, axes, when, lower, tolerance=tol)
+    ok = p < 0
+    if part.platform:
+        ok &= _lowest(nozzle, tips, axes, part.up) - part.floor >= -tol
+    return ok
+
+
+def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, lower):
+    """First free admissible direction per point, nearest ``target`` (``target`` itself, then
+    the sampled cap around ``centre``); NaN rows where none."""
+    cap = cap_directions(params["cap"], params["step"])
+    u, v = _frame(centre)
+    dirs = (
+        cap[None, :, 0, None] * u[:, None, :]
+        + cap[None, :, 1, None] * v[:, None, :]
+        + cap[None, :, 2, None] * centre[:, None, :]
+    )
+    # the target itself first, where it lies in the cap
+    dirs = np.concatenate([target[:, None, :], dirs], axis=1)
+    ok = _admissible(dirs, up, outward, params["tilt"], params["over"])
+    ok[:, 0] &= _angle(target, centre) <= math.radians(params["cap"]) + 1e-12
+    cost = np.where(ok, _angle(dirs, target[:, None, :]), np.inf)
+    order = np.argsort(cost, axis=1, kind="stable")
+    n_ok = ok.sum(axis=1)
+    out = np.full((len(pts), 3), np.nan)
+    open_ = np.flatnonzero(n_ok > 0)
+    start, size = 0, 4
+    m = dirs.shape[1]
+    while len(open_) and start < m:
+        cols = order[open_, start : start + size]  # (o, s)
+        valid = np.arange(start, min(start + size, m))[None, :] < n_ok[open_, None]
+        oi, cj = np.nonzero(valid)
+        cand = dirs[open_[oi], cols[oi, cj]]
+        i = pts[open_[oi]]
+        free = _free(part, nozzle, tp.points[i], cand, i, lower[open_[oi]], tol)
+        first = np.full(len(open_), -1)
+        # the first free column per point (columns are in rank order)
+        fi = np.flatnonzero(free)
+        if len(fi):
+            rows = oi[fi]
+            best = np.full(len(open_), np.iinfo(np.int64).max)
+            np.minimum.at(best, rows, cj[fi])
+            first = np.where(best < np.iinfo(np.int64).max, best, -1)
+        got = first >= 0
+        g = np.flatnonzero(got)
+        out[open_[g]] = dirs[open_[g], order[open_[g], start + first[g]]]
+        start += size
+        size *= 2
+        open_ = open_[~got & (n_ok[open_] > start)]
+    return out
+
+
+def geometry_index(geom, tp) -> np.ndarray:
+    """The :class:`~curvelab.toolpath.PathGeometry` point each toolpath point comes from,
+    ``(len(tp),)`` int64: itself, or for a travel lift the point it rises from or drops onto
+    (:func:`curvelab.toolpath.build_toolpath` inserts two lifts before every travel).
+
+    Raises
+    ------
+    InputError
+        When ``tp`` is not ``geom`` built with or without lifts.
+    """
+    n, m = len(geom), len(tp)
+    if m == n:
+        pos = np.arange(n)
+        idx = np.arange(n)
+    else:
+        j = np.flatnonzero(np.asarray(geom.travel[1:], bool)) + 1
+        if m != n + 2 * len(j):
+            raise InputError(f"tp: {m} points do not come from this geometry of {n} points")
+        shift = np.zeros(n, np.int64)
+        shift[j] = 2
+        pos = np.arange(n) + np.cumsum(shift)
+        idx = np.empty(m, np.int64)
+        idx[pos] = np.arange(n)
+        idx[pos[j] - 2] = j - 1
+        idx[pos[j] - 1] = j
+    if not np.array_equal(np.asarray(tp.points)[pos], np.asarray(geom.points)):
+        raise InputError(f"tp: its points are not those of this geometry ({n} points)")
+    return idx
+
+
+def path_frames(geom, tp, mesh=None, *, base_tol: float = 0.5):
+    """Local layer normals and outward surface normals per toolpath point, for the repair.
+
+    Parameters
+    ----------
+    geom : PathGeometry that ``tp`` was built from
+    tp : Toolpath
+    mesh : TetMesh the layers were cut from, optional (without it: no outward normals)
+    base_tol : float, mm: surface faces on the platform are left out, as in
+        :func:`curvelab.toolpath.overhang_check`
+
+    Returns
+    -------
+    normals : (n,3) unit P_N of each point's geometry point
+    outward : (n,3) at points of the outermost contour (``geom.level == 0``, lifts excluded):
+        the normal of the nearest model surface face (the platform's left out); NaN elsewhere
+    """
+    idx = geometry_index(geom, tp)
+    normals = np.asarray(geom.normals, float)[idx]
+    outward = np.full((len(tp), 3), np.nan)
+    if mesh is None:
+        return normals, outward
+    import igl
+
+    from curvelab.toolpath import _surface_without_base
+
+    own = np.zeros(len(tp), bool)
+    own[np.flatnonzero(np.asarray(tp.points == np.asarray(geom.points)[idx]).all(axis=1))] = True
+    rim = np.flatnonzero(own & (np.asarray(geom.level)[idx] == 0))
+    if len(rim):
+        Fb, nrm = _surface_without_base(mesh, base_tol)
+        _, fi, _ = igl.point_mesh_squared_distance(np.asarray(tp.points)[rim], mesh.V, Fb)
+        outward[rim] = nrm[fi]
+    return normals, outward
+
+
+def _conflict_runs(fast: np.ndarray, fixed: np.ndarray, D: np.ndarray, window: int = 4):
+    """Points of the runs of consecutive fixed points holding a too-fast move ``fast`` (move
+    k -> k+1), and per point the mean direction of the run's points within ``window``."""
+    if len(fast) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    n = len(fixed)
+    run = np.cumsum(np.r_[True, fixed[1:] != fixed[:-1]])  # label of each stretch
+    hot = np.unique(run[fast])
+    pts = np.flatnonzero(fixed & np.isin(run, hot))
+    C = np.vstack([np.zeros((1, 3)), np.cumsum(D[pts], axis=0)])
+    r = run[pts]
+    first = np.searchsorted(r, r, side="left")
+    last = np.searchsorted(r, r, side="right")
+    k = np.arange(len(pts))
+    lo = np.maximum(first, k - window)
+    hi = np.minimum(last, k + window + 1)
+    target = _unit(C[hi] - C[lo])
+    weak = np.linalg.norm(C[hi] - C[lo], axis=1) < 1e-9 * n
+    target[weak] = D[pts[weak]]
+    return pts, target
+
+
+def _validate(name, X, n):
+    X = np.asarray(X, float)
+    if X.shape != (n, 3):
+        raise InputError(f"{name}: expected shape ({n}, 3), got {X.shape}")
+    return X
+
+
+def repair_orientation(
+    tp,
+    nozzle: Nozzle | None = None,
+    *,
+    up=(0.0, 0.0, 1.0),
+    floor: float | None = None,
+    normals: np.ndarray | None = None,
+    outward: np.ndarray | None = None,
+    part: PrintedPart | None = None,
+    tolerance: float = 0.1,
+    cap_deg: float = CAP_DEG,
+    step_deg: float = STEP_DEG,
+    overhang_deg: float = OVERHANG_DEG,
+    tilt_limit_deg: float = TILT_LIMIT_DEG,
+    max_turn_deg_per_mm: float = MAX_TURN_DEG_PER_MM,
+    max_iter: int = 10,
+    platform: bool = True,
+) -> RepairResult:
+    """Give every colliding point the free admissible direction nearest its Eq. 12 direction,
+    bend the path towards it within a turn-rate bound, and repeat (see the module docstring).
+
+    Parameters
+    ----------
+    tp : Toolpath, directions from Eq. 12 (the targets)
+    nozzle : Nozzle (default: ``Nozzle()``, the E3D V6-class hot end)
+    up : (3,) build direction (tilt limit, platform)
+    floor : float, platform height along ``up``, mm (default: as :class:`PrintedPart`)
+    normals : (n,3) unit local layer normals P_N, the centres of the search caps (default: the
+        directions of ``tp``)
+    outward : (n,3) outward surface normal at layer-boundary points, NaN rows elsewhere
+        (default: no overhang rule); see :func:`path_frames`
+    part : PrintedPart of ``tp`` (built with ``up``, ``floor`` and ``platform`` otherwise)
+    tolerance : float, mm, as :func:`curvelab.collision.check_collisions`
+    cap_deg : float, search cap half-angle around the normal, deg
+    step_deg : float, spacing of the sampled directions, deg
+    overhang_deg : float, θ_B bound at boundary points, deg (paper: 135)
+    tilt_limit_deg : float, largest angle from ``up``, deg
+    max_turn_deg_per_mm : float, largest change of direction per mm of path, deg/mm
+    max_iter : int, search-and-smooth rounds at most
+    platform : bool, count the platform as an obstacle
+
+    Returns
+    -------
+    RepairResult
+    """
+    from curvelab.collision import check_collisions
+    from curvelab.toolpath import Toolpath
+
+    nozzle = Nozzle() if nozzle is None else nozzle
+    n = len(tp)
+    for name, val, lo, hi in (
+        ("cap_deg", cap_deg, 0.0, 180.0),
+        ("step_deg", step_deg, 1e-3, 90.0),
+        ("overhang_deg", overhang_deg, 0.0, 180.0),
+        ("tilt_limit_deg", tilt_limit_deg, 0.0, 180.0),
+        ("max_turn_deg_per_mm", max_turn_deg_per_mm, 1e-6, math.inf),
+    ):
+        if not (isinstance(val, int | float) and lo <= val <= hi):
+            raise InputError(f"{name}: must be in [{lo}, {hi}], got {val!r}")
+    if not (isinstance(max_iter, int) and max_iter >= 1):
+        raise InputError(f"max_iter: must be an integer >= 1, got {max_iter!r}")
+    up = np.asarray(up, float)
+    if up.shape != (3,) or not np.linalg.norm(up) > 0:
+        raise InputError(f"up: expected a non-zero 3-vector, got {up!r}")
+    up = up / np.linalg.norm(up)
+    D0 = np.asarray(tp.directions, float)
+    N = D0 if normals is None else _unit(_validate("normals", normals, n))
+    OUT = np.full((n, 3), np.nan) if outward is None else _validate("outward", outward, n)
+    has_out = np.isfinite(OUT).all(axis=1)
+    OUT = np.where(has_out[:, None], _unit(np.nan_to_num(OUT)), np.nan)
+    if part is None:
+        part = PrintedPart(tp, up=up, floor=floor, platform=platform)
+    elif part.n_points != n:
+        raise InputError(f"part: built from a toolpath of {part.n_points} points, this one has {n}")
+    params = {
+        "cap": float(cap_deg),
+        "step": float(step_deg),
+        "tilt": math.radians(tilt_limit_deg),
+        "over": math.radians(overhang_deg),
+    }
+    rate = math.radians(max_turn_deg_per_mm)
+    t0 = time.perf_counter()
+    before = check_collisions(tp, part, nozzle, tolerance=tolerance)
+    t1 = time.perf_counter()
+    tested = np.zeros(n, bool)
+    tested[checked_points(tp)] = True
+    lower_all = np.asarray(tp.thickness, float)
+    S = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(tp.points, axis=0), axis=1))]
+
+    def inadmissible(idx, D):
+        ok = _admissible(D[idx][:, None, :], up, OUT[idx], params["tilt"], params["over"])[:, 0]
+        was = _admissible(D0[idx][:, None, :], up, OUT[idx], params["tilt"], params["over"])[:, 0]
+        return idx[~ok & was]  # only points the repair made break a rule
+
+    D = D0.copy()
+    fixed = np.zeros(n, bool)
+    infeasible = np.zeros(n, bool)
+    bad = np.flatnonzero(before.hit & tested)
+    targets = D0[bad]
+    it = 0
+    converged = False
+    for it in range(1, max_iter + 1):  # noqa: B007 (reported)
+        if len(bad):
+            found = _search(
+                part, nozzle, tp, bad, N[bad], targets, up, OUT[bad], params, tolerance,
+                lower_all[bad],
+            )  # fmt: skip
+            none = np.isnan(found[:, 0])
+            infeasible[bad[none]] = True
+            got = bad[~none]
+            D[got] = found[~none]
+            fixed[got] = True
+        D_new = _smooth(D0, D, fixed, S, rate)
+        moved = np.flatnonzero(_angle(D_new, D) > 1e-9)
+        D = D_new
+        # what moved is checked again: points that now collide or break a rule come next
+        chk = moved[tested[moved] & ~fixed[moved] & ~infeasible[moved]]
+        new_bad = np.zeros(0, np.int64)
+        if len(chk):
+            free = _free(part, nozzle, tp.points[chk], D[chk], chk, lower_all[chk], tolerance)
+            new_bad = np.union1d(chk[~free], inadmissible(chk, D))
+        # repaired neighbours that turn too fast: their run of repaired points is searched
+        # again, each nearest the mean direction of its neighbours in the run
+        tr = turn_per_mm(tp.points, D)
+        fast = np.flatnonzero((tr > max_turn_deg_per_mm * (1 + 1e-6)) & fixed[1:] & fixed[:-1])
+        conflict, conflict_target = _conflict_runs(fast, fixed, D)
+        if len(new_bad) == 0 and len(conflict) == 0:
+            converged = True
+            break
+        fixed[conflict] = False
+        bad = np.r_[new_bad, conflict]
+        targets = np.vstack([D[new_bad], conflict_target])
+    D_final = D
+    # travel lifts follow the point they rise from or drop onto
+    P = np.array(tp.points, float, copy=True)
+    for k in np.flatnonzero(~tested):
+        for a in (k - 1, k + 1):
+            if 0 <= a < n and tested[a]:
+                off = P[k] - tp.points[a]
+                L = np.linalg.norm(off)
+                if L > 0 and np.linalg.norm(np.cross(off / L, D0[a])) < 1e-6:
+                    P[k] = tp.points[a] + L * D_final[a]
+                    D_final[k] = D_final[a]
+                    break
+    new_tp = Toolpath(
+        points=P,
+        directions=D_final,
+        thickness=tp.thickness,
+        extrusion=tp.extrusion,
+        layer=tp.layer,
+        island=tp.island,
+        travel=tp.travel,
+    )
+    after = check_collisions(new_tp, part, nozzle, tolerance=tolerance)
+    t2 = time.perf_counter()
+    hit_before = before.hit
+    repaired = np.flatnonzero(hit_before & ~after.hit)
+    inf = np.flatnonzero(infeasible & after.hit)
+    unresolved = np.flatnonzero(after.hit & ~infeasible)
+    changed = np.flatnonzero(_angle(D_final, D0) > 1e-9)
+    near = np.zeros(max(n - 1, 0), bool)
+    if len(changed):
+        ch = np.zeros(n, bool)
+        ch[changed] = True
+        near = ch[1:] | ch[:-1]
+    tr = turn_per_mm(new_tp.points, D_final)
+    max_turn = float(tr[near & ~np.asarray(tp.travel[1:], bool)].max()) if near.any() else 0.0
+
+    def overhang(Dx):
+        if not has_out.any():
+            return 0
+        return int((_angle(Dx[has_out], OUT[has_out]) >= params["over"]).sum())
+
+    return RepairResult(
+        toolpath=new_tp,
+        directions=D_final,
+        repaired=repaired,
+        infeasible=inf,
+        unresolved=unresolved,
+        infeasible_layer=np.asarray(tp.layer)[inf],
+        infeasible_points=np.asarray(tp.points)[inf],
+        changed=changed,
+        hits_before=before.hits,
+        hits_after=after.hits,
+        max_turn_deg_per_mm=max_turn,
+        iterations=it,
+        converged=converged,
+        overhang_before=overhang(D0),
+        overhang_after=overhang(D_final),
+        timings={"check_s": t1 - t0, "repair_s": t2 - t1},
+    )

@@ -1,0 +1,237 @@
+"""Per-point repair of the nozzle directions: free where a free direction exists, infeasible
+where none does, within the turn-rate bound and the overhang rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from curvelab.collision import Nozzle, PrintedPart, check_collisions
+from curvelab.errors import InputError
+from curvelab.repair import (
+    _angle,
+    cap_directions,
+    geometry_index,
+    path_frames,
+    repair_orientation,
+    turn_per_mm,
+)
+from curvelab.toolpath import PathGeometry, Toolpath, ToolpathParams, build_toolpath
+
+# a long slim nozzle without a body: reaches 2.5 mm sideways at most
+SLIM = Nozzle(
+    cone_half_angle=10.0, cone_height=10.0, holder_diameter=4.0, holder_height=40.0, body=()
+)
+
+
+def _tp(points, dirs, layer, travel, h=0.5):
+    n = len(points)
+    return Toolpath(
+        points=np.asarray(points, float),
+        directions=np.asarray(dirs, float),
+        thickness=np.full(n, h),
+        extrusion=np.zeros(n),
+        layer=np.asarray(layer, np.int64),
+        island=np.zeros(n, np.int64),
+        travel=np.asarray(travel, bool),
+    )
+
+
+def _line(a, b, step=0.5):
+    n = int(np.ceil(np.linalg.norm(np.subtract(b, a)) / step)) + 1
+    return np.linspace(a, b, n)
+
+
+def _stack(lines, layers, dirs):
+    P, L, T, D = [], [], [], []
+    for line, k, d in zip(lines, layers, dirs, strict=True):
+        P.append(line)
+        L.append(np.full(len(line), k))
+        t = np.zeros(len(line), bool)
+        t[0] = True
+        T.append(t)
+        D.append(np.broadcast_to(d, line.shape))
+    return _tp(np.vstack(P), np.vstack(D), np.concatenate(L), np.concatenate(T))
+
+
+def wall_then_floor(tilt_deg: float):
+    """A 20 mm wall at x = 0 (printed sideways), then a floor line at x = 3 whose nozzle leans
+    ``tilt_deg`` into the wall."""
+    zs = np.arange(0.5, 20.01, 0.5)
+    lines = [_line([0, -10, z], [0, 10, z]) for z in zs] + [_line([3, -5, 0.5], [3, 5, 0.5])]
+    a = -math.radians(tilt_deg)
+    dirs = [np.array([1.0, 0, 0])] * len(zs) + [np.array([math.sin(a), 0, math.cos(a)])]
+    return _stack(lines, list(range(len(zs))) + [100], dirs)
+
+
+def slot(width: float = 3.0):
+    """Two 10 mm walls ``width`` apart (x = -w/2, +w/2), then a line along the slot's bottom."""
+    zs = np.arange(0.5, 10.01, 0.5)
+    h = width / 2
+    lines, dirs = [], []
+    for z in zs:
+        lines += [_line([-h, -10, z], [-h, 10, z]), _line([h, 10, z], [h, -10, z])]
+        dirs += [np.array([-1.0, 0, 0]), np.array([1.0, 0, 0])]
+    lines.append(_line([0, -5, 0.5], [0, 5, 0.5]))
+    dirs.append(np.array([0, 0, 1.0]))
+    layers = list(np.repeat(np.arange(len(zs)), 2)) + [100]
+    return _stack(lines, layers, dirs)
+
+
+def test_cap_directions_cover_the_cap_evenly():
+    C = cap_directions(60, 5)
+    assert np.allclose(np.linalg.norm(C, axis=1), 1)
+    ang = np.degrees(np.arccos(np.clip(C[:, 2], -1, 1)))
+    assert ang.max() == pytest.approx(60) and ang[0] == 0
+    # every direction of the cap lies within one step of a sample
+    rng = np.random.default_rng(0)
+    t = np.radians(rng.uniform(0, 60, 2000))
+    p = rng.uniform(0, 2 * np.pi, len(t))
+    X = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=1)
+    nearest = np.degrees(np.arccos(np.clip(X @ C.T, -1, 1))).min(axis=1)
+    assert nearest.max() < 5.0
+
+
+def test_turn_per_mm_is_the_angle_over_the_length():
+    P = np.array([[0, 0, 0], [2.0, 0, 0], [2.0, 0, 0]])
+    t = math.radians(10)
+    D = np.array([[0, 0, 1.0], [math.sin(t), 0, math.cos(t)], [math.sin(t), 0, math.cos(t)]])
+    assert np.allclose(turn_per_mm(P, D), [5.0, 0.0])
+
+
+def test_a_nozzle_tilted_into_a_wall_is_found_and_repaired():
+    tp = wall_then_floor(60.0)
+    floor = tp.layer == 100
+    before = check_collisions(tp, PrintedPart(tp, platform=False), SLIM)
+    assert before.hit[floor].sum() >= 0.8 * floor.sum() and not before.hit[~floor].any()
+    rate = 10.0
+    # the wall floats (no platform): a tilt limit of 90 deg keeps the nozzle from reaching
+    # under it
+    res = repair_orientation(
+        tp, SLIM, platform=False, max_turn_deg_per_mm=rate, tilt_limit_deg=90.0
+    )
+    assert res.hits_before == before.hits and res.hits_after == 0
+    assert res.converged and len(res.infeasible) == 0 and len(res.unresolved) == 0
+    assert set(res.repaired.tolist()) == set(np.flatnonzero(before.hit).tolist())
+    again = check_collisions(res.toolpath, PrintedPart(res.toolpath, platform=False), SLIM)
+    assert again.hits == 0
+    # the wall is untouched; repaired floor points lean less into the wall than asked
+    assert np.allclose(res.directions[~floor], tp.directions[~floor])
+    d0 = _angle(tp.directions, np.array([0, 0, 1.0]))
+    d1 = _angle(res.directions, np.array([0, 0, 1.0]))
+    assert (d1[res.repaired] < d0[res.repaired]).all()
+    # nearest the Eq. 12 direction: a little more lean (one step of the cap) collides
+    i = res.repaired
+    lean = d1[i] + math.radians(5.0)
+    more = np.stack([-np.sin(lean), np.zeros(len(i)), np.cos(lean)], axis=1)
+    tp_more = Toolpath(**{k: getattr(tp, k).copy() for k in tp.__dataclass_fields__})
+    tp_more.directions[i] = more
+    hit_more = check_collisions(tp_more, PrintedPart(tp_more, platform=False), SLIM, points=i)
+    assert hit_more.hit[i].mean() > 0.5
+    # the turn-rate bound holds along the whole path
+    assert res.max_turn_deg_per_mm <= rate * (1 + 1e-6)
+    tr = turn_per_mm(res.toolpath.points, res.directions)
+    assert tr[~res.toolpath.travel[1:]].max() <= rate * (1 + 1e-6)
+
+
+def test_the_repair_keeps_the_overhang_rule_where_it_binds():
+    tp = wall_then_floor(60.0)
+    floor = np.flatnonzero(tp.layer == 100)
+    up = np.tile([0, 0, 1.0], (len(tp), 1))  # the floor's layer normal; the caps centre there
+    kw = {"platform": False, "tilt_limit_deg": 90.0, "normals": up}
+    free = repair_orientation(tp, SLIM, **kw)
+    assert free.hits_after == 0
+    # an outward normal at the floor points that rules out the unconstrained choice: 150 deg
+    # from its mean direction, in the x-z plane
+    c = free.directions[free.repaired].mean(axis=0)
+    c /= np.linalg.norm(c)
+    t = math.atan2(c[0], c[2]) + math.radians(150)
+    out = np.full((len(tp), 3), np.nan)
+    out[floor] = [math.sin(t), 0, math.cos(t)]
+    assert (np.degrees(_angle(free.directions[floor], out[floor])) >= 135).any()
+    res = repair_orientation(tp, SLIM, outward=out, **kw)
+    assert res.hits_after == 0 and len(res.infeasible) == 0
+    ang = np.degrees(_angle(res.directions[floor], out[floor]))
+    assert (ang < 135).all()
+    assert res.overhang_after == 0 and res.max_turn_deg_per_mm <= 10 * (1 + 1e-6)
+
+
+def test_a_point_in_a_narrow_slot_is_infeasible_not_repaired():
+    tp = slot(3.0)
+    bottom = np.flatnonzero(tp.layer == 100)
+    res = repair_orientation(tp, Nozzle(), platform=False)
+    assert res.hits_before >= len(bottom) - 2
+    inf = set(res.infeasible.tolist())
+    assert inf and inf <= set(bottom.tolist())
+    assert not inf & set(res.repaired.tolist())
+    assert res.hits_after == len(res.infeasible) + len(res.unresolved)
+    assert np.array_equal(res.infeasible_layer, tp.layer[res.infeasible])
+    assert np.allclose(res.infeasible_points, tp.points[res.infeasible])
+    # every admissible sampled direction of an infeasible point collides
+    i = res.infeasible[len(res.infeasible) // 2]
+    C = cap_directions(60, 5)
+    part = PrintedPart(tp, platform=False)
+    p, _ = part.hits(
+        Nozzle(),
+        np.repeat(tp.points[i : i + 1], len(C), 0),
+        C,
+        np.full(len(C), i),
+        np.full(len(C), tp.thickness[i]),
+    )
+    assert (p >= 0).all()
+    # a wide slot has room: repaired
+    wide = repair_orientation(slot(40.0), Nozzle(), platform=False)
+    assert len(wide.infeasible) == 0 and wide.hits_after == 0
+
+
+def test_the_tilt_limit_is_respected():
+    tp = wall_then_floor(60.0)
+    res = repair_orientation(tp, SLIM, platform=False, tilt_limit_deg=50.0)
+    up_angle = np.degrees(_angle(res.directions, np.array([0, 0, 1.0])))
+    changed = res.changed
+    assert (up_angle[changed] <= 50 + 1e-6).all()
+
+
+def test_geometry_index_and_frames_follow_the_lifts():
+    n = 12
+    P = np.c_[np.arange(n, dtype=float), np.zeros(n), np.full(n, 0.5)]
+    N = np.tile([0, 0, 1.0], (n, 1))
+    tr = np.zeros(n, bool)
+    tr[[0, 6]] = True
+    geom = PathGeometry(
+        points=P,
+        normals=N,
+        mean_normals=N,
+        thickness=np.full(n, 0.5),
+        layer=np.zeros(n, np.int64),
+        island=np.zeros(n, np.int64),
+        travel=tr,
+        level=np.r_[np.zeros(6, np.int64), np.ones(6, np.int64)],
+        loop=np.zeros(n, np.int64),
+    )
+    tp = build_toolpath(geom, ToolpathParams(travel_lift=2.0))
+    idx = geometry_index(geom, tp)
+    assert len(tp) == n + 2 and np.array_equal(idx[[6, 7]], [5, 6])
+    normals, outward = path_frames(geom, tp)
+    assert np.allclose(normals, N[idx]) and np.isnan(outward).all()
+    short = Toolpath(**{k: getattr(tp, k)[:-1] for k in tp.__dataclass_fields__})
+    with pytest.raises(InputError, match="tp: 13 points"):
+        geometry_index(geom, short)
+    moved = Toolpath(**{k: getattr(tp, k).copy() for k in tp.__dataclass_fields__})
+    moved.points[3] += 1.0
+    with pytest.raises(InputError, match="not those"):
+        geometry_index(geom, moved)
+
+
+def test_bad_inputs_name_the_argument():
+    tp = wall_then_floor(10.0)
+    with pytest.raises(InputError, match="max_turn_deg_per_mm"):
+        repair_orientation(tp, SLIM, max_turn_deg_per_mm=0)
+    with pytest.raises(InputError, match="normals"):
+        repair_orientation(tp, SLIM, normals=np.zeros((3, 3)))
+    with pytest.raises(InputError, match="max_iter"):
+        repair_orientation(tp, SLIM, max_iter=0)
+    with pytest.raises(InputError, match="up"):
+        repair_orientation(tp, SLIM, up=(0, 0, 0))
