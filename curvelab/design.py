@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from curvelab import params as P
 from curvelab.errors import InputError
 from curvelab.estimate import (
     EstimateGeometry,
@@ -114,8 +115,8 @@ class OptimizeParams:
     thickness_tol: float = 0.01
     layer_budget: str | None = "geodesic"
     init_spread: float = 0.3
-    base_tol: float = 0.5
-    t_factor: float = 2.0
+    base_tol: float = P.BASE_TOL  # mm
+    t_factor: float = P.T_FACTOR
     estimate: EstimateParams = field(default_factory=EstimateParams)
 
     def __post_init__(self):

@@ -61,6 +61,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from curvelab import params as P
 from curvelab.errors import InputError
 from curvelab.meshops import boundary_faces
 
@@ -104,8 +105,8 @@ class EstimateParams:
     remesh_edge: float = 1.0  # mm, nozzle diameter (DESIGN "Remeshing")
     k1_vu: float = 6.0  # §3.1.3 (DESIGN's K1)
     k2_ve: float = 200.0  # mm^3, §3.1.3 (DESIGN's K2)
-    overhang_deg: float = 135.0  # §2.5.3
-    base_band: float = 0.5  # mm, DESIGN base_tol
+    overhang_deg: float = P.OVERHANG_DEG  # §2.5.3
+    base_band: float = P.BASE_TOL  # mm, DESIGN base_tol
     smoothing: int = 0  # Hessian averaging passes (level_set_curvatures); see the notes
     curvature_gain: float = 1.3  # estimated curvature x this before the C_V test; see the notes
 

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from curvelab import params as P
 from curvelab.errors import InputError
 from curvelab.tetmesh import TetMesh
 
@@ -74,9 +75,9 @@ class RBFParams:
         flat, ill-conditioned limit in these units, see the module notes).
     """
 
-    layer_height: float = 0.5  # dF, mm (DESIGN "Iso-values and thickness")
-    h_min: float = 0.1  # mm, §3.1.3
-    h_max: float = 0.9  # mm, §3.1.3
+    layer_height: float = P.LAYER_HEIGHT  # dF, mm (DESIGN "Iso-values and thickness")
+    h_min: float = P.H_MIN  # mm, §3.1.3
+    h_max: float = P.H_MAX  # mm, §3.1.3
     nb_min: int = 1  # §3.1.3
     nb_max: int = 10  # §3.1.3
     eps: float = 10.0  # on coordinates / bbox diagonal (§2.3 says 1: see the module notes)

@@ -37,6 +37,7 @@ import numpy as np
 
 from curvelab.errors import InputError
 from curvelab.meshops import boundary_edges, boundary_vertices, islands
+from curvelab.params import BASE_TOL, OVERHANG_DEG
 
 __all__ = [
     "Toolpath",
@@ -1057,7 +1058,7 @@ def print_time(tp: Toolpath, params: ToolpathParams = ToolpathParams()) -> dict:
 
 @dataclass(frozen=True, eq=False)
 class OverhangReport:
-    """Boundary points where P_V makes more than ``threshold_deg`` with the outward normal.
+    """Boundary points where P_V makes more than ``overhang_deg`` with the outward normal.
 
     Attributes
     ----------
@@ -1068,7 +1069,7 @@ class OverhangReport:
     angles_deg : (k,) float64 the angle there
     max_angle_deg : float, largest angle over all checked points
     per_layer : dict layer index -> count (layers with violations only)
-    threshold_deg : float
+    overhang_deg : float
     """
 
     checked: int
@@ -1078,7 +1079,7 @@ class OverhangReport:
     angles_deg: np.ndarray
     max_angle_deg: float
     per_layer: dict
-    threshold_deg: float
+    overhang_deg: float
 
 
 def _surface_without_base(mesh, base_tol: float):
@@ -1098,14 +1099,14 @@ def overhang_check(
     alpha: float = 0.0,
     beta: float = 1.0,
     mean_normal_scope: str = "layer",
-    threshold_deg: float = 135.0,
-    base_tol: float = 0.5,
+    overhang_deg: float = OVERHANG_DEG,
+    base_tol: float = BASE_TOL,
 ) -> OverhangReport:
     """Test P_V (Eq. 12) at every layer-boundary vertex against the part's outward normal.
 
     The outward normal is that of the model's boundary triangle nearest to the vertex (faces on
     the platform, all three vertices within ``base_tol`` of it, are left out: the platform holds
-    them). A violation is an angle above ``threshold_deg`` (paper: 135 deg).
+    them). A violation is an angle above ``overhang_deg`` (paper: 135 deg).
 
     Parameters
     ----------
@@ -1143,13 +1144,13 @@ def overhang_check(
             np.zeros(0),
             0.0,
             {},
-            float(threshold_deg),
+            float(overhang_deg),
         )
     P, D, L = np.vstack(pts), np.vstack(pv), np.concatenate(lay)
     _, fi, _ = igl.point_mesh_squared_distance(P, mesh.V, Fb)
     cosang = np.clip(np.einsum("ij,ij->i", D, nrm[fi]), -1.0, 1.0)
     ang = np.degrees(np.arccos(cosang))
-    bad = ang > threshold_deg
+    bad = ang > overhang_deg
     per = {}
     for k, c in zip(*np.unique(L[bad], return_counts=True), strict=True):
         per[int(k)] = int(c)
@@ -1161,7 +1162,7 @@ def overhang_check(
         angles_deg=ang[bad],
         max_angle_deg=float(ang.max()),
         per_layer=per,
-        threshold_deg=float(threshold_deg),
+        overhang_deg=float(overhang_deg),
     )
 
 

@@ -174,7 +174,7 @@ def nozzle_browser(geom, *, params=None, layer=None, layers=None, mesh=None, eve
             )
             here = rep.layer == k
             text += (
-                f"; overhang check (P_V vs the outward normal > {rep.threshold_deg:g} deg): "
+                f"; overhang check (P_V vs the outward normal > {rep.overhang_deg:g} deg): "
                 f"{rep.violations} violations in all layers, {int(here.sum())} on this one"
             )
             if here.any():
