@@ -804,6 +804,11 @@ class OrientResult:
     evaluated: tuple
     report: CollisionReport
 
+    @property
+    def excluded(self) -> tuple:
+        """``(alpha, violations)`` of the values the overhang bound ruled out, by alpha."""
+        return tuple(sorted((a, v) for a, h, v in self.evaluated if h is None))
+
 
 def auto_orient(
     geom,

@@ -221,17 +221,42 @@ def _admissible(dirs, up, outward, tilt_rad, over_rad):
 
 
 def _free(part, nozzle, tips, axes, when, lower, tol):
-    """Whether the nozzle at each query meets nothing: no bead, and above the platform."""
-    p, _ = part.hits(nozzle, tips, axes, when, lower, tolerance=tol)
+    """Whether the nozzle at each query meets nothing (no bead, and above the platform), and a
+    bead point inside it where it meets one (NaN otherwise)."""
+    p, wit = part.hits(nozzle, tips, axes, when, lower, tolerance=tol)
     ok = p < 0
     if part.platform:
         ok &= _lowest(nozzle, tips, axes, part.up) - part.floor >= -tol
-    return ok
+    return ok, wit
+
+
+def _contains(nozzle, tips, axes, W, lower, tol):
+    """Whether any of the points ``W (k,w,3)`` (NaN: none) lies inside the nozzle at each query
+    deeper than ``tol`` (plus 1e-6 mm) and higher than ``lower`` over its tip plane: then the
+    query certainly meets the bead that point lies on."""
+    eps = 1e-6
+    X = W - tips[:, None, :]
+    a = np.einsum("kwj,kj->kw", X, axes)
+    r2 = np.einsum("kwj,kwj->kw", X, X) - a * a
+    with np.errstate(invalid="ignore"):
+        rho = nozzle.radius(a) - tol - eps
+        inside = (
+            (a > np.maximum(lower, tol)[:, None] + eps)
+            & (a < nozzle.height - tol - eps)
+            & (rho > 0)
+            & (r2 < rho * rho)
+        )
+    return np.where(np.isnan(a), False, inside).any(axis=1)
 
 
 def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, lower):
     """First free admissible direction per point, nearest ``target`` (``target`` itself, then
-    the sampled cap around ``centre``); NaN rows where none."""
+    the sampled cap around ``centre``); NaN rows where none.
+
+    Candidates below the platform go first (a closed form); a candidate that holds a bead
+    point found inside an earlier candidate of the same point collides without a tree walk;
+    the rest are checked in growing batches in rank order.
+    """
     cap = cap_directions(params["cap"], params["step"])
     u, v = _frame(centre)
     dirs = (
@@ -241,29 +266,51 @@ def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, low
     )
     # the target itself first, where it lies in the cap
     dirs = np.concatenate([target[:, None, :], dirs], axis=1)
+    k, m = dirs.shape[:2]
     ok = _admissible(dirs, up, outward, params["tilt"], params["over"])
     ok[:, 0] &= _angle(target, centre) <= math.radians(params["cap"]) + 1e-12
+    tips_all = np.asarray(tp.points, float)[pts]
+    if part.platform:
+        low = _lowest(nozzle, np.repeat(tips_all, m, 0), dirs.reshape(-1, 3), part.up)
+        ok &= (low - part.floor >= -tol).reshape(k, m)
     cost = np.where(ok, _angle(dirs, target[:, None, :]), np.inf)
     order = np.argsort(cost, axis=1, kind="stable")
     n_ok = ok.sum(axis=1)
-    out = np.full((len(pts), 3), np.nan)
+    out = np.full((k, 3), np.nan)
+    n_wit = 16
+    wit = np.full((k, n_wit, 3), np.nan)
+    n_seen = np.zeros(k, np.int64)
     open_ = np.flatnonzero(n_ok > 0)
     start, size = 0, 4
-    m = dirs.shape[1]
     while len(open_) and start < m:
         cols = order[open_, start : start + size]  # (o, s)
         valid = np.arange(start, min(start + size, m))[None, :] < n_ok[open_, None]
         oi, cj = np.nonzero(valid)
-        cand = dirs[open_[oi], cols[oi, cj]]
-        i = pts[open_[oi]]
-        free = _free(part, nozzle, tp.points[i], cand, i, lower[open_[oi]], tol)
+        pi = open_[oi]
+        cand = dirs[pi, cols[oi, cj]]
+        free = np.zeros(len(oi), bool)
+        known = _contains(nozzle, tips_all[pi], cand, wit[pi], lower[pi], tol)
+        q = np.flatnonzero(~known)
+        if len(q):
+            i = pts[pi[q]]
+            f, w = _free(part, nozzle, tips_all[pi[q]], cand[q], i, lower[pi[q]], tol)
+            free[q] = f
+            hit = np.flatnonzero(~f & np.isfinite(w[:, 0]))
+            # remember a few bead points inside per point (round robin)
+            j = pi[q[hit]]
+            o = np.argsort(j, kind="stable")
+            j, wh = j[o], w[hit][o]
+            rank = np.arange(len(j)) - np.searchsorted(j, j, side="left")
+            keep = rank >= np.bincount(j, minlength=k)[j] - n_wit  # the last n_wit per point
+            slot = (n_seen[j] + rank) % n_wit
+            wit[j[keep], slot[keep]] = wh[keep]
+            n_seen += np.bincount(j, minlength=k)
         first = np.full(len(open_), -1)
         # the first free column per point (columns are in rank order)
         fi = np.flatnonzero(free)
         if len(fi):
-            rows = oi[fi]
             best = np.full(len(open_), np.iinfo(np.int64).max)
-            np.minimum.at(best, rows, cj[fi])
+            np.minimum.at(best, oi[fi], cj[fi])
             first = np.where(best < np.iinfo(np.int64).max, best, -1)
         got = first >= 0
         g = np.flatnonzero(got)
@@ -488,7 +535,7 @@ def repair_orientation(
         chk = moved[tested[moved] & ~fixed[moved] & ~infeasible[moved]]
         new_bad = np.zeros(0, np.int64)
         if len(chk):
-            free = _free(part, nozzle, tp.points[chk], D[chk], chk, lower_all[chk], tolerance)
+            free, _ = _free(part, nozzle, tp.points[chk], D[chk], chk, lower_all[chk], tolerance)
             new_bad = np.union1d(chk[~free], inadmissible(chk, D))
         # repaired neighbours that turn too fast: their run of repaired points is searched
         # again, each nearest the mean direction of its neighbours in the run

@@ -328,3 +328,19 @@ def test_auto_orient_finds_the_smallest_alpha_without_hits():
     tp = build_toolpath(geom, params, alpha=below, beta=1 - below)
     assert check_collisions(tp, part, slim).hits > 0
     assert res.evaluated[0][0] == 0.0 and len(res.evaluated) <= 5 + 2 * 5
+
+
+def test_orient_result_lists_the_alphas_the_overhang_bound_ruled_out():
+    from curvelab.collision import OrientResult
+
+    ev = ((0.0, 5, 10), (1.0, None, 40), (0.5, 3, 12), (0.75, None, 30))
+    res = OrientResult(
+        alpha=0.5,
+        beta=0.5,
+        hits=3,
+        overhang_violations=12,
+        baseline_violations=10,
+        evaluated=ev,
+        report=None,
+    )
+    assert res.excluded == ((0.75, 30), (1.0, 40))
