@@ -199,10 +199,61 @@ def test_model_command_writes_a_tet_file(tmp_path, capsys):
 
 def test_compare_adds_an_rbf_column(slab, tmp_path, capsys):
     out = tmp_path / "cmp"
-    args = ["compare", str(slab), "--methods", "geodesic,rbf", "--nb", "2", "--pop", "4",
-            "--gens", "1", "--out", str(out)]
+    args = [
+        "compare",
+        str(slab),
+        "--methods",
+        "geodesic,rbf",
+        "--nb",
+        "2",
+        "--pop",
+        "4",
+        "--gens",
+        "1",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     table = (out / "compare.md").read_text()
     assert "| geodesic |" in table and "| rbf |" in table
     assert main(["compare", str(slab), "--methods", "rbf,voronoi", "--out", str(out)]) == 2
     assert "unknown method 'voronoi'" in capsys.readouterr().err
+
+
+def test_hints_for_a_unit_scale_part_and_an_unprintable_layer_height(tmp_path, capsys):
+    V, T = box_mesh(3, 3, 3, size=(2.0, 2.0, 2.0))  # a 2 mm part: metres or unit scale?
+    write_tet(tmp_path / "tiny.tet", V, T)
+    assert main(["slice", str(tmp_path / "tiny.tet"), "--out", str(tmp_path / "r")]) == 0
+    err = capsys.readouterr().err
+    assert "only 2 mm tall" in err and "--scale" in err
+    V, T = box_mesh(3, 3, 8, size=(6.0, 6.0, 40.0))
+    write_tet(tmp_path / "tall.tet", V, T)
+    argv = [
+        "slice",
+        str(tmp_path / "tall.tet"),
+        "--layer-height",
+        "1.5",
+        "--out",
+        str(tmp_path / "t"),
+    ]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "outside the printable range [0.1, 0.9]" in err and "only" not in err
+
+
+def test_alpha_out_of_range_names_alpha(tmp_path, capsys):
+    V, T = box_mesh(3, 3, 8, size=(6.0, 6.0, 4.0))
+    write_tet(tmp_path / "m.tet", V, T)
+    assert main(["slice", str(tmp_path / "m.tet"), "--out", str(tmp_path / "r")]) == 0
+    argv = ["toolpath", str(tmp_path / "r"), "--alpha", "1.5", "--out", str(tmp_path / "tp")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--alpha: must be within [0, 1]" in err and "beta" not in err.split("(")[0]
+
+
+def test_up_minus_z_as_the_help_writes_it(tmp_path, capsys):
+    V, T = box_mesh(3, 3, 8, size=(6.0, 6.0, 4.0))
+    write_tet(tmp_path / "m.tet", V, T)
+    argv = ["slice", str(tmp_path / "m.tet"), "--up", "-z", "--method", "planar"]
+    assert main([*argv, "--out", str(tmp_path / "r")]) == 0
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["model"]["up"] == [0, 0, -1]

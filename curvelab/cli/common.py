@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
+
+import numpy as np
 
 from curvelab.errors import InputError
 from curvelab.field import Field
@@ -59,7 +62,38 @@ def load_model_from_args(args) -> TetMesh:
 
     if args.target_tets is not None and args.target_tets < 100:
         raise InputError(f"--target-tets: expected at least 100, got {args.target_tets}")
-    return load_model(args.model, up=args.up, scale=args.scale, target_tets=args.target_tets)
+    mesh = load_model(args.model, up=args.up, scale=args.scale, target_tets=args.target_tets)
+    for line in input_hints(mesh, getattr(args, "layer_height", None)):
+        print(f"curvelab: warning: {line}", file=sys.stderr)
+    return mesh
+
+
+#: a part shorter than this many layers is most likely in metres or unit-scaled
+MIN_LAYERS_HINT = 20
+
+
+def input_hints(mesh: TetMesh, layer_height=None) -> list[str]:
+    """Warnings for inputs that are valid but probably not what the user meant."""
+    from curvelab import params as P
+
+    lh = P.LAYER_HEIGHT if layer_height is None else float(layer_height)
+    hints = []
+    height = float(mesh.height.max()) if mesh.n_vertices else 0.0
+    if lh > 0 and height < MIN_LAYERS_HINT * lh:
+        size = float(np.max(mesh.V.max(0) - mesh.V.min(0)))
+        guess = 100.0 / size if size > 0 else 1.0
+        hints.append(
+            f"{mesh.source}: the part is only {height:.3g} mm tall along up "
+            f"({height / lh:.3g} layers of {lh:g} mm); is it in metres or unit-scaled? "
+            f"coordinates are read as mm: use --scale (e.g. --scale {guess:.3g} for a "
+            f"100 mm part)"
+        )
+    if layer_height is not None and not (P.H_MIN <= lh <= P.H_MAX):
+        hints.append(
+            f"--layer-height {lh:g} mm is outside the printable range [{P.H_MIN:g}, "
+            f"{P.H_MAX:g}] mm (paper §3.1.3); the thickness checks will flag most layers"
+        )
+    return hints
 
 
 def load_run(run_dir) -> tuple[TetMesh, Field, dict]:

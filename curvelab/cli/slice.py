@@ -141,11 +141,11 @@ def cmd_info(args) -> int:
 
 def cmd_slice(args) -> int:
     from curvelab.folders.run import write_run
-    from curvelab.outputs import atomic_dir, check_output_path
+    from curvelab.outputs import atomic_dir, check_output_dir
     from curvelab.pipeline import slice_model
 
     params = slice_params_from_args(args)
-    out = check_output_path(args.out)
+    out = check_output_dir(args.out, kind="run", inputs=[args.model], overwrite=args.overwrite)
     png = check_output_file(args.png, ".png", "--png") if args.png else None
     if png is not None and png.resolve().parent == out.resolve():
         raise InputError("--png: give a path outside the output folder (it is replaced whole)")
