@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -32,6 +33,8 @@ from curvelab.errors import InputError
 from curvelab.folders._common import read_summary, stamp, to_json
 
 __all__ = ["KIND", "FORMAT", "JobSpec", "run_job", "report_markdown"]
+
+log = logging.getLogger(__name__)
 
 KIND = "job"
 FORMAT = 1
@@ -300,9 +303,12 @@ def _stage_robot(st: _State) -> None:
 
 def _stage_pictures(st: _State) -> None:
     try:
-        from curvelab import viz
-    except ImportError:  # viz extra not installed: the report goes without pictures
+        import pyvista  # noqa: F401
+    except ImportError:  # the viz extra is not installed: the report goes without pictures
+        log.warning("pyvista not installed: report.md without pictures (pip install curvelab[viz])")
         return
+    from curvelab import viz
+
     viz.render_run(st.tmp / "run", st.tmp / "layers.png")
     if hasattr(viz, "render_toolpath"):
         viz.render_toolpath(st.tmp / "toolpath", st.tmp / "toolpath.png")
