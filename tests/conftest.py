@@ -88,3 +88,19 @@ def kitten() -> TetMesh:
         up=parse_up("+y"),
         source="kitten_tet.mesh",
     )
+
+
+def box_file(folder: Path, name: str, nx: int, ny: int, nz: int, size) -> Path:
+    """A box tet mesh written as ``folder/name`` (.tet)."""
+    from curvelab.io import write_tet
+
+    V, T = box_mesh(nx, ny, nz, size=size)
+    path = Path(folder) / name
+    write_tet(path, V, T)
+    return path
+
+
+@pytest.fixture
+def slab(tmp_path) -> Path:
+    """A 6 x 6 x 4 mm box as a .tet file (8 planar layers at 0.5 mm)."""
+    return box_file(tmp_path, "slab.tet", 3, 3, 8, (6.0, 6.0, 4.0))

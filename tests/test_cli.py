@@ -11,14 +11,6 @@ from curvelab.folders.run import load_run
 from curvelab.io import write_tet
 
 
-@pytest.fixture
-def slab(tmp_path):
-    V, T = box_mesh(3, 3, 8, size=(6.0, 6.0, 4.0))
-    path = tmp_path / "slab.tet"
-    write_tet(path, V, T)
-    return path
-
-
 def test_slice_planar_slab_writes_a_complete_run(slab, tmp_path, capsys):
     out = tmp_path / "run"
     assert (

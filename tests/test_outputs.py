@@ -16,14 +16,6 @@ from curvelab.io import write_tet
 from curvelab.outputs import MARKER, atomic_dir, check_output_path, folder_kind
 
 
-@pytest.fixture
-def slab(tmp_path):
-    V, T = box_mesh(3, 3, 8, size=(6.0, 6.0, 4.0))
-    path = tmp_path / "slab.tet"
-    write_tet(path, V, T)
-    return path
-
-
 def slice_cmd(model, out, *extra):
     return ["slice", str(model), "--method", "planar", "--out", str(out), *extra]
 

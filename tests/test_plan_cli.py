@@ -4,17 +4,14 @@ import json
 
 import pytest
 
-from conftest import box_mesh
+from conftest import box_file, box_mesh
 from curvelab.cli import main
 from curvelab.io import write_tet
 
 
 @pytest.fixture
 def part(tmp_path):
-    V, T = box_mesh(4, 4, 6, size=(16.0, 16.0, 6.0))
-    path = tmp_path / "part.tet"
-    write_tet(path, V, T)
-    return path
+    return box_file(tmp_path, "part.tet", 4, 4, 6, (16.0, 16.0, 6.0))
 
 
 def plan(part, out, *extra):

@@ -18,7 +18,7 @@ import os
 import time
 from pathlib import Path
 
-from curvelab.cli.common import add_model_args, load_model_from_args
+from curvelab.cli.common import add_model_args, load_model_from_args, rbf_params
 from curvelab.errors import InputError
 
 __all__ = ["register", "cmd_metrics", "cmd_compare"]
@@ -222,21 +222,6 @@ def cmd_metrics(args) -> int:
     return 0
 
 
-def _rbf_params(args, slice_params):
-    from curvelab.optimize import OptimizeParams
-    from curvelab.rbf import RBFParams
-
-    return OptimizeParams(
-        rbf=RBFParams(layer_height=slice_params.layer_height),
-        nb=(args.nb, args.nb),
-        pop_size=args.pop,
-        n_gen=args.gens,
-        seed=args.seed,
-        base_tol=slice_params.base_tol,
-        t_factor=slice_params.t_factor,
-    )
-
-
 def cmd_compare(args) -> int:
     from dataclasses import asdict
 
@@ -254,7 +239,9 @@ def cmd_compare(args) -> int:
     if len(set(methods)) != len(methods):
         raise InputError(f"--methods: {args.methods!r} names a method twice")
     params, sp = _params(args), _slice_params("geodesic", args.layer_height)
-    rbf = _rbf_params(args, sp) if "rbf" in methods else None
+    rbf = None
+    if "rbf" in methods:
+        rbf = rbf_params(sp, nb=args.nb, pop=args.pop, gens=args.gens, seed=args.seed)
     out = Path(args.out) if args.out else Path("out") / f"compare_{Path(args.model).stem}"
     where = {"kind": "compare", "inputs": [args.model], "overwrite": args.overwrite}
     check_output_dir(out, **where)

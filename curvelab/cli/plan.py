@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from curvelab.cli.common import add_model_args, add_out_args
+from curvelab.cli.common import add_model_args, add_out_args, rbf_params
 from curvelab.cli.slice import add_slice_args
 from curvelab.cli.toolpath import add_machine_args, add_toolpath_args
 
@@ -59,18 +59,7 @@ def spec_from_args(args):
     )
     rbf = None
     if args.method == "rbf":
-        from curvelab.optimize import OptimizeParams
-        from curvelab.rbf import RBFParams
-
-        budget = {"pop_size": args.pop, "n_gen": args.gens}
-        budget = {k: v for k, v in budget.items() if v is not None}
-        rbf = OptimizeParams(
-            rbf=RBFParams(layer_height=args.layer_height),
-            seed=args.seed,
-            base_tol=args.base_tol,
-            t_factor=args.t_factor,
-            **budget,
-        )
+        rbf = rbf_params(sp, pop=args.pop, gens=args.gens, seed=args.seed)
     tpp, nozzle, orient = params_from_args(args)
     return JobSpec(
         model=args.model,
