@@ -166,7 +166,8 @@ def _pymeshlab_remesh(V, F, target_edge, iterations, feature_deg):
 def _orient_like(V2, F2, N_orig_at_face):
     """Flip whole connected components of (V2,F2) whose area-weighted normals disagree with the
     original normals sampled at their faces (the remesher keeps a consistent orientation within
-    a component; which way it points is checked here)."""
+    a component; which way it points is checked here). Returns the faces and their island
+    labels (:func:`curvelab.meshops.face_islands`, unchanged by the flips)."""
 
     comp = face_islands(F2)
     c = np.cross(V2[F2[:, 1]] - V2[F2[:, 0]], V2[F2[:, 2]] - V2[F2[:, 0]])
@@ -174,27 +175,34 @@ def _orient_like(V2, F2, N_orig_at_face):
     flip = vote[comp] < 0
     F2 = F2.copy()
     F2[flip] = F2[flip][:, [0, 2, 1]]
-    return F2
+    return F2, comp
 
 
 def _remesh(layer: Layer, target_edge: float, iterations: int, feature_deg: float, boundary_tol):
     """Returns (layer, reason): reason is None on success, else why the input came back as is."""
+    out, reason, _ = _remesh_with_islands(layer, target_edge, iterations, feature_deg, boundary_tol)
+    return out, reason
+
+
+def _remesh_with_islands(layer, target_edge, iterations, feature_deg, boundary_tol):
+    """:func:`_remesh` and the face island labels of the result when they were computed on the
+    way (None otherwise), so that callers that count islands need not walk the faces again."""
     import igl
 
     layer = canonical_layer(layer, loops=False)
     reason = remesh_status(layer, target_edge)
     if reason is not None:
-        return replace(layer, boundary_loops=boundary_loops(layer.F)), reason
+        return replace(layer, boundary_loops=boundary_loops(layer.F)), reason, None
     V = np.ascontiguousarray(layer.V, dtype=np.float64)
     F = np.ascontiguousarray(layer.F, dtype=np.int64)
     try:
         V2, F2 = _pymeshlab_remesh(V, F, target_edge, iterations, feature_deg)
     except Exception as exc:  # the backend rejects some broken inputs; report, never crash
         layer = replace(layer, boundary_loops=boundary_loops(layer.F))
-        return layer, f"remesher failed: {exc}".splitlines()[0]
+        return layer, f"remesher failed: {exc}".splitlines()[0], None
     if len(F2) < MIN_FACES:
         layer = replace(layer, boundary_loops=boundary_loops(layer.F))
-        return layer, f"remeshing left {len(F2)} triangles"
+        return layer, f"remeshing left {len(F2)} triangles", None
 
     # Boundary back onto the original polyline (VCG smooths boundary vertices along the border
     # and reprojects them onto the surface, which can pull them inside by a sagitta).
@@ -212,7 +220,7 @@ def _remesh(layer: Layer, target_edge: float, iterations: int, feature_deg: floa
     vi, fi = fi_all[: len(V2)], fi_all[len(V2) :]
     C = C_all[: len(V2)]
     N_orig, _ = face_normals(V, F)
-    F2 = _orient_like(V2, F2, N_orig[fi])
+    F2, islands = _orient_like(V2, F2, N_orig[fi])
 
     tri = F[vi]
     W = igl.barycentric_coordinates(C, V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]])
@@ -240,8 +248,8 @@ def _remesh(layer: Layer, target_edge: float, iterations: int, feature_deg: floa
         dev = boundary_deviation(layer, out)
         if dev > boundary_tol:
             layer = replace(layer, boundary_loops=boundary_loops(layer.F))
-            return layer, f"boundary moved {dev:.3g} mm (> {boundary_tol:g})"
-    return out, None
+            return layer, f"boundary moved {dev:.3g} mm (> {boundary_tol:g})", None
+    return out, None, islands
 
 
 def remesh_layer(
