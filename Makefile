@@ -20,7 +20,7 @@ demo: $(STAMP)
 	$(BIN)/curvelab plan data/ring_genus1.tet --gcode --robot --out out/demo --overwrite
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	CURVELAB_DATA=$(abspath $(SHARED)) $(BIN)/python -m pytest -q
 
 data: $(STAMP)
 	$(BIN)/curvelab model bundled
