@@ -185,6 +185,45 @@ def test_viz_has_every_name_the_cli_notebooks_and_tests_use():
         "nozzle_browser", "show_toolpath", "collision_browser", "plot_orient_search",
         "plot_collisions_per_layer", "plot_robot_plan", "robot_browser", "tables_beside_paper",
         "plot_tables", "table_orderings", "layer_browser", "PAPER_TABLE1", "PAPER_TABLE2",
+        "notebook_progress", "gallery",
     }  # fmt: skip
     assert used <= set(viz.__all__)
     assert callable(viz._on_main_thread)
+
+
+def test_rbf_value_sliders_are_full_width_in_two_columns():
+    from tests.conftest import box_mesh
+
+    V, T = box_mesh(3, 3, 3, size=(20.0, 20.0, 20.0))
+    mesh = TetMesh.from_arrays(V, T, up="+z", source="box")
+    centres = mesh.V[mesh.T].mean(1)[:10]
+    _, controls = viz.rbf_browser(mesh, centres, [1.0] * 10, n_centres=4)
+    nb, grid, info = controls.children
+    assert grid.layout.grid_template_columns == "repeat(2, minmax(0, 1fr))"
+    assert len(grid.children) == 10
+    for s in (nb, *grid.children):
+        assert s.layout.width == "100%" and s.style.description_width == "initial"
+    assert [s.disabled for s in grid.children] == [False] * 4 + [True] * 6
+
+
+def test_notebook_set_up_keeps_trame_vtklocal_quiet(monkeypatch, capsys, tmp_path):
+    wasm = pytest.importorskip("trame_vtklocal.module.wasm")
+    monkeypatch.setattr(wasm, "print", print, raising=False)  # as the package ships it
+    monkeypatch.setenv("VTK_WASM_DIR_OVERRIDE", str(tmp_path))
+    wasm.register_wasm(str(tmp_path / "serve"), wasm_bits="wasm32")
+    assert "Using wasm_dir" in capsys.readouterr().out  # what every 3D cell showed, twice
+    import pyvista as pv
+
+    old = pv.global_theme.jupyter_backend
+    try:
+        viz.setup_notebook("trame")
+    finally:
+        pv.set_jupyter_backend(old)
+    wasm.register_wasm(str(tmp_path / "serve"), wasm_bits="wasm32")
+    wasm.register_wasm(str(tmp_path / "serve"), wasm_bits="wasm64")
+    assert capsys.readouterr().out == ""
+
+
+def test_notebook_progress_always_shows_a_bar(capsys):
+    assert list(viz.notebook_progress(range(3), desc="layers")) == [0, 1, 2]
+    assert "layers" in capsys.readouterr().err

@@ -72,7 +72,22 @@ const context = await chromium.launchPersistentContext(userDir, {
   executablePath: chromiumPath, headless: true, args, timeout: 60000,
   viewport: { width: 1400, height: 1700 }, deviceScaleFactor: 1,
 });
-const watchdog = setTimeout(() => { log('FAIL watchdog: trial ran past 8 min'); process.exit(1); }, 480000);
+const watchdogMs = runTimeout + 240000;
+const watchdog = setTimeout(() => {
+  log(`FAIL watchdog: trial ran past ${watchdogMs / 60000} min`);
+  writeResult(1);
+  process.exit(1);
+}, watchdogMs);
+// what the notebook should show: a 3D view if a cell calls .show(), a slider if one returns controls
+const nbJson = JSON.parse(fs.readFileSync(path.join(here, '..', 'notebooks', notebook), 'utf8'));
+const nbSource = nbJson.cells.filter((c) => c.cell_type === 'code')
+  .map((c) => (Array.isArray(c.source) ? c.source.join('') : c.source)).join('\n');
+const wantsView = /\.show\(\)/.test(nbSource);
+const wantsSlider = /\bcontrols\b|_slider\(/.test(nbSource);
+// console errors; the trame client's launcher probe (below) is counted apart
+const consoleErrors = [];
+let launcherProbe = 0;
+const summary = { cells: '', view: wantsView ? 'not painted' : 'none (no 3D cell)', slider: wantsSlider ? 'not moved' : 'none (no slider)', redraw: '' };
 let status = 1;
 try {
   await context.route('**/*', (route) => {
@@ -84,11 +99,24 @@ try {
     return route.continue();
   });
   const page = context.pages()[0] || (await context.newPage());
-  page.on('console', (m) => { if (['error', 'warning'].includes(m.type())) log(`console.${m.type()}:`, m.text().slice(0, 300)); });
-  page.on('pageerror', (e) => log('pageerror:', String(e).slice(0, 300)));
+  page.on('console', (m) => {
+    if (!['error', 'warning'].includes(m.type())) return;
+    log(`console.${m.type()}:`, m.text().slice(0, 300));
+    // Chromium's own line for the 405 of the launcher probe: counted with the probe
+    if (m.type() === 'error' && !/status of 405/.test(m.text())) consoleErrors.push(m.text().slice(0, 200));
+  });
+  page.on('pageerror', (e) => { log('pageerror:', String(e).slice(0, 300)); consoleErrors.push(String(e).slice(0, 200)); });
   page.on('requestfailed', (r) => log('requestfailed:', r.url().slice(0, 200), r.failure()?.errorText ?? ''));
   page.on('dialog', (d) => d.dismiss());
-  page.on('response', (r) => { if (r.status() >= 400) log(`HTTP ${r.status()}:`, r.request().method(), r.url().slice(0, 200)); });
+  page.on('response', (r) => {
+    if (r.status() < 400) return;
+    log(`HTTP ${r.status()}:`, r.request().method(), r.url().slice(0, 200));
+    // trame-client with no sessionURL first POSTs to <base>/paraview/ (the ParaViewWeb
+    // launcher protocol); trame's aiohttp server has no launcher and answers 405, and the client
+    // then connects to ws://<host>/ws. Harmless: counted apart from the console errors.
+    if (r.status() === 405 && r.request().method() === 'POST' && /\/paraview\/$/.test(r.url())) launcherProbe += 1;
+    else consoleErrors.push(`HTTP ${r.status()} ${r.request().method()} ${r.url().slice(0, 120)}`);
+  });
 
   const gl = await page.evaluate(() => {
     const c = document.createElement('canvas');
@@ -124,7 +152,6 @@ try {
   await page.getByRole('menuitem', { name: /^Run All Cells/ }).click();
   const t0 = Date.now();
   log('Run All Cells clicked');
-  const nbJson = JSON.parse(fs.readFileSync(path.join(here, '..', 'notebooks', notebook), 'utf8'));
   const nCode = nbJson.cells.filter((c) => c.cell_type === 'code').length;
   // done when every code cell's prompt shows [n]: (not [*]: nor [ ]:)
   const tr = Date.now();
@@ -137,10 +164,11 @@ try {
     }, nCode);
     if (!done) await sleep(1000);
   }
-  await Promise.resolve(done ? undefined : Promise.reject(new Error('timeout'))).then(
-    () => check('all code cells ran', true, `${nCode} cells in ${((Date.now() - t0) / 1000).toFixed(1)} s`),
-    () => check('all code cells ran', false, `not all ${nCode} cells finished in ${runTimeout / 1000} s`),
-  );
+  const nRan = await page.evaluate(() => [...document.querySelectorAll('.jp-NotebookPanel .jp-CodeCell .jp-InputPrompt')]
+    .filter((p) => /\[\d+\]/.test(p.textContent)).length);
+  summary.cells = `${nRan}/${nCode} cells ran (${((Date.now() - t0) / 1000).toFixed(0)} s)`;
+  check('all code cells ran', done, done ? `${nCode} cells in ${((Date.now() - t0) / 1000).toFixed(1)} s`
+    : `${nRan} of ${nCode} cells finished in ${runTimeout / 1000} s`);
   const errors = await page.locator('.jp-OutputArea-output[data-mime-type="application/vnd.jupyter.stderr"], .jp-RenderedText[data-mime-type="application/vnd.jupyter.error"]').allInnerTexts();
   const tracebacks = errors.filter((e) => /Error|Traceback/.test(e));
   check('no traceback in the outputs', tracebacks.length === 0, tracebacks.map((e) => e.slice(0, 400)).join(' | '));
@@ -149,7 +177,12 @@ try {
 
   // the trame view: an iframe whose src is the trame server's index.html; with several, the
   // first one after the slider (the view the slider redraws)
-  const hasFrame = await page.locator('iframe.pyvista').first().waitFor({ timeout: 30000 }).then(() => true, () => false);
+  const hasFrame = await page.locator('iframe.pyvista').first().waitFor({ timeout: wantsView ? 30000 : 3000 }).then(() => true, () => false);
+  if (!hasFrame && !wantsView) {
+    await page.screenshot({ path: shot('1_page'), fullPage: false });
+    check('no 3D view expected (no .show() cell)', true);
+    throw new Error('no 3D view in this notebook: nothing more to check');
+  }
   const nFrames = await page.locator('iframe.pyvista').count();
   const frameIndex = await page.evaluate(() => {
     const slider = document.querySelector('.jp-OutputArea-output .widget-slider');
@@ -186,16 +219,21 @@ try {
     }
     await sleep(2000);
   }
+  if (first && isPainted(first.stats)) summary.view = 'view painted';
   check('trame 3D view painted', first && isPainted(first.stats),
     first ? `${describe(first.stats)}, in ${((Date.now() - tv) / 1000).toFixed(1)} s` : 'no canvas/img in the iframe');
   await sleep(3000); // let a server image update / client switch settle
   first = await painted();
   fs.writeFileSync(shot('2_view_before'), first.buf);
+  if (!wantsSlider && (await page.locator('.jp-OutputArea-output .widget-slider').count()) === 0) {
+    check('no slider expected (no controls in the notebook)', true);
+    throw new Error('no slider in this notebook: nothing more to check');
+  }
   const sliderCell = page.locator('.jp-OutputArea-output .widget-slider').first();
   await sliderCell.scrollIntoViewIfNeeded().catch(() => {});
   await page.screenshot({ path: shot('1_page_before') });
   const readout = page.locator('.widget-slider .widget-readout').first();
-  const before = (await readout.innerText().catch(() => '')).trim();
+  const before = (await readout.innerText({ timeout: 10000 }).catch(() => '')).trim();
 
   // move the slider: click its handle, press ArrowRight
   const handle = page.locator('.widget-slider .noUi-handle').first();
@@ -210,8 +248,9 @@ try {
     }
     await page.mouse.click(5, 5); // blur: continuous_update=False sends on change
   }
-  const after = (await readout.innerText().catch(() => '')).trim();
+  const after = (await readout.innerText({ timeout: 10000 }).catch(() => '')).trim();
   check('slider value changed', hasSlider && after !== before, `${before} -> ${after}`);
+  if (hasSlider && after !== before) summary.slider = `slider moved ${before} -> ${after}`;
   // wait (bounded) for the kernel to redraw: the view changed, is painted, and holds still
   // (each ArrowRight sends one value, so the view steps through the layers before it settles)
   let second = null;
@@ -234,6 +273,7 @@ try {
   check('3D view still painted after the slider moved', isPainted(second.stats), describe(second.stats));
   check('3D view changed after the slider moved, and settled', diff.changed > CHANGED && settled,
     `${(100 * diff.changed).toFixed(2)} % of the view's pixels changed (max channel delta ${diff.maxDelta})`);
+  summary.redraw = diff.changed > CHANGED && settled ? `view redrawn (${(100 * diff.changed).toFixed(1)} % of pixels)` : 'view NOT redrawn';
 
   if (!settled) {
     // Diagnosis: does the view show the new state once the view itself asks for a render?
@@ -252,17 +292,41 @@ try {
   }
   status = checks.every((c) => c.ok) ? 0 : 1;
 } catch (e) {
-  log('FAIL', 'trial aborted:', String(e).split('\n')[0]);
-  status = 1;
+  const msg = String(e).split('\n')[0];
+  if (/nothing more to check/.test(msg)) {
+    log('done:', msg.replace(/^Error: /, ''));
+    status = checks.every((c) => c.ok) ? 0 : 1;
+  } else {
+    log('FAIL', 'trial aborted:', msg);
+    status = 1;
+  }
 } finally {
   clearTimeout(watchdog);
-  fs.writeFileSync(path.join(outDir, `${stem}_trial.json`), JSON.stringify({ notebook, base, checks, status }, null, 2));
-  fs.writeFileSync(path.join(outDir, `${stem}_trial.log`), logLines.join('\n') + '\n');
   await context.close().catch(() => {});
   fs.rmSync(userDir, { recursive: true, force: true });
 }
+check('no console errors', consoleErrors.length === 0, consoleErrors.slice(0, 3).join(' | '));
+if (consoleErrors.length) status = 1;
+writeResult(status);
 console.log(`${checks.filter((c) => c.ok).length} passed, ${checks.filter((c) => !c.ok).length} failed`);
 process.exit(status);
+
+function summaryLine(st) {
+  const parts = [summary.cells || 'cells not run', summary.view, summary.slider];
+  if (summary.redraw) parts.push(summary.redraw);
+  parts.push(`console errors: ${consoleErrors.length}`);
+  if (launcherProbe) parts.push(`trame launcher probe (POST /paraview/ 405): ${launcherProbe}`);
+  return `${st === 0 ? 'PASS' : 'FAIL'} ${stem}: ${parts.join('; ')}`;
+}
+
+function writeResult(st) {
+  const line = summaryLine(st);
+  fs.writeFileSync(path.join(outDir, `${stem}_trial.json`),
+    JSON.stringify({ notebook, base, checks, status: st, summary: line, consoleErrors, launcherProbe }, null, 2));
+  fs.writeFileSync(path.join(outDir, `${stem}_trial.log`), logLines.join('\n') + '\n');
+  fs.writeFileSync(path.join(outDir, `${stem}_summary.txt`), line + '\n');
+  console.log(`SUMMARY ${line}`);
+}
 
 // --- PNG helpers: decode in the page (no npm image library needed) ----------------------------
 async function imageStats(page, buf) {

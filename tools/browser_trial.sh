@@ -2,8 +2,11 @@
 # Try a notebook as a new user would: JupyterLab headless on 127.0.0.1, the notebook opened in
 # headless Chromium, Run All Cells, the trame 3D view rendered, a slider moved, screenshots.
 #
-#   tools/browser_trial.sh [--overlay] [--no-comm-subshells] [--backend=NAME] [NOTEBOOK]
-#   (NOTEBOOK: a file in notebooks/, default 04_layers.ipynb)
+#   tools/browser_trial.sh [--overlay] [--no-comm-subshells] [--backend=NAME] [NOTEBOOK ...]
+#   (NOTEBOOK: a file in notebooks/; default: all of them, one after the other, in one
+#   JupyterLab; each notebook's kernel is shut down before the next one starts)
+# Prints one summary line per notebook (cells run, view painted, slider moved and view redrawn,
+# console errors) and writes them to out/browser/.../summary.txt.
 #
 # Needs /usr/bin/chromium (apt-get install -y chromium) and node/npm; playwright-core is
 # npm-installed into tools/browser/ on first use (it never downloads a browser).
@@ -14,7 +17,8 @@
 #            folder (see the note where it is written).
 # --backend=NAME  sets CURVELAB_NOTEBOOK_BACKEND (pyvista's trame modes: trame, server, client);
 #            unset, the notebook's viz.setup_notebook() picks its default, as a new user gets.
-# Writes out/browser/{venv,overlay}[-BACKEND][-nosubshells]/<stem>_*.png, <stem>_trial.log, <stem>_trial.json, jupyter.log.
+# Writes out/browser/{venv,overlay}[-BACKEND][-nosubshells]/<stem>_*.png, <stem>_trial.log,
+# <stem>_trial.json, <stem>_summary.txt, summary.txt, jupyter.log.
 # Exit status: 0 every check passed, 1 a check failed, 2 set-up failed.
 # Every process it starts (JupyterLab, its kernels, node, Chromium) is stopped by its id at exit.
 set -u
@@ -24,14 +28,14 @@ OUT="$ROOT/out/browser"
 OVERLAY=0
 BACKEND=""
 NOSUB=0
-NB=04_layers.ipynb
+NBS=()
 for a in "$@"; do
   case "$a" in
     --overlay) OVERLAY=1 ;;
     --backend=*) BACKEND=${a#--backend=} ;;
     --no-comm-subshells) NOSUB=1 ;;
-    -h|--help) sed -n 2,19p "$0"; exit 0 ;;
-    *) NB="$a" ;;
+    -h|--help) sed -n 2,22p "$0"; exit 0 ;;
+    *) NBS+=("$(basename "$a")") ;;
   esac
 done
 die() { echo "browser_trial: $*" >&2; exit 2; }
@@ -39,7 +43,10 @@ die() { echo "browser_trial: $*" >&2; exit 2; }
 [ -x /usr/bin/chromium ] || die "/usr/bin/chromium not found: run 'apt-get install -y chromium' (Debian package)"
 command -v node >/dev/null || die "node not found"
 [ -x .venv/bin/jupyter ] || die ".venv/bin/jupyter not found: run 'make setup'"
-[ -f "notebooks/$NB" ] || die "notebooks/$NB not found"
+if [ ${#NBS[@]} -eq 0 ]; then
+  for f in notebooks/*.ipynb; do NBS+=("$(basename "$f")"); done
+fi
+for NB in "${NBS[@]}"; do [ -f "notebooks/$NB" ] || die "notebooks/$NB not found"; done
 [ "$OVERLAY" = 1 ] && OUT="$OUT/overlay" || OUT="$OUT/venv"
 [ -n "$BACKEND" ] && OUT="$OUT-$BACKEND"
 [ "$NOSUB" = 1 ] && OUT="$OUT-nosubshells"
@@ -91,6 +98,15 @@ JHOME=$(mktemp -d /tmp/curvelab-jupyter-XXXXXX)
 export JUPYTER_CONFIG_DIR="$JHOME/config" JUPYTER_RUNTIME_DIR="$JHOME/runtime" \
   JUPYTERLAB_SETTINGS_DIR="$JHOME/lab-settings" JUPYTERLAB_WORKSPACES_DIR="$JHOME/lab-workspaces" \
   IPYTHONDIR="$JHOME/ipython"
+# no autosave: the trial runs the committed notebooks in place (their relative data paths) and
+# must not write their outputs back into notebooks/
+mkdir -p "$JUPYTERLAB_SETTINGS_DIR/@jupyterlab/docmanager-extension"
+echo '{"autosave": false}' \
+  >"$JUPYTERLAB_SETTINGS_DIR/@jupyterlab/docmanager-extension/plugin.jupyterlab-settings"
+# every cell in the page (no windowing): the trial reads each cell's prompt to know it ran
+mkdir -p "$JUPYTERLAB_SETTINGS_DIR/@jupyterlab/notebook-extension"
+echo '{"windowingMode": "none"}' \
+  >"$JUPYTERLAB_SETTINGS_DIR/@jupyterlab/notebook-extension/tracker.jupyterlab-settings"
 if [ "$NOSUB" = 1 ]; then
   # JupyterLab >= 4.4 sends widget (comm) messages to a kernel subshell, a second thread in
   # ipykernel >= 7: the slider's callback then renders VTK off the thread that owns its OpenGL
@@ -151,13 +167,37 @@ done
 [ "$up" = 1 ] || { tail -20 "$OUT/jupyter.log" >&2; die "JupyterLab did not answer on 127.0.0.1:$PORT in 60 s"; }
 echo "browser_trial: JupyterLab up on http://127.0.0.1:$PORT (pid $JPID)"
 
-# its own process group, so Chromium goes with it even if node is killed on the time-out
-setsid timeout -k 10 540 node tools/browser_trial.mjs --url "http://127.0.0.1:$PORT" --notebook "$NB" --out "$OUT" &
-NPID=$!
-wait "$NPID"
-rc=$?
+stop_kernels() { # shut down every session's kernel through the server's REST API
+  local ids
+  ids=$(curl -s "http://127.0.0.1:$PORT/api/sessions" | .venv/bin/python -c \
+    "import json, sys; print(' '.join(s['id'] for s in json.load(sys.stdin)))" 2>/dev/null)
+  for id in $ids; do curl -s -X DELETE "http://127.0.0.1:$PORT/api/sessions/$id" >/dev/null; done
+}
+
+rc=0
+: >"$OUT/summary.txt"
+for NB in "${NBS[@]}"; do
+  stem=${NB%.ipynb}
+  rm -f "$OUT/${stem}"_*.png "$OUT/${stem}_summary.txt"
+  echo "browser_trial: === $NB"
+  # its own process group, so Chromium goes with it even if node is killed on the time-out
+  setsid timeout -k 10 720 node tools/browser_trial.mjs --url "http://127.0.0.1:$PORT" \
+    --notebook "$NB" --out "$OUT" --run-timeout "${BROWSER_TRIAL_RUN_TIMEOUT:-420}" &
+  NPID=$!
+  wait "$NPID"
+  nrc=$?
+  NPID=""
+  [ "$nrc" = 0 ] || rc=1
+  if [ -f "$OUT/${stem}_summary.txt" ]; then
+    cat "$OUT/${stem}_summary.txt" >>"$OUT/summary.txt"
+  else
+    echo "FAIL $stem: the trial stopped before writing its summary (exit $nrc)" >>"$OUT/summary.txt"
+  fi
+  stop_kernels
+done
 nerr=$(grep -c "handleless buffer" "$OUT/jupyter.log" 2>/dev/null)
 [ "${nerr:-0}" -gt 0 ] && echo "browser_trial: kernel log has ${nerr} VTK OpenGL errors ('handleless buffer': rendering off the GL context's thread?)"
-echo "browser_trial: screenshots in $OUT:"
-ls -1 "$OUT"/"${NB%.ipynb}"_*.png 2>/dev/null
+echo "browser_trial: screenshots and logs in $OUT"
+echo "browser_trial: summary (${#NBS[@]} notebooks):"
+cat "$OUT/summary.txt"
 exit $rc

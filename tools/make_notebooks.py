@@ -53,9 +53,10 @@ notebook(
     "# 00 · Quick start\nThe whole pipeline on the bundled model: load, field, layers, a picture.\n"
     "Parameters first; everything below calls `curvelab` and `curvelab.viz`.",
     "# Parameters\nMODEL = '../data/ring_genus1.tet'\nUP = '+z'\nMETHOD = 'geodesic'\nLAYER_HEIGHT = 1.0",
-    "from curvelab import viz\nfrom curvelab.io import load_model\nfrom curvelab.pipeline import SliceParams, slice_model\n\nviz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\nmesh.stats()",
-    "result = slice_model(mesh, SliceParams(method=METHOD, layer_height=LAYER_HEIGHT))\n"
+    "from curvelab import pipeline, viz\nfrom curvelab.pipeline import SliceParams\n\nviz.setup_notebook()",
+    "mesh = pipeline.load_model(MODEL, up=UP)\nmesh.stats()",
+    "result = pipeline.slice_model(\n"
+    "    mesh, SliceParams(method=METHOD, layer_height=LAYER_HEIGHT), progress=viz.notebook_progress\n)\n"
     "print(len(result.layers), 'layers;', result.timings)",
     fig("viz.plot_layers(viz.layers_polydata(result.layers), up=mesh.up, color='layer').show()"),
     "viz.plot_thickness_histogram(result.layers);",
@@ -67,8 +68,8 @@ notebook(
     "and choose the base (the heat sources on the platform). Kitten: AIM@SHAPE 'Kitten - merged' "
     "(ter Haar and Veltkamp, SMI 2007).",
     "# Parameters\nMODEL = '../../shared/data/kitten_tet.mesh'\nUP = '+y'\nBASE_TOL = 0.5  # mm",
-    "from curvelab import viz\nfrom curvelab.io import load_model\nfrom curvelab.tetmesh import find_base\n\nviz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\nprint(mesh.findings or 'no findings')\nmesh.stats()",
+    "from curvelab import pipeline, viz\nfrom curvelab.tetmesh import find_base\n\nviz.setup_notebook()",
+    "mesh = pipeline.load_model(MODEL, up=UP)\nprint(mesh.findings or 'no findings')\nmesh.stats()",
     "base = find_base(mesh, BASE_TOL)\nprint(len(base), 'base vertices within', BASE_TOL, 'mm of the platform')",
     fig("viz.show_mesh(mesh, base).show()"),
     "# Move the slider: base vertices within that distance of the platform\n"
@@ -81,9 +82,9 @@ notebook(
     "direction field H, and the geodesic distance. The check that matters: a distance from the base "
     "is never shorter than the height above it.",
     "# Parameters\nMODEL = '../../shared/data/kitten_tet.mesh'\nUP = '+y'\nT_FACTOR = 2.0",
-    "from curvelab import viz\nfrom curvelab.field import FieldSolver\nfrom curvelab.io import load_model\n"
+    "from curvelab import pipeline, viz\nfrom curvelab.field import FieldSolver\n"
     "from curvelab.tetmesh import find_base\n\nviz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\nsolver = FieldSolver(mesh, find_base(mesh), t_factor=T_FACTOR)\n"
+    "mesh = pipeline.load_model(MODEL, up=UP)\nsolver = FieldSolver(mesh, find_base(mesh), t_factor=T_FACTOR)\n"
     "field = solver.field()\nprint(f'heat time step t = {solver.t:.2f} mm^2, phi max = {field.phi.max():.1f} mm')",
     "viz.plot_distance_vs_height(mesh, field);",
     fig("viz.show_field(mesh, field, scalars='phi', n_arrows=800).show()"),
@@ -102,11 +103,10 @@ notebook(
     "VALUES = [1.8, 0.7, 1.3, 0.8, 1.5, 1.0, 0.6, 1.2, 0.9, 1.1]  # f_k per centre (1 everywhere: geodesic)\n"
     "EPS = 10.0  # multiquadric shape parameter on bbox-diagonal coordinates (see curvelab.rbf)\n"
     "LAYER_HEIGHT = 0.5  # dF, mm, in [h_min, h_max] = [0.1, 0.9]; R is clamped to [dF/h_max, dF/h_min]",
-    "from curvelab import viz\nfrom curvelab.field import FieldSolver\nfrom curvelab.io import load_model\n"
-    "from curvelab.layers import layer_values, slice_field\n"
-    "from curvelab.rbf import RBFDesign, RBFParams, uniform_design, weight_field\n"
-    "from curvelab.tetmesh import find_base\n\nviz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\npool = uniform_design(mesh, 10, eps=EPS)  # 10 candidate centres (tet centroids)\n"
+    "from curvelab import pipeline, viz\nfrom curvelab.field import FieldSolver\n"
+    "from curvelab.pipeline import SliceParams\n"
+    "from curvelab.rbf import RBFDesign, RBFParams, uniform_design, weight_field\n\nviz.setup_notebook()",
+    "mesh = pipeline.load_model(MODEL, up=UP)\npool = uniform_design(mesh, 10, eps=EPS)  # 10 candidate centres (tet centroids)\n"
     "params = RBFParams(layer_height=LAYER_HEIGHT)\n"
     "print(f'clamp range R in [{params.r_min:.2f}, {params.r_max:.2f}]')\npool.centres.round(1)",
     "# N_B and the centre values: the weight field on a cut through the part, centres in red\n"
@@ -118,10 +118,10 @@ notebook(
         "one, sliced at the same `dF`."
     ),
     "design = RBFDesign(centres=pool.centres[:N_B], values=VALUES[:N_B], eps=EPS)\n"
-    "solver = FieldSolver(mesh, find_base(mesh))\ngeodesic = solver.field()\n"
-    "rbf = solver.field(weight_field(mesh, design, params))\n"
-    "geo_layers = slice_field(mesh, geodesic.phi, layer_values(geodesic.phi, LAYER_HEIGHT), grad=geodesic.grad)\n"
-    "rbf_layers = slice_field(mesh, rbf.phi, layer_values(rbf.phi, LAYER_HEIGHT), grad=rbf.grad)\n"
+    "geodesic = pipeline.slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT), progress=viz.notebook_progress)\n"
+    "geo_layers = geodesic.layers\n"
+    "rbf = FieldSolver(mesh, geodesic.field.base).field(weight_field(mesh, design, params))\n"
+    "rbf_layers = pipeline.layers_of(mesh, rbf, LAYER_HEIGHT, progress=viz.notebook_progress)\n"
     "print(len(geo_layers), 'geodesic layers,', len(rbf_layers), 'RBF layers')",
     "viz.compare_layers([geo_layers, rbf_layers], ['geodesic', f'RBF, N_B = {N_B}'], up=mesh.up).show()",
     "viz.plot_thickness_histogram(rbf_layers);",
@@ -137,11 +137,15 @@ notebook(
     "# Parameters\nMODEL = '../data/ring_genus1.tet'  # bundled; kitten: '../../shared/data/kitten_tet.mesh', UP = '+y' (slow)\n"
     "UP = '+z'\nMETHOD = 'geodesic'  # or 'planar'\nLAYER_HEIGHT = 0.8  # mm\n"
     "REMESH = True  # isotropic remeshing before curvature (DESIGN 'Remeshing'); False: faster, noisier C_V",
-    "from curvelab import viz\nfrom curvelab.io import load_model\nfrom curvelab.metrics import MetricParams, evaluate_layers\n"
-    "from curvelab.pipeline import SliceParams, slice_model\n\nviz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\nresult = slice_model(mesh, SliceParams(method=METHOD, layer_height=LAYER_HEIGHT))\n"
+    "from curvelab import pipeline, viz\nfrom curvelab.metrics import MetricParams\n"
+    "from curvelab.pipeline import SliceParams\n\nviz.setup_notebook()",
+    "mesh = pipeline.load_model(MODEL, up=UP)\n"
+    "result = pipeline.slice_model(\n"
+    "    mesh, SliceParams(method=METHOD, layer_height=LAYER_HEIGHT), progress=viz.notebook_progress\n)\n"
     "print(len(result.layers), 'layers', result.thickness_stats())",
-    "metrics = evaluate_layers(mesh, result.field, result.layers, MetricParams(remesh=REMESH))\nmetrics.totals()",
+    "metrics = pipeline.evaluate_metrics(\n"
+    "    mesh, result.field, result.layers, MetricParams(remesh=REMESH), progress=True\n)\n"
+    "metrics.totals()",
     "# layer slider, colouring (S_V, C_V, thickness) and the risk thresholds; black: high-risk vertices\n"
     "plotter, controls = viz.metrics_browser(metrics, scalars='S_V', mesh=mesh)\ncontrols",
     fig("plotter.show()"),
@@ -160,20 +164,20 @@ notebook(
     "# Parameters\nMODEL = '../data/ring_genus1.tet'\nUP = '+z'\nNB = (2, 6)  # N_B range searched\n"
     "POP_SIZE = 12\nN_GEN = 6\nSEED = 0\nLAYER_HEIGHT = 0.5  # dF, mm\nWORKERS = 1\n"
     "RERANK = 0  # > 0: re-score that many Pareto designs with the full metric (slow)",
-    "from curvelab import viz\nfrom curvelab.io import load_model\nfrom curvelab.layers import layer_values, slice_field\n"
-    "from curvelab.optimize import OptimizeParams, optimize_rbf\nfrom curvelab.pipeline import SliceParams, slice_model\n"
+    "from curvelab import pipeline, viz\n"
+    "from curvelab.optimize import OptimizeParams, optimize_rbf\nfrom curvelab.pipeline import SliceParams\n"
     "from curvelab.rbf import RBFParams\n\nviz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\n"
+    "mesh = pipeline.load_model(MODEL, up=UP)\n"
     "params = OptimizeParams(rbf=RBFParams(layer_height=LAYER_HEIGHT), nb=NB, pop_size=POP_SIZE, n_gen=N_GEN, seed=SEED)\n"
-    "design, field, result = optimize_rbf(mesh, params, rerank=RERANK, workers=WORKERS, progress=False)\n"
+    "design, field, result = optimize_rbf(mesh, params, rerank=RERANK, workers=WORKERS, progress=True)\n"
     "print(result.n_evals, 'evaluations in', round(result.seconds, 1), 's; chosen N_B =', design.n_centres)\n"
     "print('geodesic:', result.baseline.as_dict())\nprint('chosen:  ', result.best_scores.as_dict())",
     fig("viz.plot_optimization(result);"),
     "# the chosen design's weight field (labels: centre values times the layer-budget scale)\n"
     "viz.show_weight(mesh, field.weight, design=design).show()",
     "print(design.to_json())",
-    "geo_layers = slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT)).layers\n"
-    "rbf_layers = slice_field(mesh, field.phi, layer_values(field.phi, LAYER_HEIGHT), grad=field.grad)\n"
+    "geo_layers = pipeline.slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT), progress=viz.notebook_progress).layers\n"
+    "rbf_layers = pipeline.layers_of(mesh, field, LAYER_HEIGHT, progress=viz.notebook_progress)\n"
     "viz.compare_layers([geo_layers, rbf_layers], ['geodesic', 'optimised RBF'], up=mesh.up, every=2).show()",
 )
 
@@ -187,23 +191,20 @@ notebook(
     "# Parameters\nMODEL = '../data/ring_genus1.tet'\nUP = '+z'\nLAYER_HEIGHT = 1.5  # mm (coarse, for speed)\n"
     "CONTOURS = 2  # g parallel contours per island (paper: 5)\nLINE_WIDTH = 1.0  # mm\n"
     "ALPHA, BETA = 0.35, 0.65  # Eq. 12 (paper, kitten)",
-    "from curvelab import viz\nfrom curvelab.io import load_model\nfrom curvelab.pipeline import SliceParams, slice_model\n"
-    "from curvelab.remesh import remesh_layers\n"
-    "from curvelab.toolpath import ToolpathParams, build_toolpath, overhang_check, plan_geometry, print_time\n\n"
-    "viz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\nresult = slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT))\n"
-    "layers, degenerate = remesh_layers(result.layers, LINE_WIDTH)\n"
+    "from curvelab import pipeline, viz\nfrom curvelab.pipeline import SliceParams\n"
+    "from curvelab.toolpath import ToolpathParams, overhang_check\n\nviz.setup_notebook()",
+    "mesh = pipeline.load_model(MODEL, up=UP)\n"
+    "sliced = pipeline.slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT), progress=viz.notebook_progress)\n"
     "params = ToolpathParams(line_width=LINE_WIDTH, contours=CONTOURS, alpha=ALPHA, beta=BETA)\n"
-    "geom, report = plan_geometry(layers, params)\ntoolpath = build_toolpath(geom, params)\n"
-    "print(len(layers), 'layers,', len(toolpath), 'toolpath points;', report)\nprint_time(toolpath, params)",
+    "tp = pipeline.plan_toolpath(mesh, sliced.layers, params, collision=False, progress=viz.notebook_progress)\n"
+    "print(len(tp.layers), 'layers,', len(tp.toolpath), 'toolpath points;', tp.report)\ntp.print_time",
     "# alpha, beta and the layer: nozzle vectors along the path, overhang violations in red\n"
-    "plotter, controls = viz.nozzle_browser(geom, params=params, layers=layers, mesh=mesh)\ncontrols",
+    "plotter, controls = viz.nozzle_browser(tp, mesh=mesh)\ncontrols",
     fig("plotter.show()"),
-    "plain = overhang_check(layers, mesh, alpha=0.0, beta=1.0)\n"
-    "blended = overhang_check(layers, mesh, alpha=ALPHA, beta=BETA)\n"
-    "print('overhang violations: plain normals', plain.violations, '| alpha/beta', blended.violations, "
-    "'of', blended.checked, 'boundary points')",
-    "viz.show_toolpath(toolpath, mesh=mesh, color='layer').show()",
+    "plain = overhang_check(tp.layers, mesh, alpha=0.0, beta=1.0)  # the layer normals alone\n"
+    "print('overhang violations: plain normals', plain.violations, '| alpha/beta', tp.overhang.violations, "
+    "'of', tp.overhang.checked, 'boundary points')",
+    "viz.show_toolpath(tp.toolpath, mesh=mesh, color='layer').show()",
 )
 
 notebook(
@@ -216,26 +217,23 @@ notebook(
     "# Parameters\nMODEL = '../data/ring_genus1.tet'\nUP = '+z'\nLAYER_HEIGHT = 1.5  # mm (coarse, for speed)\n"
     "CONTOURS = 2\nLINE_WIDTH = 1.0  # mm\nALPHA, BETA = 0.35, 0.65\n"
     "MAX_VIOLATIONS = None  # overhang violations allowed in the search (None: those of plain normals)",
-    "from curvelab import viz\nfrom curvelab.collision import Nozzle, PrintedPart, auto_orient, check_collisions\n"
-    "from curvelab.io import load_model\nfrom curvelab.pipeline import SliceParams, slice_model\n"
-    "from curvelab.remesh import remesh_layers\nfrom curvelab.toolpath import ToolpathParams, build_toolpath, plan_geometry\n\n"
-    "viz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\nresult = slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT))\n"
-    "layers, degenerate = remesh_layers(result.layers, LINE_WIDTH)\n"
+    "from curvelab import pipeline, viz\nfrom curvelab.collision import Nozzle\nfrom curvelab.pipeline import SliceParams\n"
+    "from curvelab.toolpath import ToolpathParams\n\nviz.setup_notebook()",
+    "mesh = pipeline.load_model(MODEL, up=UP)\n"
+    "sliced = pipeline.slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT), progress=viz.notebook_progress)\n"
     "params = ToolpathParams(line_width=LINE_WIDTH, contours=CONTOURS, alpha=ALPHA, beta=BETA)\n"
-    "geom, report = plan_geometry(layers, params)\nnozzle = Nozzle()\n"
-    "part = PrintedPart(build_toolpath(geom, params), up=mesh.up)\nprint(len(geom), 'points;', nozzle)",
+    "tp = pipeline.plan_toolpath(mesh, sliced.layers, params, nozzle=Nozzle(), progress=viz.notebook_progress)\n"
+    "print(len(tp.toolpath), 'points;', tp.nozzle)\nprint(tp.collision.hits, 'hits:', tp.collision.counts())",
     "# alpha and beta: the whole path re-checked, hits drawn, the nozzle shown at the worst layer\n"
-    "plotter, controls = viz.collision_browser(geom, part, nozzle, params=params, mesh=mesh, layers=layers)\n"
-    "controls",
+    "plotter, controls = viz.collision_browser(tp, mesh=mesh)\ncontrols",
     fig("plotter.show()"),
-    "orient = auto_orient(geom, nozzle, layers=layers, mesh=mesh, params=params, part=part, "
-    "max_violations=MAX_VIOLATIONS)\n"
+    "auto = pipeline.plan_toolpath(\n"
+    "    mesh, sliced.layers, params, nozzle=tp.nozzle, orient='auto', max_violations=MAX_VIOLATIONS,\n"
+    "    progress=viz.notebook_progress,\n)\norient = auto.orient\n"
     "print(f'chosen alpha {orient.alpha:.3f}, beta {orient.beta:.3f}: {orient.hits} hits, '\n"
     "      f'{orient.overhang_violations} overhang violations (plain normals: {orient.baseline_violations})')",
     "viz.plot_orient_search(orient);",
-    "given = check_collisions(build_toolpath(geom, params), part, nozzle)\n"
-    "viz.plot_collisions_per_layer({f'alpha {ALPHA}': given, f'auto alpha {orient.alpha:.3f}': orient.report});",
+    "viz.plot_collisions_per_layer({f'alpha {ALPHA}': tp.collision, f'auto alpha {orient.alpha:.3f}': auto.collision});",
 )
 
 notebook(
@@ -249,13 +247,13 @@ notebook(
     "FIRST_LAYERS = 3  # layers planned (a short demonstration path)\nCONTOURS = 2\nALPHA, BETA = 0.35, 0.65\n"
     "ROBOT_HOST = None  # controller address (RTDE port 30004), e.g. '192.168.1.10'\n"
     "LIVE = False  # True and a ROBOT_HOST: the robot really moves",
-    "from curvelab import viz\nfrom curvelab.io import load_model\n"
+    "from curvelab import pipeline, viz\n"
     "from curvelab.machine import RecordingExecutor, RobotSession, RtdeExecutor, default_cell, format_report, plan_robot\n"
-    "from curvelab.pipeline import SliceParams, slice_model\nfrom curvelab.remesh import remesh_layers\n"
-    "from curvelab.toolpath import ToolpathParams, plan_toolpath\n\nviz.setup_notebook()",
-    "mesh = load_model(MODEL, up=UP)\nresult = slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT))\n"
-    "layers, degenerate = remesh_layers(result.layers[:FIRST_LAYERS])\n"
-    "toolpath = plan_toolpath(layers, ToolpathParams(contours=CONTOURS, alpha=ALPHA, beta=BETA))\n"
+    "from curvelab.pipeline import SliceParams\nfrom curvelab.toolpath import ToolpathParams\n\nviz.setup_notebook()",
+    "mesh = pipeline.load_model(MODEL, up=UP)\n"
+    "sliced = pipeline.slice_model(mesh, SliceParams(layer_height=LAYER_HEIGHT), progress=viz.notebook_progress)\n"
+    "params = ToolpathParams(contours=CONTOURS, alpha=ALPHA, beta=BETA)\n"
+    "toolpath = pipeline.plan_toolpath(mesh, sliced.layers[:FIRST_LAYERS], params, collision=False).toolpath\n"
     "print(len(toolpath), 'toolpath points in', FIRST_LAYERS, 'layers')",
     "cell = default_cell()\nplan = plan_robot(toolpath, cell, up=mesh.up)\nprint(format_report(plan.report))",
     fig("viz.plot_robot_plan(plan);"),
@@ -276,11 +274,20 @@ notebook(
     "sliced layers. Quick mode (default) runs coarse copies (a few thousand tets, layers measured as "
     "sliced, a GA of 8 x 3): it exercises the whole path in about a minute and its numbers are not "
     "results. `QUICK = False` is the real run (the models as stored, remeshed layers, NSGA-II 40 x 25 per "
-    "N_B range: hours). Our meshes differ from the paper's, so only the orderings compare.",
-    "# Parameters\nMODELS = ['kitten', 'genus2', 'genus3']\nQUICK = True  # False: the full run (hours)\nWORKERS = 1",
-    "from IPython.display import Markdown\n\nfrom curvelab import viz\nfrom curvelab.tables import run_tables\n\n"
-    "viz.setup_notebook()",
-    "result = run_tables(MODELS, quick=QUICK, workers=WORKERS, progress=False)\nprint(result['mode'], 'mode')",
+    "N_B range: hours). Our meshes differ from the paper's, so only the orderings compare. At the end, "
+    "the paper's figures (Figs. 8, 10, 11, 12 and the table bars) are written as PNG and SVG at print "
+    "resolution (the same gallery as `curvelab figures`).",
+    "# Parameters\nMODELS = ['kitten', 'genus2', 'genus3']\nQUICK = True  # False: the full run (hours)\nWORKERS = 1\n"
+    "FIG_MODEL = '../data/ring_genus1.tet'  # the figures' model (bundled)\nFIG_UP = '+z'\n"
+    "FIG_LAYER_HEIGHT = 0.5  # dF of Fig. 12 and the RBF field, mm\n"
+    "TOOLPATH_LAYER_HEIGHT = 2.0  # mm, the slicing of Figs. 8 and 11 (coarse, for speed)\n"
+    "ALPHA, BETA = 0.35, 0.65  # Fig. 8 'after' (Eq. 12; 'before' is alpha 0, beta 1)\n"
+    "FIGURES_OUT = '../out/figures/gallery'  # PNG + SVG written here\nDPI = 300",
+    "from IPython.display import Image, Markdown\n\nfrom curvelab import pipeline, viz\n"
+    "from curvelab.optimize import OptimizeParams, optimize_rbf\nfrom curvelab.pipeline import SliceParams\n"
+    "from curvelab.rbf import RBFParams\nfrom curvelab.tables import run_tables\n"
+    "from curvelab.toolpath import ToolpathParams\n\nviz.setup_notebook()",
+    "result = run_tables(MODELS, quick=QUICK, workers=WORKERS, progress=True)\nprint(result['mode'], 'mode')",
     "Markdown(viz.tables_beside_paper(result))",
     fig("viz.plot_tables(result);"),
     md(
@@ -301,6 +308,31 @@ notebook(
         "They are what the full run (`QUICK = False`) is for."
     ),
     "print(viz.table_orderings(result, 'rbf_vs_geodesic'))\nprint(viz.table_orderings(result, 'nb'))",
+    md(
+        "## The paper's figures\nOn the bundled ring: Fig. 8 (nozzle vectors on the layer with the most "
+        "collisions, plain layer normals against `ALPHA`/`BETA`), Fig. 10 (the weight field of a small "
+        "seeded GA run and its centres), Fig. 11 (S_V and C_V on the riskiest of a dozen measured layers), "
+        "Fig. 12 (geodesic against RBF layers on one section) and the Table 1/2 bars of the run above. "
+        "A GA of 8 x 3 moves the weights little, so the two sides of Fig. 12 look alike; a longer run "
+        "(`curvelab optimize`, then `curvelab figures RUN --rbf OPT --out DIR`) separates them."
+    ),
+    "mesh = pipeline.load_model(FIG_MODEL, up=FIG_UP)\n"
+    "geo = pipeline.slice_model(mesh, SliceParams(layer_height=FIG_LAYER_HEIGHT), progress=viz.notebook_progress)\n"
+    "opt = OptimizeParams(rbf=RBFParams(layer_height=FIG_LAYER_HEIGHT), nb=(4, 4), pop_size=8, n_gen=3, seed=0)\n"
+    "design, rbf_field, _ = optimize_rbf(mesh, opt, progress=True)\n"
+    "coarse = pipeline.slice_model(mesh, SliceParams(layer_height=TOOLPATH_LAYER_HEIGHT))\n"
+    "sample = coarse.layers[:: max(1, len(coarse.layers) // 12)]  # a dozen layers, evenly spread\n"
+    "metrics = pipeline.evaluate_metrics(mesh, coarse.field, sample, progress=True)\n"
+    "before = pipeline.plan_toolpath(\n"
+    "    mesh, coarse.layers, ToolpathParams(alpha=0.0, beta=1.0), progress=viz.notebook_progress\n)\n"
+    "after = pipeline.plan_toolpath(\n"
+    "    mesh, coarse.layers, ToolpathParams(alpha=ALPHA, beta=BETA), progress=viz.notebook_progress\n)",
+    "written = viz.gallery(\n    FIGURES_OUT, mesh=mesh, geodesic=geo.field, rbf=rbf_field, layer_height=FIG_LAYER_HEIGHT,\n"
+    "    design=design, metrics=metrics, toolpaths=(before, after), tables=result, dpi=DPI,\n)\n"
+    "print('written to', FIGURES_OUT, ':', sorted(written.keys() - {'skipped'}))\n"
+    "print('skipped:', written['skipped'] or 'none')",
+    "Image(filename=f'{FIGURES_OUT}/fig08_nozzle_vectors.png', width=900)",
+    "Image(filename=f'{FIGURES_OUT}/fig12_layers_section.png', width=900)",
 )
 
 

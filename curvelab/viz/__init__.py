@@ -14,6 +14,7 @@ module         pictures
 ``metrics``    the metric browser and per-layer curves (§2.5)
 ``optimize``   Pareto plots (§3.1)
 ``paper``      the paper's Table 1/2 numbers and the table figures
+``figures``    the paper's figures (Figs. 8, 10, 11, 12, Table 1/2 bars): ``gallery``
 ``toolpath``   toolpath scene, nozzle browser (§3.2)
 ``collision``  collision browser, orientation search (§3.2)
 ``robot``      robot plan figure and arm browser (§4.1)
@@ -25,9 +26,26 @@ the notebook helpers return pyvista plotters (trame backend under Jupyter, stati
 
 from __future__ import annotations
 
-from curvelab.viz._scene import _on_main_thread, save, setup_notebook, surface_polydata, tet_grid
+from curvelab.viz._scene import (
+    _on_main_thread,
+    notebook_progress,
+    save,
+    setup_notebook,
+    surface_polydata,
+    tet_grid,
+)
 from curvelab.viz.collision import collision_browser, plot_collisions_per_layer, plot_orient_search
 from curvelab.viz.field import base_slider, plot_distance_vs_height, show_field, show_mesh
+from curvelab.viz.figures import (
+    fig_layer_risk,
+    fig_layers_section,
+    fig_nozzle_vectors,
+    fig_table1,
+    fig_table2,
+    fig_weight_field,
+    gallery,
+    save_figure,
+)
 from curvelab.viz.layers import (
     compare_layers,
     layer_browser,
@@ -57,9 +75,17 @@ __all__ = [
     "base_slider",
     "collision_browser",
     "compare_layers",
+    "fig_layer_risk",
+    "fig_layers_section",
+    "fig_nozzle_vectors",
+    "fig_table1",
+    "fig_table2",
+    "fig_weight_field",
+    "gallery",
     "layer_browser",
     "layers_polydata",
     "metrics_browser",
+    "notebook_progress",
     "nozzle_browser",
     "plot_collisions_per_layer",
     "plot_distance_vs_height",
@@ -78,6 +104,7 @@ __all__ = [
     "render_run",
     "robot_browser",
     "save",
+    "save_figure",
     "setup_notebook",
     "show_field",
     "show_mesh",

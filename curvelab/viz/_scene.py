@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["setup_notebook", "tet_grid", "surface_polydata", "save"]
+__all__ = ["setup_notebook", "notebook_progress", "tet_grid", "surface_polydata", "save"]
 
 
 def _pv():
@@ -153,6 +153,28 @@ def _alpha_beta_sliders(params):
     )
 
 
+def _quiet_trame_vtklocal() -> None:
+    """Send trame-vtklocal's ``print`` lines to the debug log.
+
+    With ``VTK_WASM_DIR_OVERRIDE`` set, ``trame_vtklocal.module.wasm.register_wasm`` prints
+    ``Using wasm_dir: ...`` once per WebAssembly flavour (wasm32, wasm64) each time a trame
+    server starts, i.e. twice into every 3D cell's output. The module looks ``print`` up in
+    its own globals first, so a module-level name replaces it there and nowhere else.
+    """
+    import logging
+
+    try:
+        from trame_vtklocal.module import wasm
+    except ImportError:  # trame-vtklocal absent or changed: nothing to quiet
+        return
+    log = logging.getLogger("trame_vtklocal")
+
+    def quiet_print(*args, **kw):
+        log.debug(" ".join(str(a) for a in args))
+
+    wasm.print = quiet_print
+
+
 def setup_notebook(backend: str | None = None) -> str:
     """Pick pyvista's Jupyter backend: ``trame`` live, ``static`` under tests or when asked.
 
@@ -170,6 +192,8 @@ def setup_notebook(backend: str | None = None) -> str:
         wasm = Path.home() / ".cache" / "curvelab" / "vtk-wasm-none"
         wasm.mkdir(parents=True, exist_ok=True)
         os.environ["VTK_WASM_DIR_OVERRIDE"] = str(wasm)
+    if backend != "static":
+        _quiet_trame_vtklocal()
     try:
         pv.set_jupyter_backend(backend)
     except ImportError as exc:  # trame pieces missing: say so, then fall back to static
@@ -179,6 +203,18 @@ def setup_notebook(backend: str | None = None) -> str:
         pv.set_jupyter_backend(backend)
     pv.global_theme.window_size = [900, 700]
     return backend
+
+
+def notebook_progress(iterable=None, *, desc=None, total=None, **kw):
+    """``progress(iterable, desc=...)`` for the pipeline's ``progress=`` arguments in a notebook:
+    always shown (tqdm's notebook bar under Jupyter, a text bar elsewhere), removed when done.
+
+    The pipeline's own helper (:func:`curvelab.progress.progress`) shows its bar only on a
+    terminal; a notebook's stderr is not one, so the notebooks pass this instead.
+    """
+    from curvelab.progress import progress
+
+    return progress(iterable, desc=desc, total=total, enabled=True, **kw)
 
 
 def tet_grid(mesh, point_data: dict | None = None, cell_data: dict | None = None):

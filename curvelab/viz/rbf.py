@@ -150,8 +150,14 @@ def rbf_browser(mesh, centres, values=None, *, n_centres=None, params=None, eps=
     info = widgets.HTML()
     clim = _log_clim(f0)
     lo, hi = np.log10(params.r_min), np.log10(params.r_max)
+    wide = {"layout": widgets.Layout(width="100%"), "style": {"description_width": "initial"}}
     nb = widgets.IntSlider(
-        value=nb0, min=max(1, params.nb_min), max=K, description="N_B", continuous_update=False
+        value=nb0,
+        min=max(1, params.nb_min),
+        max=K,
+        description="N_B (active centres)",
+        continuous_update=False,
+        **wide,
     )
     sliders = [
         widgets.FloatLogSlider(
@@ -160,9 +166,10 @@ def rbf_browser(mesh, centres, values=None, *, n_centres=None, params=None, eps=
             min=lo,
             max=hi,
             step=(hi - lo) / 100,
-            description=f"f{i + 1}",
+            description=f"f{i + 1} (C{i + 1})",
             continuous_update=False,
             readout_format=".2f",
+            **wide,
         )
         for i, v in enumerate(f0)
     ]
@@ -192,5 +199,11 @@ def rbf_browser(mesh, centres, values=None, *, n_centres=None, params=None, eps=
     nb.observe(draw_main, names="value")
     for s in sliders:
         s.observe(draw_main, names="value")
-    rows = [widgets.HBox(sliders[i : i + 5]) for i in range(0, len(sliders), 5)]
-    return p, widgets.VBox([nb, *rows, info])
+    # two columns of full-width sliders (five per row left each a bare handle with no track)
+    values_grid = widgets.GridBox(
+        sliders,
+        layout=widgets.Layout(
+            grid_template_columns="repeat(2, minmax(0, 1fr))", grid_gap="2px 24px", width="100%"
+        ),
+    )
+    return p, widgets.VBox([nb, values_grid, info], layout=widgets.Layout(width="100%"))
