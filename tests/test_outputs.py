@@ -103,3 +103,15 @@ def test_sigterm_and_sighup_leave_no_temporary_folder(tmp_path, sig):
     assert rc == 128 + sig  # killed while writing its temporary folder
     assert [p.name for p in tmp_path.iterdir() if ".tmp-" in p.name] == []
     assert not (tmp_path / "out").exists()
+
+
+def test_render_of_a_truncated_layers_file_is_one_line(slab, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(slice_cmd(slab, run)) == 0
+    capsys.readouterr()
+    data = (run / "layers.vtp").read_bytes()
+    (run / "layers.vtp").write_bytes(data[: len(data) // 2])
+    assert main(["render", str(run), "--png", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("curvelab: error:") and "layers.vtp" in err and "\n" not in err
+    assert not (tmp_path / "x.png").exists()

@@ -196,11 +196,16 @@ def cmd_model(args) -> int:
 
 def cmd_render(args) -> int:
     from curvelab import viz
+    from curvelab.io import read_layers_vtp
 
     run = Path(args.run)
     png = check_output_file(args.png, ".png", "--png")
     if not (run / "layers.vtp").is_file():
         raise InputError("no layers.vtp (expected a folder written by 'curvelab slice')", str(run))
+    _, _, data = read_layers_vtp(run / "layers.vtp")  # a damaged file: one line, not VTK's errors
+    needed = "layer" if args.color == "layer" else "thickness"
+    if needed not in data:
+        raise InputError(f"layers.vtp has no {needed!r} point data", str(run))
     viz.render_run(run, png, color=args.color)
     print(f"picture: {args.png}")
     return 0
