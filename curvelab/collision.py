@@ -246,6 +246,7 @@ def _morton(X: np.ndarray, bits: int = 16) -> np.ndarray:
 
 
 _MARGIN = 1e-3  # mm, slack of the float32 pruning tests (coordinates up to ~1000 mm)
+_TIME_LEVELS = 8  # tree levels from the root where nodes laid later are dropped
 
 
 class PrintedPart:
@@ -316,7 +317,7 @@ class PrintedPart:
         self.platform = bool(platform)
 
     def _build_tree(self) -> None:
-        """Boxes per tree level (root first): ``(lo (2^k,3), hi (2^k,3), first laid (2^k,))``.
+        """Boxes per tree level (root first), ``2^k`` nodes at level k.
 
         Pieces are ordered layer by layer in print order (runs of one layer index) and, within
         a layer, along a Morton (Z-order) curve of their midpoints, so that a node is a compact
@@ -348,25 +349,17 @@ class PrintedPart:
                     np.minimum(first[0::2], first[1::2]),
                 )
             )
-        with np.errstate(invalid="ignore"):
-            self.levels = [
-                (
-                    0.5 * (lo + hi),
-                    0.5 * (hi - lo),
-                    np.sqrt(0.25 * ((hi - lo) ** 2).sum(axis=1)),
-                    first,
-                )
-                for lo, hi, first in levels[::-1]
-            ]
-        for c, e, r, f in self.levels:  # empty padding nodes: first laid = max, never kept
-            empty = f == big
-            c[empty], e[empty], r[empty] = 0.0, 0.0, 0.0
+        # per level, float32 columns: box centre (3), half extent (3), bounding radius, and
+        # the first time laid; empty padding nodes (first laid = max) are never kept
         f4 = np.float32
-        self._levels32 = [
-            (*(c[:, j].astype(f4) for j in range(3)), *(e[:, j].astype(f4) for j in range(3)))
-            + (r.astype(f4), f)
-            for c, e, r, f in self.levels
-        ]
+        self._levels32 = []
+        for lo, hi, first in levels[::-1]:
+            empty = first == big
+            lo = np.where(empty[:, None], 0.0, lo)
+            hi = np.where(empty[:, None], 0.0, hi)
+            c, e = 0.5 * (lo + hi), 0.5 * (hi - lo)
+            cols = [c[:, j].astype(f4) for j in range(3)] + [e[:, j].astype(f4) for j in range(3)]
+            self._levels32.append((*cols, np.sqrt((e * e).sum(axis=1)).astype(f4), first))
 
     def hits(
         self,
@@ -450,32 +443,35 @@ class PrintedPart:
         f4 = np.float32
         T = [np.ascontiguousarray(tips[:, j], f4) for j in range(3)]
         D = [np.ascontiguousarray(axes[:, j], f4) for j in range(3)]
+        A = [np.abs(d) for d in D]
         lo_q = (np.asarray(lower, float) - _MARGIN).astype(f4)
         top = f4(nozzle.height + _MARGIN)
         tops, cummax = nozzle._radius_bound()
         tops = tops.astype(f4)
         cummax = (cummax + _MARGIN).astype(f4)
-        q = np.arange(k)
-        node = np.zeros(k, np.int64)
+        q = np.arange(k, dtype=np.int32)
+        node = np.zeros(k, np.int32)
         last = len(self._levels32) - 1
         for depth, (cx, cy, cz, ex, ey, ez, rad, first) in enumerate(self._levels32):
-            dx, dy, dz = D[0][q], D[1][q], D[2][q]
+            # (the time test prunes near the root; below, the pieces' own times decide)
+            if depth <= _TIME_LEVELS:
+                r = np.flatnonzero(first[node] <= when[q])
+                q, node = q[r], node[r]
             wx, wy, wz = cx[node] - T[0][q], cy[node] - T[1][q], cz[node] - T[2][q]
-            ac = wx * dx + wy * dy + wz * dz
-            ext = ex[node] * np.abs(dx) + ey[node] * np.abs(dy) + ez[node] * np.abs(dz)
+            ac = wx * D[0][q] + wy * D[1][q] + wz * D[2][q]
+            ext = ex[node] * A[0][q] + ey[node] * A[1][q] + ez[node] * A[2][q]
             ahi = ac + ext
-            keep = (ahi > lo_q[q]) & (ac - ext < top) & (first[node] <= when[q])
-            r = np.flatnonzero(keep)
-            q, node = q[r], node[r]
-            ac, ahi = ac[r], ahi[r]
-            rc2 = wx[r] ** 2 + wy[r] ** 2 + wz[r] ** 2 - ac * ac
+            r = np.flatnonzero((ahi > lo_q[q]) & (ac - ext < top))
+            q, node, ac, ahi = q[r], node[r], ac[r], ahi[r]
+            rc2 = wx[r] * wx[r] + wy[r] * wy[r] + wz[r] * wz[r] - ac * ac
             j = np.minimum(np.searchsorted(tops, ahi, side="left"), len(tops) - 1)
             bound = cummax[j] + rad[node]
             r = np.flatnonzero(rc2 < bound * bound)
             q, node = q[r], node[r]
             if depth < last:
                 q = np.repeat(q, 2)
-                node = np.repeat(2 * node, 2) + np.tile([0, 1], len(node))
+                node = np.repeat(2 * node, 2)
+                node[1::2] += 1
         L = self.leaf
         sj = (node[:, None] * L + np.arange(L)[None, :]).ravel()
         qi = np.repeat(q, L)
