@@ -214,52 +214,23 @@ def gcode_options(args) -> dict:
     }
 
 
-def cmd_toolpath(args) -> int:
-    from curvelab import pipeline
-    from curvelab.folders.run import read_run
-    from curvelab.folders.toolpath import summary_of, write_toolpath_dir
-    from curvelab.io import atomic_write
-    from curvelab.outputs import atomic_dir, check_output_dir, check_output_path
-
-    params, nozzle, orient = params_from_args(args)
-    profile = profile_from_args(args)
-    check_output_dir(args.out, kind="toolpath", inputs=[args.run], overwrite=args.overwrite)
-    out = check_output_path(args.out)
-    gpath = Path(args.gcode) if args.gcode else None
-    inside = gpath is not None and gpath.resolve().parent == out.resolve()
-    if gpath is not None and not inside and not gpath.resolve().parent.is_dir():
+def _gcode_path(args, out: Path):
+    """``(path, inside)``: the G-code file, and whether it goes inside the output folder."""
+    if not args.gcode:
+        return None, False
+    gpath = Path(args.gcode)
+    inside = gpath.resolve().parent == out.resolve()
+    if not inside and not gpath.resolve().parent.is_dir():
         raise InputError(f"--gcode: folder {str(gpath.parent)!r} does not exist")
-    run = read_run(args.run)
-    result = pipeline.plan_toolpath(
-        run.mesh,
-        run.layers(),
-        params,
-        nozzle=nozzle,
-        orient=orient,
-        max_violations=args.max_violations,
-        collision=not args.no_collision,
-        remesh=not args.no_remesh,
-        progress=progress,
-    )
-    a, b = result.alpha, result.beta
-    gcode, gsum = None, None
-    if profile is not None:  # before any output: collisions or a limit refuse the program
-        header = f"from {args.run}; alpha {a:.4g} beta {b:.4g}"
-        gcode, gsum = pipeline.toolpath_gcode(
-            result, run.mesh, profile, header=header, **gcode_options(args)
-        )
-    summary = summary_of(result, run.mesh, run=args.run)
-    summary["gcode"] = gsum
-    files = {gpath.name: gcode} if inside else {}
-    with atomic_dir(out, kind="toolpath", inputs=[args.run], overwrite=args.overwrite) as tmp:
-        write_toolpath_dir(tmp, result, summary, files=files)
-        if gpath is not None and not inside:
-            atomic_write(gpath, gcode)
+    return gpath, inside
+
+
+def _print_result(result, source, out, gsum, gpath) -> None:
     tp, coll = result.toolpath, result.collision
     c = "" if coll is None else f", {coll.hits} collision points"
     print(
-        f"{run.mesh.source}: {len(result.layers)} layers, {len(tp)} points, "
-        f"alpha {a:.3g} beta {b:.3g}, E {tp.extrusion[-1]:.1f} mm, "
+        f"{source}: {len(result.layers)} layers, {len(tp)} points, "
+        f"alpha {result.alpha:.3g} beta {result.beta:.3g}, E {tp.extrusion[-1]:.1f} mm, "
         f"{result.print_time['total_s'] / 3600:.2f} h, "
         f"{result.overhang.violations} overhang violations{c} -> {out}"
     )
@@ -268,4 +239,36 @@ def cmd_toolpath(args) -> int:
             f"G-code: {gsum.get('lines')} lines, worst tip deviation "
             f"{gsum.get('worst_tip_deviation_mm', float('nan')):.3g} mm -> {gpath}"
         )
+
+
+def cmd_toolpath(args) -> int:
+    from curvelab import pipeline
+    from curvelab.folders.run import read_run
+    from curvelab.folders.toolpath import summary_of, write_toolpath_dir
+    from curvelab.io import atomic_write
+    from curvelab.outputs import atomic_dir, check_output_dir
+
+    params, nozzle, orient = params_from_args(args)
+    profile = profile_from_args(args)
+    where = {"kind": "toolpath", "inputs": [args.run], "overwrite": args.overwrite}
+    out = check_output_dir(args.out, **where)
+    gpath, inside = _gcode_path(args, out)
+    run = read_run(args.run)
+    result = pipeline.plan_toolpath(
+        run.mesh, run.layers(), params, nozzle=nozzle, orient=orient,
+        max_violations=args.max_violations, collision=not args.no_collision,
+        remesh=not args.no_remesh, progress=progress,
+    )  # fmt: skip
+    gcode, gsum = None, None
+    if profile is not None:  # before any output: collisions or a limit refuse the program
+        header = f"from {args.run}; alpha {result.alpha:.4g} beta {result.beta:.4g}"
+        gcode, gsum = pipeline.toolpath_gcode(
+            result, run.mesh, profile, header=header, **gcode_options(args)
+        )
+    summary = {**summary_of(result, run.mesh, run=args.run), "gcode": gsum}
+    with atomic_dir(out, **where) as tmp:
+        write_toolpath_dir(tmp, result, summary, files={gpath.name: gcode} if inside else {})
+        if gpath is not None and not inside:
+            atomic_write(gpath, gcode)
+    _print_result(result, run.mesh.source, out, gsum, gpath)
     return 0
