@@ -75,7 +75,10 @@ class RepairResult:
     changed : (c,) int64 points whose direction changed
     hits_before, hits_after : int, colliding points before and after
     max_turn_deg_per_mm : float, the largest direction change per mm of path after repair,
-        over the moves next to a changed point
+        over the printing moves next to a changed point
+    moves_over_bound : int, those of these moves that turn faster than the bound
+    moves_over_bound_before : int, the same moves with the Eq. 12 directions (the normals
+        themselves can turn fast: short moves, kinks of the layer mesh)
     iterations : int, search-and-smooth rounds run
     converged : bool, the last round changed nothing
     overhang_before, overhang_after : int, boundary points over ``overhang_deg``
@@ -93,6 +96,8 @@ class RepairResult:
     hits_before: int
     hits_after: int
     max_turn_deg_per_mm: float
+    moves_over_bound: int
+    moves_over_bound_before: int
     iterations: int
     converged: bool
     overhang_before: int
@@ -108,6 +113,8 @@ class RepairResult:
             "unresolved": len(self.unresolved),
             "changed": len(self.changed),
             "max_turn_deg_per_mm": self.max_turn_deg_per_mm,
+            "moves_over_bound": self.moves_over_bound,
+            "moves_over_bound_before": self.moves_over_bound_before,
             "iterations": self.iterations,
             "converged": self.converged,
             "overhang_before": self.overhang_before,
@@ -387,7 +394,7 @@ def path_frames(geom, tp, mesh=None, *, base_tol: float = 0.5):
     return normals, outward
 
 
-def _conflict_runs(fast: np.ndarray, fixed: np.ndarray, D: np.ndarray, window: int = 4):
+def _conflict_runs(fast: np.ndarray, fixed: np.ndarray, D: np.ndarray, window: int = 8):
     """Points of the runs of consecutive fixed points holding a too-fast move ``fast`` (move
     k -> k+1), and per point the mean direction of the run's points within ``window``."""
     if len(fast) == 0:
@@ -431,7 +438,7 @@ def repair_orientation(
     overhang_deg: float = OVERHANG_DEG,
     tilt_limit_deg: float = TILT_LIMIT_DEG,
     max_turn_deg_per_mm: float = MAX_TURN_DEG_PER_MM,
-    max_iter: int = 10,
+    max_iter: int = 50,
     platform: bool = True,
 ) -> RepairResult:
     """Give every colliding point the free admissible direction nearest its Eq. 12 direction,
@@ -515,6 +522,7 @@ def repair_orientation(
     infeasible = np.zeros(n, bool)
     bad = np.flatnonzero(before.hit & tested)
     targets = D0[bad]
+    again = np.zeros(0, np.int64)  # repaired points searched again (they had a free direction)
     it = 0
     converged = False
     for it in range(1, max_iter + 1):  # noqa: B007 (reported)
@@ -524,15 +532,18 @@ def repair_orientation(
                 lower_all[bad],
             )  # fmt: skip
             none = np.isnan(found[:, 0])
-            infeasible[bad[none]] = True
+            keep = none & np.isin(bad, again)  # no better one: the free one it had stays
+            fixed[bad[keep]] = True
+            infeasible[bad[none & ~keep]] = True
             got = bad[~none]
             D[got] = found[~none]
             fixed[got] = True
-        D_new = _smooth(D0, D, fixed, S, rate)
+        # infeasible points keep their direction and hold their neighbours like repaired ones
+        D_new = _smooth(D0, D, fixed | infeasible, S, rate)
         moved = np.flatnonzero(_angle(D_new, D) > 1e-9)
         D = D_new
         # what moved is checked again: points that now collide or break a rule come next
-        chk = moved[tested[moved] & ~fixed[moved] & ~infeasible[moved]]
+        chk = moved[tested[moved] & ~fixed[moved]]
         new_bad = np.zeros(0, np.int64)
         if len(chk):
             free, _ = _free(part, nozzle, tp.points[chk], D[chk], chk, lower_all[chk], tolerance)
@@ -546,6 +557,7 @@ def repair_orientation(
             converged = True
             break
         fixed[conflict] = False
+        again = conflict
         bad = np.r_[new_bad, conflict]
         targets = np.vstack([D[new_bad], conflict_target])
     D_final = D
@@ -582,7 +594,10 @@ def repair_orientation(
         ch[changed] = True
         near = ch[1:] | ch[:-1]
     tr = turn_per_mm(new_tp.points, D_final)
-    max_turn = float(tr[near & ~np.asarray(tp.travel[1:], bool)].max()) if near.any() else 0.0
+    tr0 = turn_per_mm(np.asarray(tp.points, float), D0)
+    sel = near & ~np.asarray(tp.travel[1:], bool)
+    max_turn = float(tr[sel].max()) if sel.any() else 0.0
+    limit = max_turn_deg_per_mm * (1 + 1e-6)
 
     def overhang(Dx):
         if not has_out.any():
@@ -601,6 +616,8 @@ def repair_orientation(
         hits_before=before.hits,
         hits_after=after.hits,
         max_turn_deg_per_mm=max_turn,
+        moves_over_bound=int((tr[sel] > limit).sum()),
+        moves_over_bound_before=int((tr0[sel] > limit).sum()),
         iterations=it,
         converged=converged,
         overhang_before=overhang(D0),

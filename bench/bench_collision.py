@@ -1,0 +1,161 @@
+"""Collision benchmark: the box-tree checker against the KD-tree one it replaced, on the kitten.
+
+Model: ``kitten_tet.mesh`` (54,660 tets, up +y), geodesic layers every 0.5 mm remeshed at
+1 mm, 5 contours, plain normals (alpha 0): about 150k toolpath points. Times (median of
+``--repeats`` runs, wall and CPU seconds, one process) of a full check:
+
+- ``old``: the KD-tree checker (balls along the axis, Fenwick prefix trees, chords), loaded
+  from git history (``--old-commit``), with its default nozzle (cone 10 mm, holder 20 x 40 mm);
+- ``new``: :func:`curvelab.collision.check_collisions` with the same nozzle (``body=()``);
+- ``new V6``: the same with the default E3D V6-class nozzle.
+
+Agreement: the hit points of old and new on the old nozzle, and of new and the brute-force
+checker (every bead laid before) on a seeded sample of points. Target: a full check of
+~150k points in <= 5 s on one core. ``--repair`` also times one
+:func:`curvelab.repair.repair_orientation` with the V6 nozzle.
+
+Run: ``.venv/bin/python bench/bench_collision.py [--repeats 3] [--repair]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+
+from curvelab.collision import Nozzle, PrintedPart, check_collisions, checked_points
+from curvelab.io import load_model
+from curvelab.pipeline import SliceParams, slice_model
+from curvelab.remesh import remesh_layers
+from curvelab.toolpath import ToolpathParams, build_toolpath, plan_geometry
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+OLD_COMMIT = "d9c1c12"  # the last commit with the KD-tree checker
+
+
+def old_checker(commit: str):
+    """The collision module as it was at ``commit`` (read with ``git show``)."""
+    src = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{commit}:curvelab/collision.py"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    mod = types.ModuleType("old_collision")
+    exec(compile(src, f"{commit}:curvelab/collision.py", "exec"), mod.__dict__)
+    return mod
+
+
+def timed(fn, repeats: int):
+    wall, cpu, out = [], [], None
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu), out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sample", type=int, default=200, help="points for the brute-force check")
+    ap.add_argument("--old-commit", default=OLD_COMMIT)
+    ap.add_argument("--repair", action="store_true", help="also time one repair (V6)")
+    args = ap.parse_args()
+
+    t0 = time.perf_counter()
+    mesh = load_model(SHARED / "kitten_tet.mesh", up="+y")
+    sliced = slice_model(mesh, SliceParams(layer_height=0.5))
+    layers, _ = remesh_layers(sliced.layers, 1.0)
+    params = ToolpathParams()
+    geom, _ = plan_geometry(layers, params)
+    tp = build_toolpath(geom, params, alpha=0.0, beta=1.0)
+    floor = float((mesh.V @ mesh.up).min())
+    print(
+        f"kitten_tet: {mesh.n_tets} tets, {len(layers)} layers, {len(tp)} points "
+        f"({len(checked_points(tp))} checked); chain {time.perf_counter() - t0:.1f} s"
+    )
+
+    old = old_checker(args.old_commit)
+    plain = Nozzle(
+        tip_diameter=1.5,
+        cone_half_angle=30.0,
+        cone_height=10.0,
+        holder_diameter=20.0,
+        holder_height=40.0,
+        body=(),
+    )
+    v6 = Nozzle()
+
+    def run_old():
+        return old.check_collisions(tp, old.PrintedPart(tp, up=mesh.up, floor=floor), old.Nozzle())
+
+    def run_new(nz):
+        return lambda: check_collisions(tp, PrintedPart(tp, up=mesh.up, floor=floor), nz)
+
+    rows = []
+    w, c, rep_old = timed(run_old, args.repeats)
+    rows.append(("old (KD-tree), old nozzle", w, c, rep_old.hits))
+    w, c, rep_new = timed(run_new(plain), args.repeats)
+    rows.append(("new (box tree), old nozzle", w, c, rep_new.hits))
+    w, c, rep_v6 = timed(run_new(v6), args.repeats)
+    rows.append(("new (box tree), V6 nozzle", w, c, rep_v6.hits))
+    print(f"\nfull check, median of {args.repeats} (wall and CPU seconds):")
+    print(f"  {'checker':30s} {'wall s':>8s} {'cpu s':>8s} {'hits':>7s}")
+    for name, w, c, h in rows:
+        print(f"  {name:30s} {w:8.2f} {c:8.2f} {h:7d}")
+    print(
+        f"  ratio old/new (same nozzle): wall {rows[0][1] / rows[1][1]:.2f}x, "
+        f"CPU {rows[0][2] / rows[1][2]:.2f}x; target <= 5 s: "
+        f"{'met' if rows[2][2] <= 5 else 'not met'} (V6, CPU)"
+    )
+    differ = np.flatnonzero((rep_old.kind > 0) != (rep_new.kind > 0))
+    print(
+        f"old vs new hit points (old nozzle): {len(differ)} differ of {rep_new.checked} "
+        "(the old one merged pieces into chords within 0.05 mm)"
+    )
+    rng = np.random.default_rng(0)
+    idx = checked_points(tp)
+    hits = np.flatnonzero(rep_v6.kind > 0)
+    sample = np.union1d(
+        rng.choice(idx, args.sample, replace=False),
+        rng.choice(hits, min(len(hits), args.sample // 4), replace=False),
+    )
+    part = PrintedPart(tp, up=mesh.up, floor=floor)
+    t0 = time.perf_counter()
+    brute = check_collisions(tp, part, v6, points=sample, method="brute")
+    tb = time.perf_counter() - t0
+    fast = check_collisions(tp, part, v6, points=sample)
+    same = np.array_equal(brute.kind[sample], fast.kind[sample]) and np.array_equal(
+        brute.part[sample], fast.part[sample]
+    )
+    print(
+        f"new vs brute force on {len(sample)} points ({brute.hits} hits, brute {tb:.1f} s): "
+        f"{'same hits and parts' if same else 'DIFFERENT'}"
+    )
+    print("diagnosis (V6):", rep_v6.summary())
+    if args.repair:
+        from curvelab.repair import path_frames, repair_orientation
+
+        normals, outward = path_frames(geom, tp, mesh)
+        w0, c0 = time.perf_counter(), time.process_time()
+        res = repair_orientation(
+            tp, v6, up=mesh.up, floor=floor, normals=normals, outward=outward, part=part
+        )
+        print(
+            f"repair (V6): wall {time.perf_counter() - w0:.1f} s, CPU "
+            f"{time.process_time() - c0:.1f} s: {res.summary()}"
+        )
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
