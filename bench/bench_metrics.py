@@ -1,11 +1,13 @@
-"""Metrics benchmark: all manufacturability metrics of all layers of a ~100k-tet model.
+"""Metrics benchmark: the full metric of one field (all layers of a sliced model).
 
-Tetrahedralises ``kitten_nf20k.off`` (x46, +y up, ~100k tets), slices it at 0.5 mm (not timed
-as part of the metrics) and prints the split of :func:`curvelab.metrics.evaluate_layers`:
-remeshing, curvature, volumetric error, overhang (CPU seconds of work, whichever process ran
-them), then the wall time and the CPU time of all processes. Target: total under 10 s on the
-2-core development machine. On a shared machine the wall time follows the load; the CPU split
-and the CPU total / workers are the numbers to compare.
+Default: ``kitten_tet.mesh`` (54,660 tets, +y, the Table 1 model) sliced at 0.5 mm (not timed
+as part of the metrics), one worker; prints the split of
+:func:`curvelab.metrics.evaluate_layers`: remeshing, curvature, volumetric error, overhang (CPU
+seconds of work, whichever process ran them), the wall time and the CPU time of all processes,
+against the target of issue 13: full metric <= 2 s per field at ~55k tets on one core (CPU
+seconds: on the shared machine the wall time follows the load). ``--model kitten_nf20k.off
+--scale 46 --target-tets 100000 --workers 2`` is the earlier ~100k-tet configuration (target:
+total under 10 s).
 
 Run: ``.venv/bin/python bench/bench_metrics.py [--method geodesic] [--workers N] [--repeats N]``
 """
@@ -35,19 +37,21 @@ def _cpu() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default=str(SHARED / "kitten_nf20k.off"))
-    ap.add_argument("--scale", type=float, default=46.0)
+    ap.add_argument("--model", default=str(SHARED / "kitten_tet.mesh"))
+    ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--up", default="+y")
-    ap.add_argument("--target-tets", type=int, default=100_000)
+    ap.add_argument("--target-tets", type=int, default=None, help="surfaces only")
     ap.add_argument("--method", default="geodesic", choices=("planar", "geodesic"))
     ap.add_argument("--layer-height", type=float, default=0.5)
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--target-s", type=float, default=2.0, help="CPU seconds per field")
     ap.add_argument("--iterations", type=int, default=MetricParams().remesh_iterations)
     ap.add_argument("--repeats", type=int, default=1)
     args = ap.parse_args()
 
     t0 = time.perf_counter()
-    mesh = load_model(args.model, up=args.up, scale=args.scale, target_tets=args.target_tets)
+    tt = args.target_tets if Path(args.model).suffix in (".off", ".stl", ".obj", ".ply") else None
+    mesh = load_model(args.model, up=args.up, scale=args.scale, target_tets=tt)
     t_load = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = slice_model(mesh, SliceParams(method=args.method, layer_height=args.layer_height))
@@ -79,8 +83,13 @@ def main() -> None:
         f"remeshed vertices {tot['n_vertices']}, V_O {tot['V_O']}, V_U {tot['V_U']}, "
         f"VE {tot['VE_mm3']:.1f} mm^3, S_E {tot['S_E']}, degenerate {tot['n_degenerate']}"
     )
-    status = "OK" if med["total"] < 10.0 else "over"
-    print(f"target: total < 10 s -> {med['total']:.2f} s ({status})")
+    per_core = cpu / args.workers
+    status = "OK" if per_core <= args.target_s else "over"
+    print(
+        f"target: full metric <= {args.target_s:g} s CPU per field per core at {mesh.n_tets} "
+        f"tets -> {per_core:.2f} s ({status}); split of the CPU: remesh "
+        f"{med['remesh'] / max(cpu, 1e-9):.0%}, curvature {med['curvature'] / max(cpu, 1e-9):.0%}"
+    )
 
 
 if __name__ == "__main__":

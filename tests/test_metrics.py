@@ -756,3 +756,50 @@ def test_kitten_geodesic_beats_planar_on_overhang_and_volume(kitten):
     assert g["V_O"] < 0.2 * p["V_O"] and p["V_O"] > 500
     assert g["VE_mm3"] < 0.8 * p["VE_mm3"]
     assert g["V_U"] > 0 and g["n_degenerate"] <= 3
+
+
+def test_every_public_name_is_importable_from_the_package():
+    # metrics is a package split by job; curvelab.metrics.<name> must keep working
+    import importlib
+
+    import curvelab.metrics as M
+
+    parts = ("params", "curvature", "volume", "overhang", "evaluate")
+    names = set()
+    for part in parts:
+        mod = importlib.import_module(f"curvelab.metrics.{part}")
+        names |= set(mod.__all__)
+        for name in mod.__all__:
+            assert getattr(M, name) is getattr(mod, name), name
+    assert names == set(M.__all__)
+
+
+def test_ball_pairs_are_sorted_stably_by_vertex():
+    # the fast (16-bit radix) sort must give the permutation of a stable sort on int64 keys
+    from scipy.spatial import cKDTree
+
+    from curvelab.metrics.curvature import _ball_pairs
+
+    rng = np.random.default_rng(0)
+    V = rng.uniform(0, 10, (400, 3))
+    V[:, 2] = 0.0
+    F = np.zeros((0, 3), dtype=np.int64)  # one component: every pair on the same sheet
+    N = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    i, j = _ball_pairs(V, N, F, 1.5)
+    P = cKDTree(V).query_pairs(1.5, output_type="ndarray")
+    ri, rj = np.concatenate([P[:, 0], P[:, 1]]), np.concatenate([P[:, 1], P[:, 0]])
+    o = np.argsort(ri.astype(np.int64), kind="stable")
+    np.testing.assert_array_equal(i, ri[o])
+    np.testing.assert_array_equal(j, rj[o])
+    assert len(i) > 1000
+
+
+def test_chunks_cover_the_layers_in_order():
+    from curvelab.metrics.evaluate import _chunks
+
+    layers = list(range(23))
+    for workers in (1, 2, 3, 8):
+        chunks = _chunks(layers, workers)
+        assert [x for c in chunks for x in c] == layers
+        assert len(chunks) == (1 if workers == 1 else min(23, 4 * workers))
+    assert _chunks([], 2) == []

@@ -49,7 +49,9 @@ def _ball_pairs(V: np.ndarray, N: np.ndarray, F: np.ndarray, radius: float):
     P = P[keep]
     i = np.concatenate([P[:, 0], P[:, 1]])
     j = np.concatenate([P[:, 1], P[:, 0]])
-    o = np.argsort(i, kind="stable")
+    # a stable sort by i; on 16-bit keys numpy's stable sort is a radix sort (~15x faster than
+    # its merge sort on int64), and the permutation is the same
+    o = np.argsort(i.astype(np.uint16) if len(V) <= 65536 else i, kind="stable")
     return i[o].astype(np.int64), j[o].astype(np.int64)
 
 
