@@ -127,6 +127,18 @@ def mean_edge_length(V: np.ndarray, T: np.ndarray) -> float:
     return float(np.linalg.norm(V[a] - V[b], axis=1).mean())
 
 
+def _mean_edge_length_of_pattern(V: np.ndarray, L: sp.csc_matrix) -> float:
+    """Mean edge length from the stiffness pattern: the entries above the diagonal of ``L``
+    are the unique edges (assembly keeps every vertex pair of a tet, zero cotan weights too),
+    so no sort is needed."""
+    col = np.repeat(np.arange(L.shape[1]), np.diff(L.indptr))
+    row = L.indices
+    up = row < col
+    if not up.any():
+        return 0.0
+    return float(np.linalg.norm(V[row[up]] - V[col[up]], axis=1).mean())
+
+
 #: Linear solvers for the two SPD systems, in order of preference for ``solver="auto"``
 #: (measured in bench/bench_scale.py): CHOLMOD through ``cholespy`` when it is installed,
 #: else SciPy's SuperLU. ``"amg"`` (pyamg smoothed aggregation + CG) is kept for measurement.
@@ -293,7 +305,7 @@ class FieldSolver:
     @property
     def t(self) -> float:
         if self._h is None:
-            self._h = mean_edge_length(self.mesh.V, self.mesh.T)
+            self._h = _mean_edge_length_of_pattern(self.mesh.V, self.L)
         h = self._h
         return max(self.t_factor * h, self.mesh.bbox_diagonal() / self.decay_span) ** 2
 

@@ -185,3 +185,18 @@ def test_kitten_field_is_the_same_with_every_solver(kitten):
     for solver in available_solvers():
         phi = FieldSolver(kitten, base, solver=solver).field().phi
         assert np.abs(phi - ref).max() <= tol[solver] * np.abs(ref).max(), solver
+
+
+def test_heat_step_uses_the_tetmesh_mean_edge_length():
+    # t is computed from the stiffness pattern (no sort); it must be the same mean edge length
+    from curvelab.field import _mean_edge_length_of_pattern
+    from curvelab.tetmesh import mean_edge_length as reference
+
+    for jitter in (0.0, 0.3):  # a regular box has edges of zero cotan weight: kept in L
+        V, T = box_mesh(3, 4, 2, jitter=jitter)
+        solver = FieldSolver(TetMesh(V, T), [0])
+        h = _mean_edge_length_of_pattern(V, solver.L)
+        assert h == pytest.approx(reference(V, T), rel=1e-14)
+    assert solver.t == pytest.approx(
+        max(2.0 * reference(V, T), solver.mesh.bbox_diagonal() / 30.0) ** 2, rel=1e-13
+    )
