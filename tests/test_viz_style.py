@@ -227,3 +227,30 @@ def test_notebook_set_up_keeps_trame_vtklocal_quiet(monkeypatch, capsys, tmp_pat
 def test_notebook_progress_always_shows_a_bar(capsys):
     assert list(viz.notebook_progress(range(3), desc="layers")) == [0, 1, 2]
     assert "layers" in capsys.readouterr().err
+
+
+def test_trame_iframes_get_their_websocket_address(monkeypatch):
+    tj = pytest.importorskip("trame_pyvista.jupyter")
+    import pyvista as pv
+
+    def shipped(server, *, ui=None, server_proxy_enabled=None, server_proxy_prefix=None,
+                host="localhost", protocol="http"):  # fmt: skip
+        if server_proxy_enabled:
+            return f"{server_proxy_prefix}{server.port}/index.html?ui={ui}&reconnect=auto"
+        return f"{protocol}://{host}:{server.port}/index.html?ui={ui}&reconnect=auto"
+
+    monkeypatch.setattr(tj, "build_url", shipped)
+    old = pv.global_theme.jupyter_backend
+    try:
+        viz.setup_notebook("trame")
+        viz.setup_notebook("trame")  # a second set-up does not wrap twice
+    finally:
+        pv.set_jupyter_backend(old)
+    server = type("Server", (), {"port": 40123})()
+    assert tj.build_url(server, ui="P_1") == (
+        "http://localhost:40123/index.html?ui=P_1&reconnect=auto"
+        "&sessionURL=ws%3A%2F%2Flocalhost%3A40123%2Fws"
+    )
+    assert "wss%3A%2F%2Fh%3A40123%2Fws" in tj.build_url(server, host="h", protocol="https")
+    proxied = tj.build_url(server, ui="P_1", server_proxy_enabled=True, server_proxy_prefix="/p/")
+    assert proxied == "/p/40123/index.html?ui=P_1&reconnect=auto"  # relative: left alone

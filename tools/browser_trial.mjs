@@ -127,8 +127,11 @@ try {
   });
   check('WebGL available in headless Chromium', gl, gl ?? 'no WebGL context');
 
-  log('open', `${base}/lab/tree/${notebook}`);
-  await page.goto(`${base}/lab/tree/${notebook}`, { waitUntil: 'domcontentloaded', timeout: 60000 });
+  // ?reset: a fresh workspace, so the notebooks of earlier trials in this JupyterLab are not
+  // reopened beside this one (their cells would count as this notebook's)
+  const url = `${base}/lab/tree/${notebook}?reset`;
+  log('open', url);
+  await page.goto(url, { waitUntil: 'domcontentloaded', timeout: 60000 });
   await page.locator('.jp-NotebookPanel .jp-Cell').first().waitFor({ timeout: 90000 });
   // JupyterLab asks a new user which kernel to start ("Select Kernel"): accept the default
   const acceptDialog = async () => {
@@ -156,12 +159,18 @@ try {
   // done when every code cell's prompt shows [n]: (not [*]: nor [ ]:)
   const tr = Date.now();
   let done = false;
+  let said = Date.now();
   while (!done && Date.now() - tr < runTimeout) {
     await acceptDialog();
-    done = await page.evaluate((n) => {
+    const st = await page.evaluate(() => {
       const ps = [...document.querySelectorAll('.jp-NotebookPanel .jp-CodeCell .jp-InputPrompt')];
-      return ps.length === n && ps.every((p) => /\[\d+\]/.test(p.textContent));
-    }, nCode);
+      return { n: ps.length, ran: ps.filter((p) => /\[\d+\]/.test(p.textContent)).length };
+    });
+    done = st.n === nCode && st.ran === nCode;
+    if (!done && Date.now() - said > 30000) {
+      log(`running: ${st.ran} of ${st.n} cell prompts show a number (the notebook has ${nCode})`);
+      said = Date.now();
+    }
     if (!done) await sleep(1000);
   }
   const nRan = await page.evaluate(() => [...document.querySelectorAll('.jp-NotebookPanel .jp-CodeCell .jp-InputPrompt')]

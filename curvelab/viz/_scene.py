@@ -175,6 +175,39 @@ def _quiet_trame_vtklocal() -> None:
     wasm.print = quiet_print
 
 
+def _direct_session_url() -> None:
+    """Give pyvista's trame iframes their websocket address, so the trame client connects
+    straight away instead of first POSTing to ``<base>/paraview/``.
+
+    With no ``sessionURL`` the trame client first asks a ParaViewWeb launcher at
+    ``<base>/paraview/``; trame's own server has none and answers ``405 Method Not Allowed``
+    (a console error in every 3D cell) before the client falls back to ``ws://<host>/ws``.
+    The client reads ``sessionURL`` from its page's query string, so the iframe address built by
+    ``trame_pyvista.jupyter.build_url`` gets that same fallback address appended. Addresses
+    through a server proxy (relative, no host) are left as they are.
+    """
+    from urllib.parse import quote, urlsplit
+
+    try:
+        from trame_pyvista import jupyter as tj
+    except ImportError:
+        return
+    build = getattr(tj, "build_url", None)
+    if build is None or getattr(build, "_curvelab_session_url", False):
+        return
+
+    def build_url(*args, **kw):
+        src = build(*args, **kw)
+        u = urlsplit(src)
+        if u.scheme in ("http", "https") and u.netloc and "sessionURL=" not in u.query:
+            ws = f"{'wss' if u.scheme == 'https' else 'ws'}://{u.netloc}/ws"
+            src += ("&" if u.query else "?") + "sessionURL=" + quote(ws, safe="")
+        return src
+
+    build_url._curvelab_session_url = True
+    tj.build_url = build_url
+
+
 def setup_notebook(backend: str | None = None) -> str:
     """Pick pyvista's Jupyter backend: ``trame`` live, ``static`` under tests or when asked.
 
@@ -194,6 +227,7 @@ def setup_notebook(backend: str | None = None) -> str:
         os.environ["VTK_WASM_DIR_OVERRIDE"] = str(wasm)
     if backend != "static":
         _quiet_trame_vtklocal()
+        _direct_session_url()
     try:
         pv.set_jupyter_backend(backend)
     except ImportError as exc:  # trame pieces missing: say so, then fall back to static
