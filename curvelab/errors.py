@@ -25,4 +25,12 @@ class InputError(CurvelabError):
     def __init__(self, message: str, source: str | None = None):
         self.source = source
         self.detail = message
-        super().__init__(f"{source}: {message}" if source else message)
+        text = f"{source}: {message}" if source else str(message)
+        super().__init__(_printable(text))
+
+
+def _printable(text: str) -> str:
+    """``text`` on one line: control characters (a newline in a file name) are escaped."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)

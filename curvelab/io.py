@@ -332,9 +332,13 @@ def read_volume(path) -> tuple[np.ndarray, np.ndarray]:
     return V, np.concatenate([_index_block(c.data, 4, c.type, src) for c in blocks])
 
 
-def _polygons_to_triangles(polys: list[list[int]]) -> np.ndarray:
+def _polygons_to_triangles(polys: list[list[int]], src: str) -> np.ndarray:
+    """Fan-triangulate polygons ``[i, j, k, ...]`` into ``(t,3)`` int64."""
     tris = [(f[0], f[i], f[i + 1]) for f in polys for i in range(1, len(f) - 1)]
-    return np.array(tris, dtype=np.int64).reshape(-1, 3)
+    try:
+        return np.array(tris, dtype=np.int64).reshape(-1, 3)
+    except OverflowError:
+        raise InputError("face vertex indices beyond the int64 range", src) from None
 
 
 def _read_off(p: Path, src: str) -> tuple[np.ndarray, np.ndarray]:
@@ -401,7 +405,7 @@ def _read_off(p: Path, src: str) -> tuple[np.ndarray, np.ndarray]:
             f"line {body[nv + nf][0]}: unexpected data after the {nf} faces the header promises",
             src,
         )
-    return V, _polygons_to_triangles(polys)
+    return V, _polygons_to_triangles(polys, src)
 
 
 def _read_obj(p: Path, src: str) -> tuple[np.ndarray, np.ndarray]:
@@ -433,7 +437,7 @@ def _read_obj(p: Path, src: str) -> tuple[np.ndarray, np.ndarray]:
             polys.append([i - 1 if i > 0 else n + i for i in f])
     if not verts or not polys:
         raise InputError(f"no surface: {len(verts)} vertices and {len(polys)} faces", src)
-    return np.array(verts, dtype=np.float64), _polygons_to_triangles(polys)
+    return np.array(verts, dtype=np.float64), _polygons_to_triangles(polys, src)
 
 
 def _check_stl(p: Path, src: str) -> None:
@@ -481,7 +485,9 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
                 blocks.append(_index_block(c.data, 3, c.type, src))
             elif c.type == "quad" or c.type.startswith("polygon"):
                 k = np.asarray(c.data).shape[-1] if np.ndim(c.data) == 2 else 3
-                blocks.append(_polygons_to_triangles(_index_block(c.data, k, c.type, src).tolist()))
+                blocks.append(
+                    _polygons_to_triangles(_index_block(c.data, k, c.type, src).tolist(), src)
+                )
         if not blocks:
             raise InputError(f"no triangles in the file (found: {_cell_summary(mesh)})", src)
         F = np.concatenate(blocks)
@@ -834,7 +840,7 @@ def read_layers_vtp(path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]
         if np.all(sizes == 3):
             F = conn.reshape(-1, 3)
         else:
-            F = _polygons_to_triangles(np.split(conn, offsets[:-1]))
+            F = _polygons_to_triangles(np.split(conn, offsets[:-1]), src)
     point_data = {}
     for el in piece.findall("./PointData/DataArray"):
         name = el.get("Name")

@@ -604,3 +604,16 @@ def test_from_arrays_bad_arguments(V, T, kw, needle):
         return
     with pytest.raises(InputError, match=re.escape(needle) if "+" in needle else needle):
         TetMesh.from_arrays(V, T, **kw)
+
+
+@pytest.mark.parametrize("ext", [".obj", ".off"])
+def test_face_index_beyond_int64(tmp_path, ext):
+    # Found by tests/test_fuzz_readers.py: an index past int64 overflowed numpy (OverflowError).
+    p = tmp_path / f"huge{ext}"
+    if ext == ".obj":
+        body = "".join(f"v {x} {y} {z}\n" for x, y, z in CUBE_V)
+        p.write_text(body + "f 1 2 3\nf 1 1 9223372036854775809\n")
+    else:
+        _off(p, CUBE_V, CUBE_F)
+        p.write_text(p.read_text().replace("3 0 2 1\n", "3 0 2 99999999999999999999\n"))
+    _fails(p, "face vertex indices beyond the int64 range")
