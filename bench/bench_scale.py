@@ -39,6 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 CACHE = ROOT / "out" / "bench_scale"
 STAGES = ("setup", "heat", "field", "floor", "layers")
+SOLVERS = ("superlu", "cholmod", "amg")
 
 
 def mesh_file(target: int) -> Path:
@@ -101,13 +102,19 @@ def run_one(path: str, solver: str, with_layers: bool = True) -> dict:
     return out
 
 
-def stored_results(solvers) -> dict:
-    """The latest stored measurement per (solver, size), sorted by size."""
-    latest = {}
+def stored_results(solvers=None) -> dict:
+    """The latest stored measurement per (solver, size), sorted by size; every solver's
+    ``layers`` is the latest layer time at that size (measured with one solver per run)."""
+    latest, layers = {}, {}
     path = CACHE / "results.jsonl"
     for line in path.read_text().splitlines() if path.exists() else []:
         r = json.loads(line)
         latest[(r["solver"], r["n_tets"])] = r
+        if np.isfinite(r["layers"]):
+            layers[r["n_tets"]] = r["layers"]
+    for (_, n), r in latest.items():
+        r["layers"] = layers.get(n, float("nan"))
+    solvers = [s for s in SOLVERS if any(k == s for k, _ in latest)] if solvers is None else solvers
     return {
         s: sorted([r for (k, _), r in latest.items() if k == s], key=lambda r: r["n_tets"])
         for s in solvers
@@ -132,7 +139,7 @@ def plot(results: dict, path: Path):
     for ax, (solver, rows) in zip(axes[0], results.items(), strict=True):
         m = [r["n_tets"] for r in rows]
         for st in STAGES:
-            if np.isfinite(rows[0][st]):
+            if all(np.isfinite(r[st]) for r in rows):
                 ax.loglog(m, [max(r[st], 1e-4) for r in rows], "o-", label=st)
         ref = np.array(m, float)
         ax.loglog(ref, rows[0]["setup"] * ref / ref[0], "k:", label="tets^1")
@@ -182,14 +189,15 @@ def main(argv=None):
                 + f", rss {r['rss']:.0f} MB, {r['n_layers']} layers, phi max {r['phi_max']:.3f}",
                 flush=True,
             )
-    results = stored_results(solvers)
+    results = stored_results(None)  # every solver stored, this run's and earlier runs'
+
     print("\ngrowth exponents (consecutive sizes; least squares over all):")
     for solver, rows in results.items():
         if len(rows) < 2:
             continue
         m = [r["n_tets"] for r in rows]
         for st in STAGES + ("rss",):
-            if not np.isfinite(rows[0][st]):
+            if not all(np.isfinite(r[st]) for r in rows):
                 continue
             pair, fit = exponents(m, [r[st] for r in rows])
             print(f"  {solver:>8} {st:>6}: " + " ".join(f"{e:.2f}" for e in pair) + f" | {fit:.2f}")
