@@ -147,13 +147,16 @@ SOLVERS = ("cholmod", "superlu", "amg")
 
 def available_solvers() -> tuple[str, ...]:
     """The entries of :data:`SOLVERS` whose packages import here."""
+    from importlib.util import find_spec
+
     out = []
     for name, module in (("cholmod", "cholespy"), ("superlu", "scipy"), ("amg", "pyamg")):
         try:
-            __import__(module)
-        except ImportError:
-            continue
-        out.append(name)
+            found = find_spec(module) is not None  # found, not imported (pyamg takes 0.1 s)
+        except (ImportError, ValueError):
+            found = False
+        if found:
+            out.append(name)
     return tuple(out)
 
 

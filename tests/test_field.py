@@ -157,16 +157,14 @@ def test_solver_choice_is_checked():
 
 
 def test_missing_optional_solver_falls_back_to_superlu(monkeypatch):
-    import builtins
+    import importlib.util
 
-    real_import = builtins.__import__
-
-    def no_cholespy(name, *args, **kwargs):
-        if name == "cholespy":
-            raise ImportError(name)
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_cholespy)
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "cholespy" else real_find_spec(name, *a),
+    )
     V, T = box_mesh(2, 2, 2)
     mesh = TetMesh(V, T)
     assert "cholmod" not in available_solvers()
