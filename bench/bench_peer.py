@@ -9,8 +9,9 @@ same layer height and up axis:
   kitten), ``pipeline.slice_model`` (geodesic field, layers), ``pipeline.plan_toolpath``
   (remesh, one contour, nozzle vectors; no collision check).
 
-Runs are interleaved A B A B; each pair prints the wall-time and peak-memory (max RSS of the
-child process: its own ``getrusage(RUSAGE_SELF).ru_maxrss`` at exit) ratios
+Runs are interleaved A B A B (A B C with ``--baseline-root``); each round prints the wall-time
+and peak-memory (max RSS of the child process: its own ``getrusage(RUSAGE_SELF).ru_maxrss`` at
+exit) ratios
 curvelab / compas_slicer, and curvelab's stage split. The field is checked: the fraction of
 vertices whose field value lies more than 1 mm below their height (compas_slicer's
 ``field_below_height_frac`` uses the same 1 mm margin above its base band).
@@ -19,8 +20,9 @@ compas_slicer is installed into its own virtualenv under ``.peers/`` (git-ignore
 project dependency) on the first run.
 
 Run: ``.venv/bin/python bench/bench_peer.py [--pairs 2] [--models kitten,3holes]
-[--curvelab-root DIR]`` (``--curvelab-root``: run another checkout's ``curvelab`` package, e.g.
-the code before a change, for before/after tables).
+[--curvelab-root DIR] [--baseline-root DIR]`` (``--curvelab-root``: run another checkout's
+``curvelab`` package; ``--baseline-root``: also run that one in every round, e.g. the code
+before a change, so that before, after and the peer are measured side by side).
 """
 
 from __future__ import annotations
@@ -153,11 +155,24 @@ def curvelab_cmd(model: str) -> list[str]:
     ]
 
 
+def _stage_line(name: str, res: dict) -> str:
+    return (
+        f"  {name}: {res['n_tets']} tets, {res['n_layers']} layers, {res['n_points']} points, "
+        f"below height {res['field_below_height_frac']:.2%}; stages "
+        + ", ".join(f"{k.strip()} {v:.2f}" for k, v in res["times_s"].items())
+    )
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=2, help="A B pairs per model")
     ap.add_argument("--models", default="kitten,3holes")
     ap.add_argument("--curvelab-root", default=None, help="checkout whose curvelab package runs")
+    ap.add_argument(
+        "--baseline-root",
+        default=None,
+        help="also run this checkout's curvelab in every round (before/after in one run)",
+    )
     ap.add_argument("--no-peer", action="store_true", help="curvelab only (no ratios)")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)  # child: one curvelab run
     ap.add_argument("--up", default="+z", help=argparse.SUPPRESS)
@@ -167,45 +182,64 @@ def main(argv=None):
         print("RESULT " + json.dumps(curvelab_once(a.one, a.up, a.scale)), flush=True)
         _print_own_rss()
         return
-    env = dict(os.environ)
+
+    def env_for(root):
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
+        return env
+
     root = Path(a.curvelab_root).resolve() if a.curvelab_root else ROOT
-    env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
-    print(f"curvelab from {root}")
+    base = Path(a.baseline_root).resolve() if a.baseline_root else None
+    print(f"curvelab from {root}" + (f"; baseline from {base}" if base else ""))
     py = None if a.no_peer else ensure_peer()
+    nan = float("nan")
     for model in a.models.split(","):
         rows = []
         for pair in range(a.pairs):
-            cw, cm, cout = run_child(curvelab_cmd(model), env=env)
+            bw = bm = nan
+            if base is not None:  # order per round: baseline, curvelab, compas_slicer
+                bw, bm, bout = run_child(curvelab_cmd(model), env=env_for(base))
+                bres = result_line(bout)
+            cw, cm, cout = run_child(curvelab_cmd(model), env=env_for(root))
             cres = result_line(cout)
+            pw, pm, pres = nan, nan, {}
             if py is not None:
                 pw, pm, pout = run_child(peer_cmd(py, model))
                 pres = result_line(pout)
-            else:
-                pw, pm, pres = float("nan"), float("nan"), {}
-            rows.append((cw, cm, pw, pm))
+            rows.append((cw, cm, pw, pm, bw, bm))
             print(
-                f"{model} pair {pair + 1}: curvelab {cw:6.2f} s {cm:6.0f} MB | compas_slicer "
+                f"{model} round {pair + 1}: curvelab {cw:6.2f} s {cm:6.0f} MB | compas_slicer "
                 f"{pw:6.2f} s {pm:6.0f} MB | wall ratio {cw / pw:.2f}, memory ratio {cm / pm:.2f}"
+                + (
+                    f" | baseline {bw:6.2f} s {bm:6.0f} MB (ratios {bw / pw:.2f}, {bm / pm:.2f};"
+                    f" curvelab / baseline {cw / bw:.2f})"
+                    if base is not None
+                    else ""
+                )
             )
-            print(
-                f"  curvelab: {cres['n_tets']} tets, {cres['n_layers']} layers, "
-                f"{cres['n_points']} points, below height (1 mm) "
-                f"{cres['field_below_height_frac']:.2%}; stages "
-                + ", ".join(f"{k.strip()} {v:.2f}" for k, v in cres["times_s"].items())
-            )
+            if base is not None:
+                print(_stage_line("baseline", bres))
+            print(_stage_line("curvelab", cres))
             if pres:
                 print(
                     f"  compas_slicer: {pres.get('n_isocurve_levels')} levels, "
                     f"{pres.get('n_printpoints')} points, below height "
-                    f"{pres.get('field_below_height_frac', float('nan')):.2%}; stages "
+                    f"{pres.get('field_below_height_frac', nan):.2%}; stages "
                     + ", ".join(f"{k} {v:.2f}" for k, v in pres["times_s"].items())
                 )
-        med = [statistics.median(r[i] for r in rows) for i in range(4)]
+        med = [statistics.median(r[i] for r in rows) for i in range(6)]
+        ratio = [statistics.median(r[i] / r[j] for r in rows) for i, j in ((0, 2), (1, 3))]
         print(
             f"{model} median over {a.pairs}: curvelab {med[0]:.2f} s {med[1]:.0f} MB, "
-            f"compas_slicer {med[2]:.2f} s {med[3]:.0f} MB; ratios of the pair medians: wall "
-            f"{statistics.median(r[0] / r[2] for r in rows):.2f}, memory "
-            f"{statistics.median(r[1] / r[3] for r in rows):.2f}"
+            f"compas_slicer {med[2]:.2f} s {med[3]:.0f} MB; median of the round ratios: wall "
+            f"{ratio[0]:.2f}, memory {ratio[1]:.2f}"
+            + (
+                f"; baseline {med[4]:.2f} s {med[5]:.0f} MB, wall ratio "
+                f"{statistics.median(r[4] / r[2] for r in rows):.2f}, memory ratio "
+                f"{statistics.median(r[5] / r[3] for r in rows):.2f}"
+                if base is not None
+                else ""
+            )
         )
 
 
