@@ -167,6 +167,11 @@ try {
       return { n: ps.length, ran: ps.filter((p) => /\[\d+\]/.test(p.textContent)).length };
     });
     done = st.n === nCode && st.ran === nCode;
+    // Run All stops at a cell that raises: nothing more will run
+    if (!done && (await page.locator('.jp-RenderedText[data-mime-type="application/vnd.jupyter.error"]').count())) {
+      log(`a cell raised: ${st.ran} of ${nCode} cells ran`);
+      break;
+    }
     if (!done && Date.now() - said > 30000) {
       log(`running: ${st.ran} of ${st.n} cell prompts show a number (the notebook has ${nCode})`);
       said = Date.now();

@@ -152,7 +152,7 @@ trap 'exit 1' INT TERM
 
 ROOTFLAG=""
 [ "$(id -u)" = 0 ] && ROOTFLAG=--allow-root  # this workplace runs as root
-.venv/bin/jupyter lab --no-browser $ROOTFLAG --IdentityProvider.token='' --ServerApp.password='' \
+.venv/bin/jupyter lab --no-browser $ROOTFLAG --IdentityProvider.token='' --ServerApp.password='' --ServerApp.disable_check_xsrf=True \
   --ServerApp.ip=127.0.0.1 --port="$PORT" --ServerApp.port_retries=0 \
   --notebook-dir="$ROOT/notebooks" --LabApp.news_url=None \
   --LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate --LabApp.extension_manager=readonly \
@@ -167,6 +167,7 @@ done
 [ "$up" = 1 ] || { tail -20 "$OUT/jupyter.log" >&2; die "JupyterLab did not answer on 127.0.0.1:$PORT in 60 s"; }
 echo "browser_trial: JupyterLab up on http://127.0.0.1:$PORT (pid $JPID)"
 
+# (the server runs with disable_check_xsrf on 127.0.0.1 only, so these DELETEs are accepted)
 stop_kernels() { # shut down every session's kernel through the server's REST API
   local ids
   ids=$(curl -s "http://127.0.0.1:$PORT/api/sessions" | .venv/bin/python -c \

@@ -278,6 +278,7 @@ notebook(
     "the paper's figures (Figs. 8, 10, 11, 12 and the table bars) are written as PNG and SVG at print "
     "resolution (the same gallery as `curvelab figures`).",
     "# Parameters\nMODELS = ['kitten', 'genus2', 'genus3']\nQUICK = True  # False: the full run (hours)\nWORKERS = 1\n"
+    "DATA = '../../shared/data'  # folder of the table models (kitten_tet.mesh, YogaNew_genus2.tet, ...)\n"
     "FIG_MODEL = '../data/ring_genus1.tet'  # the figures' model (bundled)\nFIG_UP = '+z'\n"
     "FIG_LAYER_HEIGHT = 0.5  # dF of Fig. 12 and the RBF field, mm\n"
     "TOOLPATH_LAYER_HEIGHT = 2.0  # mm, the slicing of Figs. 8 and 11 (coarse, for speed)\n"
@@ -287,7 +288,7 @@ notebook(
     "from curvelab.optimize import OptimizeParams, optimize_rbf\nfrom curvelab.pipeline import SliceParams\n"
     "from curvelab.rbf import RBFParams\nfrom curvelab.tables import run_tables\n"
     "from curvelab.toolpath import ToolpathParams\n\nviz.setup_notebook()",
-    "result = run_tables(MODELS, quick=QUICK, workers=WORKERS, progress=True)\nprint(result['mode'], 'mode')",
+    "result = run_tables(MODELS, quick=QUICK, workers=WORKERS, data=DATA, progress=True)\nprint(result['mode'], 'mode')",
     "Markdown(viz.tables_beside_paper(result))",
     fig("viz.plot_tables(result);"),
     md(
