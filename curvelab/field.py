@@ -139,9 +139,13 @@ def _mean_edge_length_of_pattern(V: np.ndarray, L: sp.csc_matrix) -> float:
     return float(np.linalg.norm(V[row[up]] - V[col[up]], axis=1).mean())
 
 
-#: Linear solvers for the two SPD systems, in order of preference for ``solver="auto"``
-#: (measured in bench/bench_scale.py): CHOLMOD through ``cholespy`` when it is installed,
-#: else SciPy's SuperLU. ``"amg"`` (pyamg smoothed aggregation + CG) is kept for measurement.
+#: Linear solvers for the two SPD systems. ``solver="auto"`` takes CHOLMOD (``cholespy``) when
+#: it is installed, else SciPy's SuperLU. Measured by bench/bench_scale.py on the kitten, 2-core
+#: machine: factorisations (setup + heat) 0.86 s vs 1.53 s at 97k tets, 12.6 s vs 35.8 s at
+#: 281k (RSS 574 vs 1542 MB); a further field 0.056 vs 0.118 s at 281k. ``"amg"`` (pyamg
+#: smoothed aggregation + CG, 1e-12 residual) grows about linearly and wins a one-off field at
+#: 600k tets (18 s vs 61 s for CHOLMOD, 0.8 vs 2.1 GB) but every further field costs a whole
+#: CG solve (4.6 s vs 0.13 s), so it is never picked automatically.
 SOLVERS = ("cholmod", "superlu", "amg")
 
 
