@@ -49,6 +49,7 @@ def old_checker(commit: str):
         text=True,
     ).stdout
     mod = types.ModuleType("old_collision")
+    sys.modules[mod.__name__] = mod  # dataclasses look their module up
     exec(compile(src, f"{commit}:curvelab/collision.py", "exec"), mod.__dict__)
     return mod
 

@@ -305,6 +305,7 @@ class PrintedPart:
             self.end = a + t1[:, None] * (b - a)
             self.laid = m[move]
             self._layer_of_piece = np.asarray(tp.layer)[self.laid]
+            self._dir_of_piece = np.asarray(tp.directions, float)[self.laid]
         else:
             self.start = self.end = np.zeros((0, 3))
             self.laid = np.zeros(0, np.int64)
@@ -329,6 +330,9 @@ class PrintedPart:
             run = np.cumsum(np.r_[0, lay[1:] != lay[:-1]])
             order = np.lexsort((_morton(0.5 * (self.start + self.end)), run))
             self.start, self.end, self.laid = self.start[order], self.end[order], self.laid[order]
+            dirs = self._dir_of_piece[order]
+        else:
+            dirs = np.zeros((0, 3))
         n_leaves = max(1, -(-s // self.leaf))
         depth = max(0, (n_leaves - 1).bit_length())
         width = 1 << depth
@@ -349,17 +353,40 @@ class PrintedPart:
                     np.minimum(first[0::2], first[1::2]),
                 )
             )
-        # per level, float32 columns: box centre (3), half extent (3), bounding radius, and
-        # the first time laid; empty padding nodes (first laid = max) are never kept
+
+        # slabs: each node's pieces lie within t of its centre along a unit n (the mean of the
+        # directions they were laid with): thin for a patch of one layer, however tilted
+        def padded(X):
+            fill = X[-1:] if len(X) else np.zeros((1, 3))
+            return np.vstack([X, np.repeat(fill, pad, 0)])
+
+        S0, S1, Nd = padded(self.start), padded(self.end), padded(dirs)
+        # per level, float32 columns: box centre (3), half extent (3), bounding radius, slab
+        # normal (3) and half thickness, and the first time laid; empty padding nodes (first
+        # laid = max) are never kept
         f4 = np.float32
         self._levels32 = []
-        for lo, hi, first in levels[::-1]:
+        for lev, (lo, hi, first) in enumerate(levels[::-1]):
             empty = first == big
             lo = np.where(empty[:, None], 0.0, lo)
             hi = np.where(empty[:, None], 0.0, hi)
             c, e = 0.5 * (lo + hi), 0.5 * (hi - lo)
+            B = len(S0) >> lev
+            nrm = Nd.reshape(1 << lev, B, 3).sum(axis=1)
+            ln = np.linalg.norm(nrm, axis=1)
+            nrm = np.where((ln > 1e-9)[:, None], nrm / np.where(ln > 1e-9, ln, 1)[:, None], 0.0)
+            ps = np.einsum("kbj,kj->kb", S0.reshape(1 << lev, B, 3), nrm)
+            pe = np.einsum("kbj,kj->kb", S1.reshape(1 << lev, B, 3), nrm)
+            cn = np.einsum("kj,kj->k", c, nrm)
+            t = np.maximum(
+                np.abs(np.minimum(ps.min(axis=1), pe.min(axis=1)) - cn),
+                np.abs(np.maximum(ps.max(axis=1), pe.max(axis=1)) - cn),
+            )
+            t = np.where((ln > 1e-9) & ~empty, t, np.inf)  # no slab: the box alone bounds
             cols = [c[:, j].astype(f4) for j in range(3)] + [e[:, j].astype(f4) for j in range(3)]
-            self._levels32.append((*cols, np.sqrt((e * e).sum(axis=1)).astype(f4), first))
+            slab = [nrm[:, j].astype(f4) for j in range(3)] + [t.astype(f4)]
+            rad = np.sqrt((e * e).sum(axis=1)).astype(f4)
+            self._levels32.append((*cols, rad, *slab, first))
 
     def hits(
         self,
@@ -452,7 +479,8 @@ class PrintedPart:
         q = np.arange(k, dtype=np.int32)
         node = np.zeros(k, np.int32)
         last = len(self._levels32) - 1
-        for depth, (cx, cy, cz, ex, ey, ez, rad, first) in enumerate(self._levels32):
+        for depth, level in enumerate(self._levels32):
+            cx, cy, cz, ex, ey, ez, rad, nx, ny, nz, tn, first = level
             # (the time test prunes near the root; below, the pieces' own times decide)
             if depth <= _TIME_LEVELS:
                 r = np.flatnonzero(first[node] <= when[q])
@@ -460,6 +488,9 @@ class PrintedPart:
             wx, wy, wz = cx[node] - T[0][q], cy[node] - T[1][q], cz[node] - T[2][q]
             ac = wx * D[0][q] + wy * D[1][q] + wz * D[2][q]
             ext = ex[node] * A[0][q] + ey[node] * A[1][q] + ez[node] * A[2][q]
+            nd = np.abs(nx[node] * D[0][q] + ny[node] * D[1][q] + nz[node] * D[2][q])
+            slab = tn[node] * nd + rad[node] * np.sqrt(np.maximum(1 - nd * nd, 0))
+            ext = np.minimum(ext, slab)
             ahi = ac + ext
             r = np.flatnonzero((ahi > lo_q[q]) & (ac - ext < top))
             q, node, ac, ahi = q[r], node[r], ac[r], ahi[r]
