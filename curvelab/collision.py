@@ -382,7 +382,8 @@ class PrintedPart:
                 np.abs(np.minimum(ps.min(axis=1), pe.min(axis=1)) - cn),
                 np.abs(np.maximum(ps.max(axis=1), pe.max(axis=1)) - cn),
             )
-            t = np.where((ln > 1e-9) & ~empty, t, np.inf)  # no slab: the box alone bounds
+            # no mean direction (n = 0): the slab term is the bounding ball, valid as it is
+            t = np.where((ln > 1e-9) & ~empty, t, 0.0)
             cols = [c[:, j].astype(f4) for j in range(3)] + [e[:, j].astype(f4) for j in range(3)]
             slab = [nrm[:, j].astype(f4) for j in range(3)] + [t.astype(f4)]
             rad = np.sqrt((e * e).sum(axis=1)).astype(f4)

@@ -217,6 +217,36 @@ def _smooth(D0, D_fixed, fixed, S, rate, rounds: int = 4):
     return D
 
 
+def _smooth_path(D0, D_fixed, fixed, L, rate, passes: int = 2):
+    """Directions ``D0`` clamped along the whole path so that each move ``k -> k+1`` of length
+    ``L[k]`` turns by at most ``rate * L[k]`` (radians), forward then backward, the fixed
+    points held at ``D_fixed``."""
+    D = np.where(fixed[:, None], D_fixed, D0).tolist()
+    lim = (rate * np.asarray(L, float)).tolist()
+    fx = fixed.tolist()
+    n = len(D)
+
+    def clamp(d, c, a):
+        dot = d[0] * c[0] + d[1] * c[1] + d[2] * c[2]
+        ux, uy, uz = d[0] - dot * c[0], d[1] - dot * c[1], d[2] - dot * c[2]
+        s = math.sqrt(ux * ux + uy * uy + uz * uz)
+        if math.atan2(s, dot) <= a:
+            return d
+        if s < 1e-12:
+            return d
+        ca, sa = math.cos(a), math.sin(a) / s
+        return [ca * c[0] + sa * ux, ca * c[1] + sa * uy, ca * c[2] + sa * uz]
+
+    for _ in range(passes):
+        for k in range(1, n):
+            if not fx[k]:
+                D[k] = clamp(D[k], D[k - 1], lim[k - 1])
+        for k in range(n - 2, -1, -1):
+            if not fx[k]:
+                D[k] = clamp(D[k], D[k + 1], lim[k])
+    return np.array(D, float).reshape(-1, 3)
+
+
 def _admissible(dirs, up, outward, tilt_rad, over_rad):
     """(k, m) admissibility of candidate directions ``dirs (k,m,3)``."""
     ok = _angle(dirs, up[None, None, :]) <= tilt_rad + 1e-12
@@ -440,6 +470,7 @@ def repair_orientation(
     max_turn_deg_per_mm: float = MAX_TURN_DEG_PER_MM,
     max_iter: int = 50,
     platform: bool = True,
+    smooth: str = "path",
 ) -> RepairResult:
     """Give every colliding point the free admissible direction nearest its Eq. 12 direction,
     bend the path towards it within a turn-rate bound, and repeat (see the module docstring).
@@ -463,6 +494,10 @@ def repair_orientation(
     max_turn_deg_per_mm : float, largest change of direction per mm of path, deg/mm
     max_iter : int, search-and-smooth rounds at most
     platform : bool, count the platform as an obstacle
+    smooth : "path" (default): the turn-rate bound is enforced along the whole path, the Eq. 12
+        directions included (they may turn fast themselves); "repaired": only the points near
+        repaired ones are bent, each into the cones its nearest repaired (or infeasible)
+        neighbours allow
 
     Returns
     -------
@@ -472,6 +507,8 @@ def repair_orientation(
     from curvelab.toolpath import Toolpath
 
     nozzle = Nozzle() if nozzle is None else nozzle
+    if smooth not in ("path", "repaired"):
+        raise InputError(f"smooth: expected path or repaired, got {smooth!r}")
     n = len(tp)
     for name, val, lo, hi in (
         ("cap_deg", cap_deg, 0.0, 180.0),
@@ -539,7 +576,10 @@ def repair_orientation(
             D[got] = found[~none]
             fixed[got] = True
         # infeasible points keep their direction and hold their neighbours like repaired ones
-        D_new = _smooth(D0, D, fixed | infeasible, S, rate)
+        if smooth == "path":
+            D_new = _smooth_path(D0, D, fixed | infeasible, np.diff(S), rate)
+        else:
+            D_new = _smooth(D0, D, fixed | infeasible, S, rate)
         moved = np.flatnonzero(_angle(D_new, D) > 1e-9)
         D = D_new
         # what moved is checked again: points that now collide or break a rule come next

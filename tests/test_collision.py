@@ -236,6 +236,38 @@ def test_the_tree_agrees_with_the_brute_force_checker(seed):
     assert np.array_equal(s.kind[sample], check_collisions(tp, part, Nozzle()).kind[sample])
 
 
+def test_the_tree_agrees_with_brute_force_where_laid_directions_cancel():
+    # two facing walls printed with opposite directions share tree nodes whose mean laid
+    # direction is zero; then lines between them with tilted nozzles
+    P, L, T, D = [], [], [], []
+    for k, z in enumerate(np.arange(0.5, 8.01, 0.5)):
+        for x, d in ((-1.5, -1.0), (1.5, 1.0)):
+            line = _line([x, -6, z], [x, 6, z], 0.5)
+            P.append(line)
+            L.append(np.full(len(line), k))
+            t = np.zeros(len(line), bool)
+            t[0] = True
+            T.append(t)
+            D.append(np.tile([d, 0, 0], (len(line), 1)))
+    rng = np.random.default_rng(3)
+    for j, x in enumerate(np.linspace(-1, 1, 5)):
+        line = _line([x, -4, 0.5], [x, 4, 0.5], 0.5)
+        P.append(line)
+        L.append(np.full(len(line), 100 + j))
+        t = np.zeros(len(line), bool)
+        t[0] = True
+        T.append(t)
+        d = np.array([0, 0, 1.0]) + rng.normal(scale=0.5, size=(len(line), 3))
+        D.append(d / np.linalg.norm(d, axis=1, keepdims=True))
+    tp = _tp(np.vstack(P), np.vstack(D), np.concatenate(L), np.concatenate(T))
+    for nz in (Nozzle(), SLIM, Nozzle(tip_diameter=0.5, cone_half_angle=5.0, body=())):
+        for leaf in (1, 4):
+            part = PrintedPart(tp, platform=False, leaf=leaf)
+            fast = check_collisions(tp, part, nz)
+            brute = check_collisions(tp, part, nz, method="brute")
+            assert np.array_equal(fast.kind, brute.kind) and np.array_equal(fast.part, brute.part)
+
+
 def test_the_report_diagnoses_kind_part_layer_and_island():
     tp = wall_then_floor(0.0)  # upright: the heater block reaches over the wall 3 mm away
     rep = check_collisions(tp, PrintedPart(tp, platform=False))
