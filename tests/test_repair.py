@@ -235,3 +235,28 @@ def test_bad_inputs_name_the_argument():
         repair_orientation(tp, SLIM, max_iter=0)
     with pytest.raises(InputError, match="up"):
         repair_orientation(tp, SLIM, up=(0, 0, 0))
+
+
+def test_the_turn_bound_holds_along_the_whole_path_where_the_normals_kink():
+    tp = wall_then_floor(60.0)
+    floor = np.flatnonzero(tp.layer == 100)
+    D = tp.directions.copy()
+    # the wall's directions zig-zag by +-8 deg every 0.5 mm: 32 deg/mm, over a bound of 10
+    wall = np.flatnonzero(tp.layer == 5)
+    t = np.radians(8.0) * (-1.0) ** np.arange(len(wall))
+    D[wall] = np.stack([np.cos(t), np.sin(t), np.zeros(len(t))], axis=1)
+    kinked = Toolpath(**{**{k: getattr(tp, k) for k in tp.__dataclass_fields__}, "directions": D})
+    kw = {"platform": False, "tilt_limit_deg": 90.0, "max_turn_deg_per_mm": 10.0}
+    res = repair_orientation(kinked, SLIM, **kw)
+    pr = ~kinked.travel[1:]
+    tr = turn_per_mm(res.toolpath.points, res.directions)
+    assert res.hits_after == 0 and tr[pr].max() <= 10 * (1 + 1e-6)
+    assert (turn_per_mm(kinked.points, D)[pr] > 30).any()
+    # bending only near the repaired floor leaves the zig-zag
+    near = repair_orientation(kinked, SLIM, smooth="repaired", **kw)
+    assert near.hits_after == 0
+    assert turn_per_mm(near.toolpath.points, near.directions)[pr].max() > 30
+    assert np.allclose(near.directions[wall], D[wall])
+    assert len(floor) and set(near.repaired) == set(res.repaired)
+    with pytest.raises(InputError, match="smooth"):
+        repair_orientation(kinked, SLIM, smooth="all")
