@@ -36,10 +36,11 @@ def timed(fn, repeats):
     return out, statistics.median(times)
 
 
-def bench(name, mesh, repeats):
+def bench(name, mesh, repeats, solver_name="auto"):
     base = find_base(mesh)
     _, t_grad = timed(lambda: gradient_operator(mesh.V, mesh.T), repeats)
-    solver, t_setup = timed(lambda: FieldSolver(mesh, base), repeats)  # assembly + factorisation
+    # assembly + factorisation
+    solver, t_setup = timed(lambda: FieldSolver(mesh, base, solver=solver_name), repeats)
     H = solver.heat_direction()
     _, t_heat = timed(lambda: solver.heat(), repeats)
     rng = np.random.default_rng(0)
@@ -58,14 +59,15 @@ def bench(name, mesh, repeats):
         lambda: slice_field(mesh, f.phi, values, grad=f.grad, thickness=True), repeats
     )
     print(
-        f"\n{name}: {mesh.n_vertices} vertices, {mesh.n_tets} tets, {len(layers)} layers at 0.5 mm"
+        f"\n{name}: {mesh.n_vertices} vertices, {mesh.n_tets} tets, {len(layers)} layers at "
+        f"0.5 mm; solver {solver.solver}"
     )
     rows = [
         ("gradient operator assembly", t_grad),
         ("solver set-up (L, div, Poisson factorisation)", t_setup),
         ("heat solve (M + tL factorised once)", t_heat),
         ("field solve: div + Poisson solve", t_field),
-        ("floor: bare triangular solves", t_floor),
+        ("floor: bare solve (triangular solves of the factor)", t_floor),
         ("extract all layers (no thickness)", t_layers),
         ("extract all layers + thickness", t_thick),
     ]
@@ -79,13 +81,14 @@ def bench(name, mesh, repeats):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--solver", default="auto", help="auto, cholmod, superlu or amg")
     args = ap.parse_args()
     kitten = load_model(SHARED / "kitten_tet.mesh", up="+y")
-    bench("kitten_tet.mesh", kitten, args.repeats)
+    bench("kitten_tet.mesh", kitten, args.repeats, args.solver)
     t0 = time.perf_counter()
     big = load_model(SHARED / "kitten_nf20k.off", up="+y", scale=46, target_tets=100_000)
     print(f"\n(tetrahedralised kitten_nf20k.off x46 in {time.perf_counter() - t0:.1f} s)")
-    bench("kitten_nf20k.off x46", big, args.repeats)
+    bench("kitten_nf20k.off x46", big, args.repeats, args.solver)
 
 
 if __name__ == "__main__":

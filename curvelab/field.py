@@ -11,7 +11,8 @@ Discretisation: piecewise-linear finite elements. ``G (3m,n)`` is the per-tet gr
 ``L = G^T W G`` the cotangent stiffness (W = tet volumes), ``div X = G^T W X`` its consistent
 divergence, ``M`` the lumped mass. :class:`FieldSolver` factorises both systems once; every
 further field (the optimiser evaluates hundreds) is one right-hand side and two triangular solves.
-The factorisation is CHOLMOD's when ``cholespy`` is installed, SciPy's SuperLU otherwise.
+The factorisation is SciPy's SuperLU on small meshes and CHOLMOD's on large ones when
+``cholespy`` is installed (see :data:`SOLVERS`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = [
     "SOLVERS",
+    "CHOLMOD_MIN_VERTICES",
     "Field",
     "FieldSolver",
     "available_solvers",
@@ -139,14 +141,19 @@ def _mean_edge_length_of_pattern(V: np.ndarray, L: sp.csc_matrix) -> float:
     return float(np.linalg.norm(V[row[up]] - V[col[up]], axis=1).mean())
 
 
-#: Linear solvers for the two SPD systems. ``solver="auto"`` takes CHOLMOD (``cholespy``) when
-#: it is installed, else SciPy's SuperLU. Measured by bench/bench_scale.py on the kitten, 2-core
-#: machine: factorisations (setup + heat) 0.86 s vs 1.53 s at 97k tets, 12.6 s vs 35.8 s at
-#: 281k (RSS 574 vs 1542 MB); a further field 0.056 vs 0.118 s at 281k. ``"amg"`` (pyamg
+#: Linear solvers for the two SPD systems. ``solver="auto"``: SciPy's SuperLU below
+#: :data:`CHOLMOD_MIN_VERTICES` mesh vertices, CHOLMOD (``cholespy``) above when it is
+#: installed. Measured on the kitten, 2-core machine (A/B in one process, medians): Poisson
+#: factorisation SuperLU 0.20 s vs CHOLMOD 0.30 s at 55k tets (14k vertices), 0.24 vs 0.40 s
+#: at 97k (23k), 10.5 vs 6.0 s at 281k (52k; RSS of the whole field 1.5 vs 0.57 GB, see
+#: bench/bench_scale.py); a solve 3.7 vs 2.3 ms at 55k, 83 vs 43 ms at 281k. ``"amg"`` (pyamg
 #: smoothed aggregation + CG, 1e-12 residual) grows about linearly and wins a one-off field at
 #: 600k tets (18 s vs 61 s for CHOLMOD, 0.8 vs 2.1 GB) but every further field costs a whole
 #: CG solve (4.6 s vs 0.13 s), so it is never picked automatically.
 SOLVERS = ("cholmod", "superlu", "amg")
+#: Vertex count from which ``solver="auto"`` factorises with CHOLMOD (between the measured 23k,
+#: where SuperLU factorises faster, and 52k, where it is 1.8x slower and 2.7x larger).
+CHOLMOD_MIN_VERTICES = 35_000
 
 
 def available_solvers() -> tuple[str, ...]:
@@ -164,12 +171,14 @@ def available_solvers() -> tuple[str, ...]:
     return tuple(out)
 
 
-def _pick_solver(solver: str) -> str:
+def _pick_solver(solver: str, n_vertices: int = 0) -> str:
     if solver not in ("auto",) + SOLVERS:
         raise InputError(f"solver: expected one of auto, {', '.join(SOLVERS)}, got {solver!r}")
-    have = available_solvers()
     if solver == "auto":
-        return "cholmod" if "cholmod" in have else "superlu"
+        if n_vertices < CHOLMOD_MIN_VERTICES:
+            return "superlu"
+        return "cholmod" if "cholmod" in available_solvers() else "superlu"
+    have = available_solvers()
     if solver not in have:
         raise InputError(f"solver: {solver!r} needs a package that is not installed")
     return solver
@@ -259,8 +268,9 @@ class FieldSolver:
         Lower bound ``sqrt(t) >= diag / decay_span`` so that the heat at the far end of the
         part (~exp(-decay_span)) stays well above double round-off on finely meshed parts.
     solver : str
-        Linear solver for the heat and Poisson systems: ``"auto"`` (CHOLMOD when ``cholespy``
-        is installed, else SuperLU), or one of :data:`SOLVERS`. All give the same ``phi`` to
+        Linear solver for the heat and Poisson systems: ``"auto"`` (SuperLU on small meshes,
+        CHOLMOD from :data:`CHOLMOD_MIN_VERTICES` vertices when ``cholespy`` is installed), or
+        one of :data:`SOLVERS`. All give the same ``phi`` to
         round-off (``"amg"`` to its 1e-12 relative residual); see tests/test_field.py.
 
     Examples
@@ -290,7 +300,7 @@ class FieldSolver:
             raise InputError(f"t_factor: must be > 0, got {t_factor}")
         if not (np.isfinite(decay_span) and decay_span > 0):
             raise InputError(f"decay_span: must be > 0, got {decay_span}")
-        self.solver = _pick_solver(solver)
+        self.solver = _pick_solver(solver, n)
         self.decay_span = float(decay_span)
         self.mesh = mesh
         self.base = base

@@ -152,8 +152,11 @@ def test_solver_choice_is_checked():
     mesh = TetMesh(V, T)
     with pytest.raises(InputError, match="solver: expected one of"):
         FieldSolver(mesh, [0], solver="lapack")
-    auto = FieldSolver(mesh, [0]).solver
-    assert auto == ("cholmod" if "cholmod" in available_solvers() else "superlu")
+    assert FieldSolver(mesh, [0]).solver == "superlu"  # small mesh: SuperLU factorises faster
+    from curvelab.field import CHOLMOD_MIN_VERTICES, _pick_solver
+
+    big = _pick_solver("auto", CHOLMOD_MIN_VERTICES)
+    assert big == ("cholmod" if "cholmod" in available_solvers() else "superlu")
 
 
 def test_missing_optional_solver_falls_back_to_superlu(monkeypatch):
@@ -167,8 +170,10 @@ def test_missing_optional_solver_falls_back_to_superlu(monkeypatch):
     )
     V, T = box_mesh(2, 2, 2)
     mesh = TetMesh(V, T)
+    from curvelab.field import CHOLMOD_MIN_VERTICES, _pick_solver
+
     assert "cholmod" not in available_solvers()
-    assert FieldSolver(mesh, [0]).solver == "superlu"
+    assert _pick_solver("auto", CHOLMOD_MIN_VERTICES) == "superlu"
     with pytest.raises(InputError, match="not installed"):
         FieldSolver(mesh, [0], solver="cholmod")
 
