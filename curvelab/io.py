@@ -9,8 +9,16 @@ multiblock files (``.vtm``). Every writer is atomic: it writes a temporary file 
 and renames it into place, so a failure never leaves a half-written file; :func:`atomic_dir` does
 the same for whole output folders.
 
+Run-folder files are read back by :func:`read_field_vtu` (``field.vtu``: per-vertex and per-tet
+arrays, lengths and finiteness checked) and :func:`read_layers_vtp` (``layers.vtp`` as
+:func:`write_polydata_vtp` writes it, parsed here rather than by VTK so that a damaged file is
+one message).
+
 All problems with inputs raise :class:`curvelab.errors.InputError` with a one-line message that
-names the file.
+names the file: unopenable names (too long, a NUL byte, not a path), empty, binary, truncated or
+corrupt content in every reader (meshio's printing, warnings and exceptions stay inside). At
+load, scaled coordinates must stay within ``MAX_COORD_MM`` (1e6 mm) and the model at least
+``MIN_EXTENT_MM`` (1e-6 mm) across; ``target_tets`` is bounded by ``max_tets`` (default 5e6).
 """
 
 from __future__ import annotations
@@ -457,6 +465,26 @@ def _check_stl(p: Path, src: str) -> None:
     )
 
 
+_PLY_HEADER_MAX = 1 << 20  # bytes; real headers are a few hundred
+_PLY_END = re.compile(rb"(?:^|\n)[ \t]*end_header[ \t]*\r?(?:\n|$)")
+
+
+def _check_ply(p: Path, src: str) -> None:
+    """A PLY header must start with ``ply`` and end with an ``end_header`` line.
+
+    meshio's PLY reader skips blank and comment lines with ``while True: readline()``; on a
+    header cut short it reads the empty string at end of file forever (a hang, not an error).
+    """
+    with open(p, "rb") as f:
+        head = f.read(_PLY_HEADER_MAX)
+    if head.split(b"\n", 1)[0].strip() != b"ply":
+        raise InputError("not a PLY file (the first line is not 'ply')", src)
+    if _PLY_END.search(head) is None:
+        if len(head) < _PLY_HEADER_MAX:
+            raise InputError("truncated: the PLY header has no 'end_header' line", src)
+        raise InputError(f"no 'end_header' line in the first {_PLY_HEADER_MAX} bytes", src)
+
+
 def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle surface from ``.stl``, ``.obj``, ``.off`` or ``.ply``.
 
@@ -477,6 +505,8 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     elif ext in (".stl", ".ply"):
         if ext == ".stl":
             _check_stl(p, src)
+        else:
+            _check_ply(p, src)
         mesh = _meshio_read(p, src)
         V = _points(mesh, src)
         blocks = []
@@ -765,8 +795,11 @@ def _vtp_array(el, n: int, src: str, byte_order: str, header: str) -> np.ndarray
 
 
 def read_layers_vtp(path) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """Read a triangle surface with point arrays from a ``.vtp`` as :func:`write_polydata_vtp`
-    writes it (one piece; ascii or inline base64, uncompressed), e.g. a run's ``layers.vtp``.
+    """Read a run's ``layers.vtp`` (or any ``.vtp`` as :func:`write_polydata_vtp` writes it).
+
+    One piece; ascii or inline base64, uncompressed, UInt32 or UInt64 size headers, either byte
+    order. Sizes are checked against the data before anything is allocated, so a header that
+    claims 1e15 points in a small file costs nothing.
 
     Returns
     -------

@@ -21,7 +21,7 @@ from curvelab.errors import InputError
 # _REL_TOL * d^2 and a tet when |volume| <= _REL_TOL * d^3, d the bounding-box diagonal.  Far
 # above double-precision round-off (~1e-16 d^k), far below any printable element.
 _REL_TOL = 1e-12
-_TETGEN_LOCK = threading.Lock()  # tetrahedralize changes the working folder around TetGen
+_TETGEN_LOCK = threading.Lock()  # without fork, TetGen runs here and changes the working folder
 
 __all__ = [
     "TetMesh",
@@ -533,36 +533,120 @@ def _split_bound(v: np.ndarray, target: int) -> float:
     return float(np.sqrt(lo * hi))
 
 
-def _tetgen(V, F, max_volume, quality, src):
+_SELF_INTERSECTION_HINT = (
+    "; check for self-intersections, e.g. with pymeshlab's "
+    "compute_selection_by_self_intersections_per_face"
+)
+
+
+def _tetgen_run(V, F, opts: dict) -> tuple[np.ndarray, np.ndarray]:
+    """TetGen itself, in a scratch working folder (on a self-intersecting surface it writes
+    ``_skipped.node/.face`` into the working folder; compute code leaves no files behind)."""
     import tetgen
 
+    with tempfile.TemporaryDirectory(prefix="curvelab-tetgen-") as scratch:
+        cwd = os.getcwd()
+        os.chdir(scratch)
+        try:
+            out = tetgen.TetGen(V, F).tetrahedralize(**opts)
+        finally:
+            os.chdir(cwd)
+    return (
+        np.ascontiguousarray(out[0], dtype=np.float64),
+        np.ascontiguousarray(out[1], dtype=np.int64),
+    )
+
+
+def _tetgen_child(w: int, V, F, opts: dict) -> None:
+    """Forked child: run TetGen, send ``b"K" + npy(V) + npy(T)`` or ``b"E" + message``, exit."""
+    import io as _io
+
+    try:
+        try:  # die with the parent (Linux): a killed command leaves no TetGen running
+            import ctypes
+            import signal
+
+            ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+        # TetGen's chatter and glibc's abort message ("free(): invalid next size") are not for
+        # the user: the parent turns the outcome into one InputError line.
+        os.environ["LIBC_FATAL_STDERR_"] = "1"  # glibc: abort messages to fd 2, not /dev/tty
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        try:
+            Vt, Tt = _tetgen_run(V, F, opts)
+            buf = _io.BytesIO()
+            np.save(buf, Vt, allow_pickle=False)
+            np.save(buf, Tt, allow_pickle=False)
+            data = b"K" + buf.getvalue()
+        except Exception as exc:  # TetGen reports self-intersections etc. as RuntimeError
+            lines = str(exc).strip().splitlines()
+            data = b"E" + (lines[0] if lines else type(exc).__name__).encode("utf-8", "replace")
+        with os.fdopen(w, "wb") as f:
+            f.write(data)
+    finally:
+        os._exit(0)  # never return into the parent's code; skip TetGen's (crashing) cleanup
+
+
+def _tetgen_isolated(V, F, opts: dict) -> tuple[np.ndarray, np.ndarray] | str:
+    """Run TetGen in a forked child process: TetGen corrupts its heap on some self-intersecting
+    surfaces (``free(): invalid next size``, SIGABRT), which must not take the caller with it.
+
+    Returns ``(V, T)``, or a one-line reason when TetGen failed or the child died.
+    """
+    import io as _io
+
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - runs in the child
+        os.close(r)
+        _tetgen_child(w, V, F, opts)
+    os.close(w)
+    status = None
+    try:
+        with os.fdopen(r, "rb") as f:
+            data = f.read()
+        _, status = os.waitpid(pid, 0)
+    finally:
+        if status is None:  # interrupted (Ctrl-C): the child goes too
+            try:
+                os.kill(pid, 9)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+    if data[:1] == b"K":
+        buf = _io.BytesIO(data[1:])
+        return np.load(buf, allow_pickle=False), np.load(buf, allow_pickle=False)
+    if data[:1] == b"E":
+        return data[1:].decode("utf-8", "replace")
+    if os.WIFSIGNALED(status):
+        return f"it crashed, signal {os.WTERMSIG(status)}"
+    return f"it stopped without a result, exit status {os.waitstatus_to_exitcode(status)}"
+
+
+def _tetgen(V, F, max_volume, quality, src):
     opts = {"order": 1, "quality": bool(quality), "quiet": True}
     if quality:
         opts["minratio"] = 1.5
     if max_volume is not None:
         opts["maxvolume"] = float(max_volume)
         opts["fixedvolume"] = True  # TetGen's -a switch; without it maxvolume is ignored
-    try:
-        # On a self-intersecting surface TetGen writes _skipped.node/.face into the working
-        # folder; run it in a scratch folder so that compute code leaves no files behind.
-        with _TETGEN_LOCK, tempfile.TemporaryDirectory(prefix="curvelab-tetgen-") as scratch:
-            cwd = os.getcwd()
-            os.chdir(scratch)
+    if hasattr(os, "fork"):
+        out = _tetgen_isolated(V, F, opts)
+    else:  # no fork (Windows): in this process, one TetGen at a time (it changes the cwd)
+        with _TETGEN_LOCK:
             try:
-                out = tetgen.TetGen(V, F).tetrahedralize(**opts)
-            finally:
-                os.chdir(cwd)
-    except Exception as exc:  # TetGen reports self-intersections etc. as RuntimeError
-        msg = str(exc).strip().splitlines()
+                out = _tetgen_run(V, F, opts)
+            except Exception as exc:
+                lines = str(exc).strip().splitlines()
+                out = lines[0] if lines else type(exc).__name__
+    if isinstance(out, str):
         raise InputError(
-            "TetGen could not tetrahedralise the surface"
-            + (f" ({msg[0]})" if msg else "")
-            + "; check for self-intersections, e.g. with pymeshlab's "
-            "compute_selection_by_self_intersections_per_face",
-            src,
-        ) from None
-    Vt = np.ascontiguousarray(out[0], dtype=np.float64)
-    Tt = np.ascontiguousarray(out[1], dtype=np.int64)
+            f"TetGen could not tetrahedralise the surface ({out}){_SELF_INTERSECTION_HINT}", src
+        )
+    Vt, Tt = out
     if len(Tt) == 0:
         raise InputError("TetGen produced no tetrahedra (is the surface closed?)", src)
     return Vt, Tt

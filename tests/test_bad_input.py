@@ -91,11 +91,15 @@ def test_wrong_format_garbage_mesh(tmp_path, capfd):
     assert capfd.readouterr() == ("", "")  # meshio's own printing is swallowed
 
 
-@pytest.mark.parametrize("ext", [".vtu", ".vtk", ".msh", ".ply"])
-def test_wrong_format_garbage_meshio(tmp_path, ext):
+@pytest.mark.parametrize(
+    "ext, needle",
+    [(".vtu", "cannot read as a vtu"), (".vtk", "cannot read as a vtk"),
+     (".msh", "cannot read as a gmsh"), (".ply", "not a PLY file")],
+)  # fmt: skip
+def test_wrong_format_garbage_meshio(tmp_path, ext, needle):
     p = tmp_path / f"garbage{ext}"
     p.write_bytes(bytes(range(256)) * 2)
-    _fails(p, "cannot read as a")
+    _fails(p, needle)
 
 
 def test_wrong_format_garbage_stl(tmp_path):
@@ -617,3 +621,43 @@ def test_face_index_beyond_int64(tmp_path, ext):
         _off(p, CUBE_V, CUBE_F)
         p.write_text(p.read_text().replace("3 0 2 1\n", "3 0 2 99999999999999999999\n"))
     _fails(p, "face vertex indices beyond the int64 range")
+
+
+def test_ply_header_cut_short_does_not_hang(tmp_path):
+    # meshio's PLY reader loops forever at end of file inside the header; checked first here.
+    from curvelab.io import write_surface
+
+    p = write_surface(tmp_path / "cut.ply", CUBE_V, CUBE_F)
+    data = p.read_bytes()
+    p.write_bytes(data[: data.index(b"element face")])
+    _fails(p, "truncated: the PLY header has no 'end_header' line")
+    p.write_bytes(data.replace(b"end_header", b"comment end_header"))
+    _fails(p, "truncated: the PLY header has no 'end_header' line")
+    p.write_bytes(b"plx\n" + data[4:])
+    _fails(p, "not a PLY file")
+
+
+def test_tetgen_crash_is_one_error_not_an_abort(tmp_path):
+    # A cube with one corner pulled through the opposite face: on this surface TetGen corrupts
+    # its heap ("free(): invalid next size", SIGABRT). It runs in a forked child, so the caller
+    # gets one InputError and goes on; checked in a fresh interpreter, whose exit status shows
+    # an abort that a crash at exit would otherwise hide.
+    import subprocess
+    import sys
+
+    V = CUBE_V.copy()
+    V[5] = [1.0, 30.0, 1.0]
+    p = _off(tmp_path / "pulled.off", V, CUBE_F)
+    code = (
+        "from curvelab.errors import InputError\n"
+        "from curvelab.io import load_model\n"
+        "try:\n"
+        f"    load_model({str(p)!r})\n"
+        "except InputError as e:\n"
+        "    print(e)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-500:]
+    assert r.stderr == ""
+    assert r.stdout.startswith(f"{p}: TetGen could not tetrahedralise the surface (")
+    assert "self-intersections" in r.stdout and r.stdout.count("\n") == 1

@@ -139,29 +139,39 @@ def mutated(draw, data: bytes) -> bytes:
     return bytes(out)
 
 
-def _good_file(work: Path, ext: str) -> bytes:
-    """A small valid model in each reader's format (bytes), checked once."""
+def _good_file(work: Path, ext: str, ascii: bool = False) -> bytes:
+    """A small valid model in each reader's format (bytes, ASCII or binary), checked once."""
     V, T = box_mesh(1, 1, 1, size=(2.0, 3.0, 4.0))
-    p = work / f"good{ext}"
+    p = work / f"good{'_ascii' if ascii else ''}{ext}"
     if ext == ".tet":
         write_tet(p, V, T)
     elif ext == ".off":
         body = "".join(f"{x} {y} {z}\n" for x, y, z in CUBE_V)
         body += "".join(f"3 {a} {b} {c}\n" for a, b, c in CUBE_F)
         p.write_text(f"OFF\n# a comment\n8 12 0\n{body}")
-    elif ext in (".obj", ".stl", ".ply"):
+    elif ext == ".obj" or (ext in (".stl", ".ply") and not ascii):
         write_surface(p, CUBE_V, CUBE_F)
+    elif ext in (".stl", ".ply"):
+        meshio.write(p, meshio.Mesh(CUBE_V, [("triangle", CUBE_F)]), binary=False)
     else:
         fmt = {".mesh": "medit", ".msh": "gmsh", ".vtu": "vtu", ".vtk": "vtk"}[ext]
-        kw = {"binary": False} if ext in (".msh", ".vtk") else {}
-        meshio.write(p, meshio.Mesh(V, [("tetra", T)]), file_format=fmt, **kw)
+        kw = {".mesh": {}, ".msh": {"binary": not ascii}, ".vtk": {"binary": not ascii}}
+        kw[".vtu"] = {"binary": not ascii}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # meshio: "VTK ASCII files are only for debugging"
+            meshio.write(p, meshio.Mesh(V, [("tetra", T)]), file_format=fmt, **kw[ext])
     _check_model(load_model(p))
     return p.read_bytes()
 
 
+VARIANTS = [(ext, False) for ext in EXTENSIONS] + [
+    (ext, True) for ext in (".stl", ".ply", ".msh", ".vtu", ".vtk")
+]
+
+
 @pytest.fixture(scope="module")
-def good(work) -> dict[str, bytes]:
-    return {ext: _good_file(work, ext) for ext in EXTENSIONS}
+def good(work) -> dict[tuple[str, bool], bytes]:
+    return {(ext, ascii): _good_file(work, ext, ascii) for ext, ascii in VARIANTS}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -188,11 +198,11 @@ def test_random_text_every_reader(work, capfd, ext, text):
     _load(p, capfd)
 
 
-@settings(FUZZ, max_examples=150)
-@given(data=st.data(), ext=st.sampled_from(EXTENSIONS))
-def test_damaged_valid_file_every_reader(work, capfd, good, data, ext):
-    p = work / f"damaged{ext}"
-    p.write_bytes(data.draw(mutated(good[ext])))
+@settings(FUZZ, max_examples=200)
+@given(data=st.data(), variant=st.sampled_from(VARIANTS))
+def test_damaged_valid_file_every_reader(work, capfd, good, data, variant):
+    p = work / f"damaged{variant[0]}"
+    p.write_bytes(data.draw(mutated(good[variant])))
     _load(p, capfd)
 
 
@@ -238,7 +248,7 @@ def test_tet_reader_valid_looking_headers(work, capfd, case):
 @given(data=st.data())
 def test_tet_reader_edited_valid_file(work, capfd, good, data):
     """The valid box with one line replaced, a count changed, or a NaN coordinate."""
-    lines = good[".tet"].decode().splitlines()
+    lines = good[".tet", False].decode().splitlines()
     i = data.draw(st.integers(0, len(lines) - 1))
     edit = data.draw(st.sampled_from(["line", "count", "nan", "index", "none"]))
     if edit == "line":
