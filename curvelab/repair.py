@@ -12,14 +12,16 @@ For a colliding point the candidates are a cap of directions around the local no
 build direction and, at a layer-boundary point, less than ``overhang_deg`` from the outward
 normal (θ_B < 135°, paper §3.1). They are tried nearest the Eq. 12 direction first, in
 growing batches for all colliding points at once, against the same :class:`PrintedPart`
-(the beads do not depend on the directions); the first free one is taken. Then the
-directions between repaired points are bent towards them so that the direction turns by at
-most ``max_turn_deg_per_mm`` per mm of path (each point clamped into the cones that the
-repaired points before and after it allow at its path distance); the points that changed are
-checked again, and those that now collide or break the rules are searched in turn (nearest
-the smoothed direction, which their neighbours ask for), as are repaired points that turn too
-fast against a repaired neighbour (searched again nearest the mean direction of the
-neighbours, which is tried first). This repeats until no point changes or ``max_iter``
+(the beads do not depend on the directions); the first free one is taken. Then the path is
+smoothed so that the direction turns by at most ``max_turn_deg_per_mm`` per mm of path, the
+repaired (and infeasible) points held: by default along the whole path, the Eq. 12
+directions included (a forward and a backward clamp of each direction into the cone its
+neighbour allows); with ``smooth="repaired"`` only near repaired points (each point clamped
+into the cones its nearest held points before and after allow at its path distance). The
+points that changed are checked again; those that now collide or break a rule are searched in
+turn (nearest the smoothed direction, which their neighbours ask for), as are runs of repaired
+points that turn too fast against each other (nearest the mean direction of their neighbours
+in the run, which is tried first). This repeats until no point changes or ``max_iter``
 rounds.
 
 "Infeasible" means: none of the sampled admissible directions is free. The cap is sampled,
