@@ -633,6 +633,26 @@ def test_workers_give_the_same_result():
     assert a.to_rows() == b.to_rows()
 
 
+def test_metric_layers_are_the_toolpath_remeshing():
+    # the metrics remesh exactly as remesh_layers does at the same edge length, so a caller that
+    # has both (curvelab plan) can hand LayerMetrics.layers to the toolpath instead of
+    # remeshing twice
+    from curvelab.remesh import remesh_layers
+
+    mesh = slab_mesh()
+    layers = [disk(0.5 * k, 8.0 - 0.5 * k, 1.0, index=k) for k in range(4)] + odd_layers()[:2]
+    m = evaluate_layers(mesh, mesh.height, layers)
+    again, _ = remesh_layers(layers, MetricParams().target_edge)
+    assert len(m.layers) == len(again)
+    for a, b in zip(m.layers, again, strict=True):
+        np.testing.assert_array_equal(a.V, b.V)
+        np.testing.assert_array_equal(a.F, b.F)
+        np.testing.assert_array_equal(a.thickness, b.thickness)
+        np.testing.assert_array_equal(a.face_tet, b.face_tet)
+        assert len(a.boundary_loops) == len(b.boundary_loops)
+    assert sum(len(x.F) for x in again) > 0
+
+
 # ------------------------------------------------------------------------------------------
 # Command line
 
