@@ -60,12 +60,24 @@ def ensure_peer() -> Path:
     return py
 
 
-def run_child(cmd: list[str], env=None) -> tuple[float, float, str]:
-    """Run ``cmd``; returns (wall seconds, peak RSS MB of that child, stdout)."""
+def _children_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run_child(cmd: list[str], env=None) -> tuple[float, float, float, str]:
+    """Run ``cmd``; returns (wall seconds, peak RSS MB, CPU seconds of that child, stdout).
+
+    CPU seconds (user + system, from the growth of RUSAGE_CHILDREN) depend less on the load of
+    the shared machine than wall time."""
+    c0 = _children_cpu()
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     out, err = p.communicate()
     wall = time.perf_counter() - t0
+    cpu = _children_cpu() - c0
     # RUSAGE_CHILDREN's ru_maxrss is the max over all children so far, so each child reports
     # its own getrusage(RUSAGE_SELF) peak on stderr at exit
     rss_mb = float("nan")
@@ -74,7 +86,7 @@ def run_child(cmd: list[str], env=None) -> tuple[float, float, str]:
     for line in err.splitlines():  # written by the child itself (see curvelab_once / peer)
         if line.startswith("MAXRSS_KB "):
             rss_mb = int(line.split()[1]) / 1024
-    return wall, rss_mb, out
+    return wall, rss_mb, cpu, out
 
 
 def result_line(out: str) -> dict:
@@ -196,23 +208,25 @@ def main(argv=None):
     for model in a.models.split(","):
         rows = []
         for pair in range(a.pairs):
-            bw = bm = nan
+            bw = bm = bc = pc = nan
             if base is not None:  # order per round: baseline, curvelab, compas_slicer
-                bw, bm, bout = run_child(curvelab_cmd(model), env=env_for(base))
+                bw, bm, bc, bout = run_child(curvelab_cmd(model), env=env_for(base))
                 bres = result_line(bout)
-            cw, cm, cout = run_child(curvelab_cmd(model), env=env_for(root))
+            cw, cm, cc, cout = run_child(curvelab_cmd(model), env=env_for(root))
             cres = result_line(cout)
             pw, pm, pres = nan, nan, {}
             if py is not None:
-                pw, pm, pout = run_child(peer_cmd(py, model))
+                pw, pm, pc, pout = run_child(peer_cmd(py, model))
                 pres = result_line(pout)
-            rows.append((cw, cm, pw, pm, bw, bm))
+            rows.append((cw, cm, pw, pm, bw, bm, cc, pc, bc))
             print(
                 f"{model} round {pair + 1}: curvelab {cw:6.2f} s {cm:6.0f} MB | compas_slicer "
                 f"{pw:6.2f} s {pm:6.0f} MB | wall ratio {cw / pw:.2f}, memory ratio {cm / pm:.2f}"
+                f", CPU {cc:.1f} s vs {pc:.1f} s (ratio {cc / pc:.2f})"
                 + (
-                    f" | baseline {bw:6.2f} s {bm:6.0f} MB (ratios {bw / pw:.2f}, {bm / pm:.2f};"
-                    f" curvelab / baseline {cw / bw:.2f})"
+                    f" | baseline {bw:6.2f} s {bm:6.0f} MB CPU {bc:.1f} s (ratios {bw / pw:.2f}, "
+                    f"{bm / pm:.2f}, CPU {bc / pc:.2f}; curvelab / baseline wall {cw / bw:.2f}, "
+                    f"CPU {cc / bc:.2f})"
                     if base is not None
                     else ""
                 )
@@ -227,16 +241,20 @@ def main(argv=None):
                     f"{pres.get('field_below_height_frac', nan):.2%}; stages "
                     + ", ".join(f"{k} {v:.2f}" for k, v in pres["times_s"].items())
                 )
-        med = [statistics.median(r[i] for r in rows) for i in range(6)]
-        ratio = [statistics.median(r[i] / r[j] for r in rows) for i, j in ((0, 2), (1, 3))]
+        med = [statistics.median(r[i] for r in rows) for i in range(9)]
+        ratio = [statistics.median(r[i] / r[j] for r in rows) for i, j in ((0, 2), (1, 3), (6, 7))]
         print(
             f"{model} median over {a.pairs}: curvelab {med[0]:.2f} s {med[1]:.0f} MB, "
             f"compas_slicer {med[2]:.2f} s {med[3]:.0f} MB; median of the round ratios: wall "
-            f"{ratio[0]:.2f}, memory {ratio[1]:.2f}"
+            f"{ratio[0]:.2f}, memory {ratio[1]:.2f}, CPU {ratio[2]:.2f} ({med[6]:.1f} s vs "
+            f"{med[7]:.1f} s)"
             + (
                 f"; baseline {med[4]:.2f} s {med[5]:.0f} MB, wall ratio "
                 f"{statistics.median(r[4] / r[2] for r in rows):.2f}, memory ratio "
-                f"{statistics.median(r[5] / r[3] for r in rows):.2f}"
+                f"{statistics.median(r[5] / r[3] for r in rows):.2f}, CPU ratio "
+                f"{statistics.median(r[8] / r[7] for r in rows):.2f}; curvelab / baseline: wall "
+                f"{statistics.median(r[0] / r[4] for r in rows):.2f}, CPU "
+                f"{statistics.median(r[6] / r[8] for r in rows):.2f}"
                 if base is not None
                 else ""
             )
