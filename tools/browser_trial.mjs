@@ -287,7 +287,7 @@ try {
   check('3D view still painted after the slider moved', isPainted(second.stats), describe(second.stats));
   check('3D view changed after the slider moved, and settled', diff.changed > CHANGED && settled,
     `${(100 * diff.changed).toFixed(2)} % of the view's pixels changed (max channel delta ${diff.maxDelta})`);
-  summary.redraw = diff.changed > CHANGED && settled ? `view redrawn (${(100 * diff.changed).toFixed(1)} % of pixels)` : 'view NOT redrawn';
+  summary.redraw = diff.changed > CHANGED && settled ? `view redrawn (${(100 * diff.changed).toFixed(2)} % of pixels)` : 'view NOT redrawn';
 
   if (!settled) {
     // Diagnosis: does the view show the new state once the view itself asks for a render?
