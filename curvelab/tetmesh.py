@@ -559,13 +559,13 @@ def _tetgen_run(V, F, opts: dict) -> tuple[np.ndarray, np.ndarray]:
 
 def _tetgen_child(w: int, V, F, opts: dict) -> None:
     """Forked child: run TetGen, send ``b"K" + npy(V) + npy(T)`` or ``b"E" + message``, exit."""
+    import ctypes
+    import faulthandler
     import io as _io
+    import signal
 
     try:
         try:  # die with the parent (Linux): a killed command leaves no TetGen running
-            import ctypes
-            import signal
-
             ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
         except (OSError, AttributeError):
             pass
@@ -575,6 +575,7 @@ def _tetgen_child(w: int, V, F, opts: dict) -> None:
         null = os.open(os.devnull, os.O_WRONLY)
         os.dup2(null, 1)
         os.dup2(null, 2)
+        faulthandler.disable()  # pytest's faulthandler writes to a copy of fd 2
         try:
             Vt, Tt = _tetgen_run(V, F, opts)
             buf = _io.BytesIO()
@@ -596,7 +597,12 @@ def _tetgen_isolated(V, F, opts: dict) -> tuple[np.ndarray, np.ndarray] | str:
 
     Returns ``(V, T)``, or a one-line reason when TetGen failed or the child died.
     """
+    import ctypes  # noqa: F401  (imported before the fork: the child needs no import lock)
+    import faulthandler  # noqa: F401
     import io as _io
+    import signal  # noqa: F401
+
+    import tetgen  # noqa: F401
 
     r, w = os.pipe()
     pid = os.fork()
@@ -618,7 +624,10 @@ def _tetgen_isolated(V, F, opts: dict) -> tuple[np.ndarray, np.ndarray] | str:
                 pass
     if data[:1] == b"K":
         buf = _io.BytesIO(data[1:])
-        return np.load(buf, allow_pickle=False), np.load(buf, allow_pickle=False)
+        try:
+            return np.load(buf, allow_pickle=False), np.load(buf, allow_pickle=False)
+        except (ValueError, EOFError, OSError):  # the child was stopped while sending
+            return "it stopped before its result was complete"
     if data[:1] == b"E":
         return data[1:].decode("utf-8", "replace")
     if os.WIFSIGNALED(status):

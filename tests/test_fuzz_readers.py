@@ -295,7 +295,8 @@ def near_cube(draw, kind: str) -> str:
         if what == "coord":
             V[draw(st.integers(0, 7))][draw(st.integers(0, 2))] = str(draw(COORD))
         elif what == "index":
-            F[draw(st.integers(0, 11))][draw(st.integers(0, 2))] = draw(INDEX)
+            f = F[draw(st.integers(0, len(F) - 1))]
+            f[draw(st.integers(0, len(f) - 1))] = draw(INDEX)
         elif what == "count":
             counts[draw(st.integers(0, 2))] += draw(st.integers(-2, 2) | st.just(10**18))
         elif what == "drop" and len(F) > 1:
