@@ -21,13 +21,13 @@ TABLES_JSON = "tables.json"
 
 def parse_formats(text: str) -> tuple[str, ...]:
     """``"png,svg"`` -> ``("png", "svg")``; each of png, svg, pdf, at least one."""
-    from curvelab.viz.figures import _FORMATS
+    from curvelab.viz.figures import FORMATS
 
     formats = tuple(f.strip().lower().lstrip(".") for f in text.split(",") if f.strip())
-    bad = [f for f in formats if f not in _FORMATS]
+    bad = [f for f in formats if f not in FORMATS]
     if bad or not formats:
         raise InputError(
-            f"--formats: expected a comma-separated list of {', '.join(_FORMATS)}, got {text!r}"
+            f"--formats: expected a comma-separated list of {', '.join(FORMATS)}, got {text!r}"
         )
     return formats
 

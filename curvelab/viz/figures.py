@@ -31,6 +31,7 @@ from curvelab.viz._style import mpl_style, scalar_title
 
 __all__ = [
     "FIGURES",
+    "FORMATS",
     "section",
     "fig_nozzle_vectors",
     "fig_weight_field",
@@ -52,7 +53,8 @@ FIGURES = (
     "table2_bars",
 )
 
-_FORMATS = ("png", "svg", "pdf")
+#: File formats :func:`save_figure` writes (png raster at its dpi; svg and pdf vector).
+FORMATS = ("png", "svg", "pdf")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -392,9 +394,9 @@ def save_figure(fig, out, stem: str, *, formats=("png", "svg"), dpi: int = 300) 
     vector) and close it. Returns the paths."""
     import matplotlib.pyplot as plt
 
-    bad = [f for f in formats if f not in _FORMATS]
+    bad = [f for f in formats if f not in FORMATS]
     if bad or not formats:
-        raise InputError(f"formats: expected some of {', '.join(_FORMATS)}, got {list(formats)}")
+        raise InputError(f"formats: expected some of {', '.join(FORMATS)}, got {list(formats)}")
     if not (isinstance(dpi, int | float) and 50 <= dpi <= 2400):
         raise InputError(f"dpi: expected 50 to 2400, got {dpi!r}")
     out = Path(out)
