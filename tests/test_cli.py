@@ -218,7 +218,7 @@ def test_hints_for_a_unit_scale_part_and_an_unprintable_layer_height(tmp_path, c
     assert main(["slice", str(tmp_path / "tiny.tet"), "--out", str(tmp_path / "r")]) == 0
     err = capsys.readouterr().err
     assert "only 2 mm tall" in err and "--scale" in err
-    V, T = box_mesh(3, 3, 8, size=(6.0, 6.0, 40.0))
+    V, T = box_mesh(3, 3, 8, size=(6.0, 6.0, 40.0))  # 27 layers of 1.5 mm: no scale hint
     write_tet(tmp_path / "tall.tet", V, T)
     argv = [
         "slice",

@@ -70,7 +70,7 @@ def load_model_from_args(args) -> TetMesh:
 
 
 #: a part shorter than this many layers is most likely in metres or unit-scaled
-MIN_LAYERS_HINT = 20
+MIN_LAYERS_HINT = 10
 
 
 def input_hints(mesh: TetMesh, layer_height=None) -> list[str]:
