@@ -620,7 +620,7 @@ def _box_union_surface(boxes, edge: float):
 
     The grid lines include every box face, so the surface is exactly the union's boundary.
     """
-    from curvelab.tetmesh import boundary_faces
+    from curvelab.meshops import boundary_faces
 
     axes = []
     for d in range(3):

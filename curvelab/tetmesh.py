@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from curvelab.errors import InputError
+from curvelab.meshops import boundary_faces
 
 # Relative tolerances for degenerate elements: a triangle is degenerate when its area is at most
 # _REL_TOL * d^2 and a tet when |volume| <= _REL_TOL * d^3, d the bounding-box diagonal.  Far
@@ -33,7 +34,6 @@ __all__ = [
     "check_target_tets",
     "check_extent",
     "tet_volumes",
-    "boundary_faces",
     "mean_edge_length",
     "tet_edges",
     "find_base",
@@ -300,17 +300,8 @@ def tet_volumes(V: np.ndarray, T: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
 
 
-# Faces of tet (0,1,2,3) oriented outward for a positively oriented tet.
-_TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+# The six edges of a tet.
 _TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
-
-
-def boundary_faces(T: np.ndarray) -> np.ndarray:
-    """Faces used by exactly one tet, oriented outward, ``(k,3)`` int64."""
-    F = T[:, _TET_FACES].reshape(-1, 3)
-    key = np.sort(F, axis=1)
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return F[cnt[inv.ravel()] == 1].astype(np.int64)
 
 
 def tet_edges(T: np.ndarray) -> np.ndarray:

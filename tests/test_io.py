@@ -28,8 +28,8 @@ from curvelab.io import (
     write_tet,
     write_vtm,
 )
+from curvelab.meshops import boundary_faces
 from curvelab.outputs import MARKER
-from curvelab.tetmesh import boundary_faces
 
 # ---------------------------------------------------------------------------------------------
 # .tet
