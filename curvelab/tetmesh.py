@@ -160,7 +160,7 @@ def check_target_tets(target_tets, max_tets: int = MAX_TARGET_TETS) -> int | Non
     if n > max_tets:
         raise InputError(
             f"target_tets: {n} is above the limit of {max_tets} tetrahedra "
-            "(raise max_tets explicitly to allow it)"
+            "(raise max_tets, --max-tets on the command line, to allow it)"
         )
     return n
 
@@ -479,7 +479,7 @@ def tetrahedralize(
         if enclosed / max_volume > max_tets:
             raise InputError(
                 f"max_volume: {max_volume:.3g} would need about {enclosed / max_volume:.3g} "
-                f"tetrahedra, above the limit of {max_tets} (raise max_tets explicitly)"
+                f"tetrahedra, above the limit of {max_tets} (raise max_tets, --max-tets on the command line)"
             )
     used = np.unique(F)
     if len(used) < len(V):  # stray points would become TetGen vertices: drop them

@@ -56,6 +56,12 @@ def add_model_args(p) -> None:
         default=None,
         help="approximate tet count when tetrahedralising a surface",
     )
+    p.add_argument(
+        "--max-tets",
+        type=int,
+        default=None,
+        help="raise the limit on --target-tets (default 5,000,000: a bound on work)",
+    )
 
 
 def load_model_from_args(args) -> TetMesh:
@@ -63,7 +69,10 @@ def load_model_from_args(args) -> TetMesh:
 
     if args.target_tets is not None and args.target_tets < 100:
         raise InputError(f"--target-tets: expected at least 100, got {args.target_tets}")
-    mesh = load_model(args.model, up=args.up, scale=args.scale, target_tets=args.target_tets)
+    limit = {} if getattr(args, "max_tets", None) is None else {"max_tets": args.max_tets}
+    mesh = load_model(
+        args.model, up=args.up, scale=args.scale, target_tets=args.target_tets, **limit
+    )
     for line in input_hints(mesh, getattr(args, "layer_height", None)):
         print(f"curvelab: warning: {line}", file=sys.stderr)
     return mesh
