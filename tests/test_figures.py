@@ -225,3 +225,15 @@ def test_figures_command_refuses_bad_options(ring_run, capsys, extra, message):
     assert rc != 0
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_layer_difference_panel_shows_the_shift_between_two_fields(box):
+    flat = planar_field(box)
+    shifted = SimpleNamespace(phi=flat.phi + 0.25)  # every layer 0.25 mm later
+    fig = G.fig_layers_section(box, {"planar": flat, "shifted": shifted}, 5.0)
+    assert len([ax for ax in fig.axes if ax.get_title()]) == 3
+    diff = fig.axes[2].collections[-1].get_array()
+    np.testing.assert_allclose(diff, 0.25, atol=1e-9)
+    assert fig.axes[0].get_ylim() == fig.axes[2].get_ylim()
+    fig = G.fig_layers_section(box, {"planar": flat, "shifted": shifted}, 5.0, difference=False)
+    assert len([ax for ax in fig.axes if ax.get_title()]) == 2

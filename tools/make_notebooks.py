@@ -314,8 +314,9 @@ notebook(
         "collisions, plain layer normals against `ALPHA`/`BETA`), Fig. 10 (the weight field of a small "
         "seeded GA run and its centres), Fig. 11 (S_V and C_V on the riskiest of a dozen measured layers), "
         "Fig. 12 (geodesic against RBF layers on one section) and the Table 1/2 bars of the run above. "
-        "A GA of 8 x 3 moves the weights little, so the two sides of Fig. 12 look alike; a longer run "
-        "(`curvelab optimize`, then `curvelab figures RUN --rbf OPT --out DIR`) separates them."
+        "A GA of 8 x 3 moves the weights little, so the two stacks of Fig. 12 look alike (its third panel "
+        "shows by how many mm the RBF layers moved); a longer run (`curvelab optimize`, then "
+        "`curvelab figures RUN --rbf OPT --out DIR`) separates them."
     ),
     "mesh = pipeline.load_model(FIG_MODEL, up=FIG_UP)\n"
     "geo = pipeline.slice_model(mesh, SliceParams(layer_height=FIG_LAYER_HEIGHT), progress=viz.notebook_progress)\n"

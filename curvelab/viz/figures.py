@@ -108,6 +108,10 @@ def _section_axes(ax, sec, *, title):
     import matplotlib.tri as mtri
 
     t = mtri.Triangulation(sec["uv"][:, 0], sec["uv"][:, 1], sec["tri"])
+    lo, hi = sec["uv"].min(0), sec["uv"].max(0)
+    pad = 0.02 * float(np.max(hi - lo))
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal")
     ax.set_xlabel("across the section (mm)")
     ax.set_ylabel("height above the platform (mm)")
@@ -304,7 +308,7 @@ def fig_layer_risk(metrics, layer=None, *, figsize=(11, 4.8)):
 
 
 @mpl_style
-def fig_layers_section(mesh, fields, layer_height, *, figsize=None):
+def fig_layers_section(mesh, fields, layer_height, *, difference=True, figsize=None):
     """Fig. 12: the layers of each field where they cross the same section: curves one
     ``layer_height`` of phi apart (the iso-values ``curvelab.layers.layer_values`` slices at).
 
@@ -313,26 +317,38 @@ def fig_layers_section(mesh, fields, layer_height, *, figsize=None):
     mesh : TetMesh
     fields : dict label -> Field (e.g. ``{"geodesic": f0, "RBF, N_B = 4": f1}``)
     layer_height : float or dict label -> float, dF, mm
+    difference : bool, with two fields a third panel shows ``phi_2 - phi_1`` on the section,
+        mm (where the second field's layers run ahead of or behind the first's; readable when
+        the two stacks of curves look alike)
     """
     import matplotlib.pyplot as plt
+    from matplotlib.colors import TwoSlopeNorm
 
     from curvelab.layers import layer_values
 
     if not fields:
         raise InputError("fields: no field to draw")
-    n = len(fields)
+    diff = difference and len(fields) == 2
+    n = len(fields) + int(diff)
     fig, axes = plt.subplots(1, n, figsize=figsize or (5.2 * n, 5.6), constrained_layout=True)
     axes = np.atleast_1d(axes)
-    for ax, (label, f) in zip(axes, fields.items(), strict=True):
+    phis = {label: np.asarray(f.phi, dtype=float) for label, f in fields.items()}
+    sec = section(mesh, point_data={f"phi{i}": p for i, p in enumerate(phis.values())})
+    for i, (ax, (label, phi)) in enumerate(zip(axes, phis.items(), strict=False)):
         h = layer_height[label] if isinstance(layer_height, dict) else layer_height
-        phi = np.asarray(f.phi, dtype=float)
-        sec = section(mesh, point_data={"phi": phi})
         levels = layer_values(phi, h)
         t = _section_axes(ax, sec, title=f"{label}: {len(levels)} layers every {h:g} mm")
         fill = np.full(len(sec["tri"]), 0.15)  # the part's section in light grey
         ax.tripcolor(t, facecolors=fill, cmap="Greys", vmin=0.0, vmax=1.0)
         lw = 0.8 if len(levels) <= 60 else 0.45
-        ax.tricontour(t, sec["point"]["phi"], levels=np.sort(levels), colors="k", linewidths=lw)
+        ax.tricontour(t, sec["point"][f"phi{i}"], levels=np.sort(levels), colors="k", linewidths=lw)
+    if diff:
+        (a, b), ax = phis.keys(), axes[-1]
+        d = sec["point"]["phi1"] - sec["point"]["phi0"]
+        t = _section_axes(ax, sec, title=f"phi of {b} minus phi of {a}")
+        top = max(float(np.abs(d).max()), 1e-9)
+        pc = ax.tripcolor(t, d, cmap="RdBu_r", norm=TwoSlopeNorm(0.0, -top, top), shading="gouraud")
+        fig.colorbar(pc, ax=ax, shrink=0.8, label="phi difference (mm)")
     fig.suptitle("Curved layers crossing one section (each line: one layer)")
     return fig
 
