@@ -213,11 +213,12 @@ def _stage_run(st: _State) -> None:
 def _rbf_slice(mesh, sp, spec: JobSpec, progress):
     """An optimised RBF field (§3.1), sliced: ``(SliceResult, summary extra)``."""
     from curvelab import pipeline
-    from curvelab.optimize import OptimizeParams, optimize_rbf
 
-    opt = spec.rbf or OptimizeParams(layer_height=sp.layer_height)
+    opt = spec.rbf or pipeline.rbf_params(sp)
     t0 = time.perf_counter()
-    design, fld, res = optimize_rbf(mesh, opt, metric_params=spec.metrics, workers=spec.workers)
+    design, fld, res = pipeline.rbf_field(
+        mesh, opt, metric_params=spec.metrics, workers=spec.workers
+    )
     opt_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     layers = pipeline.layers_of(mesh, fld, sp.layer_height, max_layers=sp.max_layers)

@@ -34,6 +34,7 @@ __all__ = [
     "layers_of",
     "slice_model",
     "evaluate_metrics",
+    "rbf_params",
     "rbf_field",
     "Comparison",
     "compare_methods",
@@ -164,6 +165,23 @@ def evaluate_metrics(mesh: TetMesh, field: Field, layers, params=None, *, worker
 
     params = MetricParams() if params is None else params
     return evaluate_layers(mesh, field, layers, params, workers=workers, progress=progress)
+
+
+def rbf_params(slice_params, *, nb=None, pop=None, gens=None, seed: int = 0):
+    """The optimiser's parameters (:class:`curvelab.design.OptimizeParams`) for an RBF field at
+    ``slice_params``' layer height, base and heat step; budget options left ``None`` keep the
+    optimiser's defaults."""
+    from curvelab.design import OptimizeParams
+    from curvelab.rbf import RBFParams
+
+    budget = {"nb": None if nb is None else (nb, nb), "pop_size": pop, "n_gen": gens}
+    return OptimizeParams(
+        rbf=RBFParams(layer_height=slice_params.layer_height),
+        seed=seed,
+        base_tol=slice_params.base_tol,
+        t_factor=slice_params.t_factor,
+        **{k: v for k, v in budget.items() if v is not None},
+    )
 
 
 def rbf_field(mesh: TetMesh, params, *, metric_params=None, rerank: int = 3, **kw):

@@ -18,7 +18,6 @@ __all__ = [
     "load_model_from_args",
     "load_run",
     "join_up_values",
-    "rbf_params",
 ]
 
 
@@ -143,20 +142,3 @@ def check_output_file(path, suffix: str, option: str) -> Path:
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{option}: folder {str(parent)!r} is not writable")
     return p
-
-
-def rbf_params(slice_params, *, nb=None, pop=None, gens=None, seed: int = 0):
-    """The optimiser's parameters (:class:`curvelab.design.OptimizeParams`) for an RBF field at
-    ``slice_params``' layer height, base and heat step; budget options left ``None`` keep the
-    optimiser's defaults."""
-    from curvelab.design import OptimizeParams
-    from curvelab.rbf import RBFParams
-
-    budget = {"nb": None if nb is None else (nb, nb), "pop_size": pop, "n_gen": gens}
-    return OptimizeParams(
-        rbf=RBFParams(layer_height=slice_params.layer_height),
-        seed=seed,
-        base_tol=slice_params.base_tol,
-        t_factor=slice_params.t_factor,
-        **{k: v for k, v in budget.items() if v is not None},
-    )

@@ -18,7 +18,7 @@ import os
 import time
 from pathlib import Path
 
-from curvelab.cli.common import add_model_args, load_model_from_args, rbf_params
+from curvelab.cli.common import add_model_args, load_model_from_args
 from curvelab.errors import InputError
 
 __all__ = ["register", "cmd_metrics", "cmd_compare"]
@@ -241,7 +241,7 @@ def cmd_compare(args) -> int:
     params, sp = _params(args), _slice_params("geodesic", args.layer_height)
     rbf = None
     if "rbf" in methods:
-        rbf = rbf_params(sp, nb=args.nb, pop=args.pop, gens=args.gens, seed=args.seed)
+        rbf = pipeline.rbf_params(sp, nb=args.nb, pop=args.pop, gens=args.gens, seed=args.seed)
     out = Path(args.out) if args.out else Path("out") / f"compare_{Path(args.model).stem}"
     where = {"kind": "compare", "inputs": [args.model], "overwrite": args.overwrite}
     check_output_dir(out, **where)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from curvelab.cli.common import add_model_args, add_out_args, rbf_params
+from curvelab.cli.common import add_model_args, add_out_args
 from curvelab.cli.slice import add_slice_args
 from curvelab.cli.toolpath import add_machine_args, add_toolpath_args
 
@@ -59,6 +59,8 @@ def spec_from_args(args):
     )
     rbf = None
     if args.method == "rbf":
+        from curvelab.pipeline import rbf_params
+
         rbf = rbf_params(sp, pop=args.pop, gens=args.gens, seed=args.seed)
     tpp, nozzle, orient = params_from_args(args)
     return JobSpec(
