@@ -247,6 +247,7 @@ def _morton(X: np.ndarray, bits: int = 16) -> np.ndarray:
 
 _MARGIN = 1e-3  # mm, slack of the float32 pruning tests (coordinates up to ~1000 mm)
 _TIME_LEVELS = 8  # tree levels from the root where nodes laid later are dropped
+_CHUNK = 2048  # queries per tree walk in PrintedPart.hits (bounds the memory)
 
 
 class PrintedPart:
@@ -342,15 +343,19 @@ class PrintedPart:
         lo = np.vstack([lo, np.full((pad, 3), np.inf)]).reshape(width, self.leaf, 3).min(axis=1)
         hi = np.vstack([hi, np.full((pad, 3), -np.inf)]).reshape(width, self.leaf, 3).max(axis=1)
         big = np.iinfo(np.int64).max
-        first = np.r_[self.laid, np.full(pad, big)].reshape(width, self.leaf).min(axis=1)
-        levels = [(lo, hi, first)]
+        laid_pad = np.r_[self.laid, np.full(pad, big)].reshape(width, self.leaf)
+        first = laid_pad.min(axis=1)
+        argfirst = np.arange(width) * self.leaf + laid_pad.argmin(axis=1)
+        levels = [(lo, hi, first, argfirst)]
         while len(levels[-1][0]) > 1:
-            lo, hi, first = levels[-1]
+            lo, hi, first, argfirst = levels[-1]
+            left = first[0::2] <= first[1::2]
             levels.append(
                 (
                     np.minimum(lo[0::2], lo[1::2]),
                     np.maximum(hi[0::2], hi[1::2]),
                     np.minimum(first[0::2], first[1::2]),
+                    np.where(left, argfirst[0::2], argfirst[1::2]),
                 )
             )
 
@@ -366,7 +371,7 @@ class PrintedPart:
         # laid = max) are never kept
         f4 = np.float32
         self._levels32 = []
-        for lev, (lo, hi, first) in enumerate(levels[::-1]):
+        for lev, (lo, hi, first, argfirst) in enumerate(levels[::-1]):
             empty = first == big
             lo = np.where(empty[:, None], 0.0, lo)
             hi = np.where(empty[:, None], 0.0, hi)
@@ -387,7 +392,7 @@ class PrintedPart:
             cols = [c[:, j].astype(f4) for j in range(3)] + [e[:, j].astype(f4) for j in range(3)]
             slab = [nrm[:, j].astype(f4) for j in range(3)] + [t.astype(f4)]
             rad = np.sqrt((e * e).sum(axis=1)).astype(f4)
-            self._levels32.append((*cols, rad, *slab, first))
+            self._levels32.append((*cols, rad, *slab, first, argfirst))
 
     def hits(
         self,
@@ -425,8 +430,21 @@ class PrintedPart:
         if k == 0 or len(self.laid) == 0:
             return part, wit
         lower = np.maximum(np.asarray(lower, float), tolerance)
+        tips, axes = np.asarray(tips, float), np.asarray(axes, float)
+        when = np.asarray(when, np.int64)
+        for c0 in range(0, k, _CHUNK):  # bounded memory for any number of queries
+            c = slice(c0, c0 + _CHUNK)
+            part[c], wit[c] = self._hits_chunk(
+                nozzle, tips[c], axes[c], when[c], lower[c], tolerance, method
+            )
+        return part, wit
+
+    def _hits_chunk(self, nozzle, tips, axes, when, lower, tolerance, method):
+        k = len(tips)
+        part = np.full(k, -1, np.int64)
+        wit = np.full((k, 3), np.nan)
         if method == "bvh":
-            qi, sj = self._candidates(nozzle, tips, axes, when, lower)
+            qi, sj, part, wit, lower = self._candidates(nozzle, tips, axes, when, lower, tolerance)
         else:
             qi, sj = self._all_laid_before(nozzle, tips, when)
         if len(qi) == 0:
@@ -441,8 +459,10 @@ class PrintedPart:
         order = np.lexsort((-p, qi))  # per query, the highest part first
         qi, p, q = qi[order], p[order], q[order]
         first = np.r_[True, qi[1:] != qi[:-1]]
-        part[qi[first]] = p[first]
-        wit[qi[first]] = q[first]
+        qi, p, q = qi[first], p[first], q[first]
+        better = p > part[qi]
+        part[qi[better]] = p[better]
+        wit[qi[better]] = q[better]
         return part, wit
 
     def _all_laid_before(self, nozzle: Nozzle, tips, when):
@@ -458,14 +478,25 @@ class PrintedPart:
             S.append(j)
         return np.concatenate(Q), np.concatenate(S)
 
-    def _candidates(self, nozzle: Nozzle, tips, axes, when, lower):
-        """(query, piece) pairs that survive the tree walk: a superset of the hits.
+    def _candidates(self, nozzle: Nozzle, tips, axes, when, lower, tolerance: float = 0.1):
+        """(query, piece) pairs that survive the tree walk, and what the walk proved.
 
         Each query walks the tree breadth first; a node goes when its first piece was laid
         after the query's time, its box lies wholly below the query's ignore plane or above
         the nozzle, or its bounding ball lies farther from the axis than the widest part of
-        the nozzle below the box's top. The tests run in float32 with a margin of
-        ``_MARGIN`` mm, so rounding never drops a node that a float64 test would keep.
+        the nozzle below the box's top. A node laid in time whose box lies wholly inside a
+        part (deeper than the tolerance) proves a hit of that part, its first-laid piece the
+        witness; the query then needs only pieces that reach the parts above, so its ignore
+        plane rises to the bottom of the next part (and it is done after the top part). The
+        tests run in float32 with a margin of ``_MARGIN`` mm: rounding never drops a node that
+        a float64 test would keep, nor proves a hit that it would not.
+
+        Returns
+        -------
+        qi, sj : (p,) int64 query and piece indices of the pairs left for the exact test
+        part : (k,) int64 the highest part proved per query (-1: none)
+        witness : (k,3) float64 a bead point inside it (NaN where none)
+        lower : (k,) float64 the raised ignore planes (mm above the tip plane)
         """
         k = len(tips)
         f4 = np.float32
@@ -477,11 +508,19 @@ class PrintedPart:
         tops, cummax = nozzle._radius_bound()
         tops = tops.astype(f4)
         cummax = (cummax + _MARGIN).astype(f4)
+        parts = nozzle.parts()
+        P0 = np.array([p[1] for p in parts])
+        P1 = np.array([p[2] for p in parts])
+        Pr = np.array([min(p[3], p[4]) for p in parts]) - tolerance - _MARGIN
+        H = nozzle.height
+        cert = np.full(k, -1, np.int64)
+        cert_piece = np.zeros(k, np.int64)
+        raised = np.asarray(lower, float).copy()
         q = np.arange(k, dtype=np.int32)
         node = np.zeros(k, np.int32)
         last = len(self._levels32) - 1
         for depth, level in enumerate(self._levels32):
-            cx, cy, cz, ex, ey, ez, rad, nx, ny, nz, tn, first = level
+            cx, cy, cz, ex, ey, ez, rad, nx, ny, nz, tn, first, argfirst = level
             # (the time test prunes near the root; below, the pieces' own times decide)
             if depth <= _TIME_LEVELS:
                 r = np.flatnonzero(first[node] <= when[q])
@@ -494,16 +533,49 @@ class PrintedPart:
             ext = np.minimum(ext, slab)
             ahi = ac + ext
             r = np.flatnonzero((ahi > lo_q[q]) & (ac - ext < top))
-            q, node, ac, ahi = q[r], node[r], ac[r], ahi[r]
+            q, node, ac, ahi, ext = q[r], node[r], ac[r], ahi[r], ext[r]
             rc2 = wx[r] * wx[r] + wy[r] * wy[r] + wz[r] * wz[r] - ac * ac
             j = np.minimum(np.searchsorted(tops, ahi, side="left"), len(tops) - 1)
             bound = cummax[j] + rad[node]
             r = np.flatnonzero(rc2 < bound * bound)
-            q, node = q[r], node[r]
+            q, node, ac, ext, rc2 = q[r], node[r], ac[r], ext[r], rc2[r]
+            # proofs: boxes laid in time wholly inside a part above the query's plane
+            alo = (ac - ext).astype(float) - _MARGIN
+            ahi64 = (ac + ext).astype(float) + _MARGIN
+            rout = np.sqrt(np.maximum(rc2, 0)).astype(float) + rad[node] + _MARGIN
+            timely = first[node] <= when[q]
+            best = np.full(len(q), -1, np.int64)
+            for jp in range(len(parts)):
+                inside = (
+                    timely
+                    & (alo > np.maximum(P0[jp], raised[q]))
+                    & (ahi64 < min(P1[jp], H - tolerance))
+                    & (rout < Pr[jp])
+                )
+                best[inside] = jp
+            got = np.flatnonzero(best > cert[q])
+            if len(got):
+                gq, gb, gn = q[got], best[got], node[got]
+                o = np.lexsort((-gb, gq))
+                gq, gb, gn = gq[o], gb[o], gn[o]
+                u = np.r_[True, gq[1:] != gq[:-1]]
+                gq, gb, gn = gq[u], gb[u], gn[u]
+                up = gb > cert[gq]
+                gq, gb, gn = gq[up], gb[up], gn[up]
+                cert[gq] = gb
+                cert_piece[gq] = argfirst[gn]
+                nxt = np.where(gb + 1 < len(parts), P0[np.minimum(gb + 1, len(parts) - 1)], np.inf)
+                raised[gq] = np.maximum(raised[gq], nxt)
+                lo_q[gq] = np.where(np.isfinite(nxt), nxt - _MARGIN, np.inf).astype(f4)
+                r = np.flatnonzero((ac + ext) > lo_q[q])
+                q, node = q[r], node[r]
             if depth < last:
                 q = np.repeat(q, 2)
                 node = np.repeat(2 * node, 2)
                 node[1::2] += 1
+        wit = np.full((k, 3), np.nan)
+        proved = cert >= 0
+        wit[proved] = self.start[cert_piece[proved]]
         L = self.leaf
         sj = (node[:, None] * L + np.arange(L)[None, :]).ravel()
         qi = np.repeat(q, L)
@@ -515,8 +587,8 @@ class PrintedPart:
         d = axes[qi]
         a0 = np.einsum("ij,ij->i", self.start[sj] - tips[qi], d)
         a1 = np.einsum("ij,ij->i", self.end[sj] - tips[qi], d)
-        ok = (np.maximum(a0, a1) > lower[qi]) & (np.minimum(a0, a1) < nozzle.height)
-        return qi[ok], sj[ok]
+        ok = (np.maximum(a0, a1) > raised[qi]) & (np.minimum(a0, a1) < nozzle.height)
+        return qi[ok], sj[ok], cert, wit, raised
 
 
 @dataclass(frozen=True, eq=False)
