@@ -33,7 +33,6 @@ __all__ = [
     "FieldSolver",
     "available_solvers",
     "gradient_operator",
-    "mean_edge_length",
     "geodesic_field",
     "planar_field",
     "weighted_field",
@@ -116,17 +115,6 @@ def _stiffness(g: np.ndarray, vol: np.ndarray, T: np.ndarray, n: int) -> sp.csc_
     rows = np.repeat(T, 4, axis=1).reshape(-1)
     cols = np.tile(T, (1, 4)).reshape(-1)
     return sp.csc_matrix((K.reshape(-1), (rows, cols)), shape=(n, n))
-
-
-def mean_edge_length(V: np.ndarray, T: np.ndarray) -> float:
-    """Mean length of the unique edges of a tet mesh, mm (same value as
-    :func:`curvelab.tetmesh.mean_edge_length`; edges found by one integer-key sort)."""
-    E = T[:, [0, 0, 0, 1, 1, 2]], T[:, [1, 2, 3, 2, 3, 3]]
-    a = np.minimum(E[0], E[1]).reshape(-1).astype(np.int64)
-    b = np.maximum(E[0], E[1]).reshape(-1).astype(np.int64)
-    key = np.unique(a * len(V) + b)
-    a, b = np.divmod(key, len(V))
-    return float(np.linalg.norm(V[a] - V[b], axis=1).mean())
 
 
 def _mean_edge_length_of_pattern(V: np.ndarray, L: sp.csc_matrix) -> float:

@@ -121,14 +121,6 @@ def test_stiffness_is_the_product_of_the_operators():
     np.testing.assert_allclose(L.toarray(), L.toarray().T, atol=1e-15 * np.abs(ref).max())
 
 
-def test_mean_edge_length_matches_the_tetmesh_definition():
-    from curvelab.field import mean_edge_length
-    from curvelab.tetmesh import mean_edge_length as reference
-
-    V, T = box_mesh(3, 2, 4, jitter=0.3)
-    assert mean_edge_length(V, T) == pytest.approx(reference(V, T), rel=1e-14)
-
-
 @pytest.mark.parametrize("solver", available_solvers())
 def test_every_solver_gives_the_superlu_field(solver):
     # SuperLU is today's solver; CHOLMOD agrees to round-off, AMG-CG to its 1e-12 residual
