@@ -32,4 +32,6 @@ dependencies:
       - ur-rtde>=1.5
       - trame-pyvista>=0.3
       - anywidget>=0.9
+      - cholespy>=2.2.0
+      - pyamg>=5.4.1
       - -e .

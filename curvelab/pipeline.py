@@ -56,6 +56,7 @@ class SliceParams:
     base_tol: float = P.BASE_TOL  # base vertices: surface vertices within this of the platform
     t_factor: float = P.T_FACTOR  # heat time step t = (t_factor * mean edge)^2 (see field.py)
     max_layers: int = P.MAX_LAYERS  # refuse a slicing into more layers than this
+    solver: str = "auto"  # linear solver of the field (curvelab.field.SOLVERS)
 
     def __post_init__(self):
         P.check_choice("method", self.method, FIELD_METHODS)
@@ -63,6 +64,9 @@ class SliceParams:
         P.check("base-tol", self.base_tol, ge=0, unit="mm")
         P.check("t-factor", self.t_factor, gt=0, le=1e3)
         P.check("max-layers", self.max_layers, ge=1, integer=True)
+        from curvelab.field import SOLVERS
+
+        P.check_choice("solver", self.solver, ("auto", *SOLVERS))
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,7 +110,7 @@ def field_for(mesh: TetMesh, params: SliceParams, base: np.ndarray | None = None
         base = find_base(mesh, params.base_tol)
     if params.method == "planar":
         return planar_field(mesh, base)
-    return FieldSolver(mesh, base, t_factor=params.t_factor).field()
+    return FieldSolver(mesh, base, t_factor=params.t_factor, solver=params.solver).field()
 
 
 def slice_model(

@@ -306,8 +306,12 @@ _TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 
 def tet_edges(T: np.ndarray) -> np.ndarray:
     """Unique undirected edges ``(e,2)`` with ``E[:,0] < E[:,1]``."""
-    E = np.sort(T[:, _TET_EDGES].reshape(-1, 2), axis=1)
-    return np.unique(E, axis=0)
+    E = np.sort(T[:, _TET_EDGES].reshape(-1, 2), axis=1).astype(np.int64)
+    if len(E) == 0:
+        return E
+    n = int(E.max()) + 1
+    key = np.unique(E[:, 0] * n + E[:, 1])  # integer keys: the rows' order, ~10x faster
+    return np.stack(np.divmod(key, n), axis=1)
 
 
 def mean_edge_length(V: np.ndarray, T: np.ndarray) -> float:
@@ -479,7 +483,8 @@ def tetrahedralize(
         if enclosed / max_volume > max_tets:
             raise InputError(
                 f"max_volume: {max_volume:.3g} would need about {enclosed / max_volume:.3g} "
-                f"tetrahedra, above the limit of {max_tets} (raise max_tets, --max-tets on the command line)"
+                f"tetrahedra, above the limit of {max_tets} "
+                "(raise max_tets, --max-tets on the command line)"
             )
     used = np.unique(F)
     if len(used) < len(V):  # stray points would become TetGen vertices: drop them

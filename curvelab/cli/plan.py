@@ -56,6 +56,7 @@ def spec_from_args(args):
         base_tol=args.base_tol,
         t_factor=args.t_factor,
         max_layers=args.max_layers,
+        solver=args.solver,
     )
     rbf = None
     if args.method == "rbf":

@@ -53,6 +53,13 @@ def add_slice_args(p) -> None:
         default=P.MAX_LAYERS,
         help=f"refuse to cut more layers than this (default {P.MAX_LAYERS})",
     )
+    p.add_argument(
+        "--solver",
+        choices=("auto", "superlu", "cholmod", "amg"),
+        default="auto",
+        help="field solver: auto (CHOLMOD on large meshes when installed, else SuperLU), "
+        "superlu, cholmod (cholespy), amg (pyamg; for one-off very large fields)",
+    )
 
 
 def slice_params_from_args(args):
@@ -64,6 +71,7 @@ def slice_params_from_args(args):
         base_tol=args.base_tol,
         t_factor=args.t_factor,
         max_layers=args.max_layers,
+        solver=args.solver,
     )
 
 
