@@ -24,6 +24,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from curvelab.errors import InputError
+from curvelab.params import BASE_TOL, T_FACTOR
 from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = [
@@ -272,7 +273,7 @@ class FieldSolver:
         mesh: TetMesh,
         base: np.ndarray,
         *,
-        t_factor: float = 2.0,
+        t_factor: float = T_FACTOR,
         decay_span: float = 30.0,
         solver: str = "auto",
     ):
@@ -388,7 +389,11 @@ class FieldSolver:
 
 
 def geodesic_field(
-    mesh: TetMesh, base: np.ndarray | None = None, *, base_tol: float = 0.5, t_factor: float = 2.0
+    mesh: TetMesh,
+    base: np.ndarray | None = None,
+    *,
+    base_tol: float = BASE_TOL,
+    t_factor: float = T_FACTOR,
 ) -> Field:
     """Heat-geodesic distance from the base, mm (the "Geodesic" method)."""
     if base is None:
@@ -401,7 +406,9 @@ def weighted_field(solver: FieldSolver, weight: np.ndarray) -> Field:
     return solver.field(weight)
 
 
-def planar_field(mesh: TetMesh, base: np.ndarray | None = None, *, base_tol: float = 0.5) -> Field:
+def planar_field(
+    mesh: TetMesh, base: np.ndarray | None = None, *, base_tol: float = BASE_TOL
+) -> Field:
     """Height above the platform along ``mesh.up``, mm (the "Planar" method)."""
     if base is None:
         base = find_base(mesh, base_tol)

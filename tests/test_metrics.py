@@ -451,8 +451,8 @@ def test_vertex_directions_and_gradient():
         vertex_directions(mesh, np.zeros((5, 3)))
     with pytest.raises(InputError, match="direction"):
         vertex_directions(mesh, np.full((mesh.n_tets, 3), np.nan))
-    with pytest.raises(InputError, match="max_angle_deg"):
-        overhang(mesh, G, max_angle_deg=45.0)
+    with pytest.raises(InputError, match="overhang_deg"):
+        overhang(mesh, G, overhang_deg=45.0)
 
 
 # ------------------------------------------------------------------------------------------

@@ -20,13 +20,14 @@ from curvelab.metrics.curvature import curvedness, high_risk, principal_curvatur
 from curvelab.metrics.overhang import Overhang, overhang
 from curvelab.metrics.params import MetricParams
 from curvelab.metrics.volume import volumetric_error
+from curvelab.params import H_MAX, H_MIN
 from curvelab.remesh import MIN_FACES, canonical_layer
 from curvelab.tetmesh import TetMesh
 
 __all__ = ["thickness_stats", "LayerRow", "LayerMetrics", "evaluate_layers", "row_fields"]
 
 
-def thickness_stats(thickness: np.ndarray, h_min: float = 0.1, h_max: float = 0.9) -> dict:
+def thickness_stats(thickness: np.ndarray, h_min: float = H_MIN, h_max: float = H_MAX) -> dict:
     """Min / median / max local thickness (mm) and the counts outside ``[h_min, h_max]``.
 
     Non-finite values are left out and counted as ``n_undefined``; with no finite value the
@@ -401,9 +402,7 @@ def evaluate_layers(
     timings["layers_wall"] = time.perf_counter() - t
 
     t = time.process_time()
-    ov = overhang(
-        mesh, grad, max_angle_deg=params.overhang_deg, base=base, base_tol=params.base_tol
-    )
+    ov = overhang(mesh, grad, overhang_deg=params.overhang_deg, base=base, base_tol=params.base_tol)
     timings["overhang"] = time.process_time() - t
     rows = [_layer_row(part, hv, params) for part, hv in zip(parts, HV, strict=True)]
     timings["total"] = time.perf_counter() - t0

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from curvelab.errors import InputError
+from curvelab.params import BASE_TOL, OVERHANG_DEG
 from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = ["vertex_directions", "surface_normals", "Overhang", "overhang"]
@@ -86,9 +87,9 @@ def overhang(
     mesh: TetMesh,
     direction: np.ndarray,
     *,
-    max_angle_deg: float = 135.0,
+    overhang_deg: float = OVERHANG_DEG,
     base: np.ndarray | None = None,
-    base_tol: float = 0.5,
+    base_tol: float = BASE_TOL,
 ) -> Overhang:
     """Overhanging boundary-surface vertices, V_O (Eq. 11 with the 135 deg criterion).
 
@@ -96,7 +97,7 @@ def overhang(
     ----------
     mesh : TetMesh
     direction : (n,3) per-vertex or (m,3) per-tet printing direction (grad phi, any length)
-    max_angle_deg : float
+    overhang_deg : float
         A vertex overhangs where angle(direction, outward normal) > this, degrees.
     base : (b,) int64, optional
         Vertices standing on the platform (the field's base); default: :func:`find_base`
@@ -108,8 +109,8 @@ def overhang(
     -------
     Overhang
     """
-    if not (90.0 <= max_angle_deg <= 180.0):
-        raise InputError(f"max_angle_deg: must be in [90, 180] degrees, got {max_angle_deg}")
+    if not (90.0 <= overhang_deg <= 180.0):
+        raise InputError(f"overhang_deg: must be in [90, 180] degrees, got {overhang_deg}")
     D = vertex_directions(mesh, direction)
     ids, N, A = surface_normals(mesh)
     cosang = np.clip(np.einsum("ij,ij->i", D[ids], N), -1.0, 1.0)
@@ -119,7 +120,7 @@ def overhang(
     on_base = np.zeros(mesh.n_vertices, dtype=bool)
     on_base[np.asarray(base, dtype=np.int64)] = True
     supported = on_base[ids]
-    mask = (ang > max_angle_deg) & ~supported & (np.linalg.norm(N, axis=1) > 0)
+    mask = (ang > overhang_deg) & ~supported & (np.linalg.norm(N, axis=1) > 0)
     return Overhang(
         vertices=ids,
         angle_deg=ang,

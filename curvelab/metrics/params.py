@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from curvelab import params as P
 from curvelab.errors import InputError
 from curvelab.remesh import FEATURE_DEG, ITERATIONS
 
@@ -77,10 +78,10 @@ class MetricParams:
     cv_min: float = 4.0  # Eq. 8
     boundary_spacing: float = 0.5  # mm, §2.5.2
     max_gap: float = 10.0  # mm
-    overhang_deg: float = 135.0  # deg, §2.5.3
-    base_tol: float = 0.5  # mm, DESIGN "Base vertices"
-    h_min: float = 0.1  # mm, §3.1.3
-    h_max: float = 0.9  # mm, §3.1.3
+    overhang_deg: float = P.OVERHANG_DEG  # deg, §2.5.3
+    base_tol: float = P.BASE_TOL  # mm, DESIGN "Base vertices"
+    h_min: float = P.H_MIN  # mm, §3.1.3
+    h_max: float = P.H_MAX  # mm, §3.1.3
     max_high_risk: int = 6  # K1, §3.1.3
     max_volume_error: float = 200.0  # K2, mm^3, §3.1.3
 
