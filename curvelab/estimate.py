@@ -133,15 +133,10 @@ class EstimateParams:
         ):
             raise InputError(f"smoothing: expected an integer in [0, 5], got {self.smoothing!r}")
         for name in ("cv_min", "cv_length", "remesh_edge", "k1_vu", "k2_ve", "curvature_gain"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise InputError(f"{name}: must be finite and > 0, got {v!r}")
-        if not -1 <= self.sv_max <= 1:
-            raise InputError(f"sv_max: must lie in [-1, 1], got {self.sv_max!r}")
-        if not 90 <= self.overhang_deg < 180:
-            raise InputError(f"overhang_deg: must lie in [90, 180), got {self.overhang_deg!r}")
-        if not (np.isfinite(self.base_band) and self.base_band >= 0):
-            raise InputError(f"base_band: must be >= 0 mm, got {self.base_band!r}")
+            P.check(name, getattr(self, name), gt=0)
+        P.check("sv_max", self.sv_max, ge=-1, le=1)
+        P.check("overhang_deg", self.overhang_deg, ge=90, lt=180, unit="deg")
+        P.check("base_band", self.base_band, ge=0, unit="mm")
 
 
 @dataclass(frozen=True)

@@ -84,11 +84,7 @@ class RBFParams:
 
     def __post_init__(self):
         for name in ("layer_height", "h_min", "h_max", "eps"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
-                raise InputError(f"{name}: expected a number, got {v!r}")
-            if not (np.isfinite(v) and v > 0):
-                raise InputError(f"{name}: must be finite and > 0, got {v!r}")
+            P.check(name, getattr(self, name), gt=0)
         if not self.h_min < self.h_max:
             raise InputError(
                 f"thickness bounds: need h_min < h_max, got [{self.h_min}, {self.h_max}] mm"

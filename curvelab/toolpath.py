@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from curvelab import params as P
 from curvelab.errors import InputError
 from curvelab.meshops import boundary_edges, boundary_vertices, islands
 from curvelab.params import BASE_TOL, OVERHANG_DEG
@@ -129,31 +130,10 @@ class ToolpathParams:
     travel_speed: float = 60.0  # travel feed, mm/s (not from the paper)
 
     def __post_init__(self):
-        def pos(name, v, allow_none=False):
-            if v is None and allow_none:
-                return
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, int | float)
-                or not (math.isfinite(v) and v > 0)
-            ):
-                raise InputError(f"{name}: must be a finite number > 0, got {v!r}")
-
-        pos("line_width", self.line_width)
-        if (
-            isinstance(self.contours, bool)
-            or not isinstance(self.contours, int | np.integer)
-            or (self.contours < 1)
-        ):
-            raise InputError(f"contours: must be an integer >= 1, got {self.contours!r}")
+        P.check("line_width", self.line_width, gt=0, unit="mm")
+        P.check("contours", self.contours, ge=1, integer=True)
         for name in ("alpha", "beta"):
-            v = getattr(self, name)
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, int | float)
-                or not (math.isfinite(v) and v >= 0)
-            ):
-                raise InputError(f"{name}: must be a finite number >= 0, got {v!r}")
+            P.check(name, getattr(self, name), ge=0)
         if self.alpha + self.beta <= 0:
             raise InputError("alpha, beta: at least one must be > 0")
         if self.mean_normal not in MEAN_NORMAL_SCOPES:
@@ -164,19 +144,15 @@ class ToolpathParams:
         if self.seam not in SEAMS:
             raise InputError(f"seam: expected one of {', '.join(SEAMS)}, got {self.seam!r}")
         for name in ("max_segment", "max_link", "min_loop", "boundary_step"):
-            pos(name, getattr(self, name), allow_none=True)
-        if self.straight_band is not None and not (
-            math.isfinite(self.straight_band) and self.straight_band >= 0
-        ):
-            raise InputError(f"straight_band: must be >= 0 mm, got {self.straight_band!r}")
-        if not (math.isfinite(self.simplify_tol) and self.simplify_tol >= 0):
-            raise InputError(f"simplify_tol: must be >= 0 mm, got {self.simplify_tol!r}")
-        if not (math.isfinite(self.travel_lift) and self.travel_lift >= 0):
-            raise InputError(f"travel_lift: must be >= 0 mm, got {self.travel_lift!r}")
-        if not (0 < self.mu <= 2):
-            raise InputError(f"mu: must be in (0, 2], got {self.mu!r}")
+            if getattr(self, name) is not None:
+                P.check(name, getattr(self, name), gt=0, unit="mm")
+        if self.straight_band is not None:
+            P.check("straight_band", self.straight_band, ge=0, unit="mm")
+        P.check("simplify_tol", self.simplify_tol, ge=0, unit="mm")
+        P.check("travel_lift", self.travel_lift, ge=0, unit="mm")
+        P.check("mu", self.mu, gt=0, le=2)
         for name in ("nozzle_diameter", "filament_diameter", "print_speed", "travel_speed"):
-            pos(name, getattr(self, name))
+            P.check(name, getattr(self, name), gt=0)
 
     @property
     def segment(self) -> float:

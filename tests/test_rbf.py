@@ -161,10 +161,10 @@ def test_design_with_no_centre_inside_raises(slab):
     [
         ({"h_min": 0.5, "h_max": 0.5}, "need h_min < h_max"),
         ({"h_min": 0.9, "h_max": 0.1}, "need h_min < h_max"),
-        ({"h_min": 0.0}, "h_min: must be finite and > 0"),
-        ({"h_max": float("nan")}, "h_max: must be finite"),
+        ({"h_min": 0.0}, "h_min: must be > 0"),
+        ({"h_max": float("nan")}, "h_max: expected a finite number"),
         ({"layer_height": 1.5}, "layer_height: 1.5 mm lies outside the thickness bounds"),
-        ({"eps": -1.0}, "eps: must be finite and > 0"),
+        ({"eps": -1.0}, "eps: must be > 0"),
         ({"nb_min": 1.5}, "nb_min: expected an integer"),
     ],
 )

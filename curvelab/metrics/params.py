@@ -86,39 +86,22 @@ class MetricParams:
     max_volume_error: float = 200.0  # K2, mm^3, §3.1.3
 
     def __post_init__(self):
-        def pos(name):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise InputError(f"{name}: must be a finite number > 0, got {v!r}")
-
         for name in ("target_edge", "curvature_length", "boundary_spacing", "max_gap", "h_max"):
-            pos(name)
+            P.check(name, getattr(self, name), gt=0)
         if self.curvature_radius is not None:
-            pos("curvature_radius")
-        if not (0.0 <= self.remesh_feature_deg <= 180.0):
-            raise InputError(
-                f"remesh_feature_deg: must be in [0, 180] degrees, got {self.remesh_feature_deg!r}"
-            )
+            P.check("curvature_radius", self.curvature_radius, gt=0, unit="mm")
+        P.check("remesh_feature_deg", self.remesh_feature_deg, ge=0, le=180, unit="deg")
         for name in ("remesh_iterations", "curvature_ring"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and 1 <= v <= 10):
-                raise InputError(f"{name}: must be an integer in [1, 10], got {v!r}")
+            P.check(name, getattr(self, name), ge=1, le=10, integer=True)
         if self.curvature_method not in ("quadric", "igl"):
             raise InputError(
                 f"curvature_method: expected 'quadric' or 'igl', got {self.curvature_method!r}"
             )
-        if not (math.isfinite(self.planar_tol) and self.planar_tol >= 0):
-            raise InputError(f"planar_tol: must be finite and >= 0, got {self.planar_tol!r}")
-        if not (-1.0 <= self.sv_max <= 1.0):
-            raise InputError(f"sv_max: must be in [-1, 1], got {self.sv_max!r}")
-        if not (math.isfinite(self.cv_min) and self.cv_min >= 0):
-            raise InputError(f"cv_min: must be finite and >= 0, got {self.cv_min!r}")
-        if not (90.0 <= self.overhang_deg <= 180.0):
-            raise InputError(
-                f"overhang_deg: must be in [90, 180] degrees, got {self.overhang_deg!r}"
-            )
-        if not (math.isfinite(self.base_tol) and self.base_tol >= 0):
-            raise InputError(f"base_tol: must be finite and >= 0 mm, got {self.base_tol!r}")
+        P.check("planar_tol", self.planar_tol, ge=0)
+        P.check("sv_max", self.sv_max, ge=-1, le=1)
+        P.check("cv_min", self.cv_min, ge=0)
+        P.check("overhang_deg", self.overhang_deg, ge=90, le=180, unit="deg")
+        P.check("base_tol", self.base_tol, ge=0, unit="mm")
         if not (math.isfinite(self.h_min) and 0 <= self.h_min < self.h_max):
             raise InputError(
                 f"h_min: must satisfy 0 <= h_min < h_max = {self.h_max}, got {self.h_min!r}"
