@@ -64,6 +64,7 @@ __all__ = [
     "write_surface",
     "write_field_vtu",
     "write_polydata_vtp",
+    "polydata_xml",
     "write_vtm",
 ]
 
@@ -1032,6 +1033,57 @@ def _data_array(name: str | None, a: np.ndarray, binary: bool, indent: str) -> s
     return f'{indent}<DataArray {attrs} format="ascii">{body}</DataArray>\n'
 
 
+def polydata_xml(
+    V,
+    *,
+    polys=None,
+    lines=None,
+    point_data: dict | None = None,
+    cell_data: dict | None = None,
+    point_attributes: str = "",
+    binary: bool = True,
+) -> str:
+    """VTK XML PolyData text of points with triangles (``polys (k,3)``) or polylines
+    (``lines = (connectivity (c,), offsets (l,))``), and point/cell arrays.
+
+    ``point_attributes``: the PointData tag's attributes (e.g. ``'Vectors="direction"'``); by
+    default a 3-component ``Normals`` array is marked as the normals (ParaView shading).
+    Binary arrays are inline base64 with a UInt64 size header; ParaView and VTK read both forms.
+    """
+    ind = "        "
+    n_polys = 0 if polys is None else len(polys)
+    n_lines = 0 if lines is None else len(lines[1])
+    out = [
+        '<?xml version="1.0"?>\n',
+        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n',
+        "  <PolyData>\n",
+        f'    <Piece NumberOfPoints="{len(V)}" NumberOfVerts="0" NumberOfLines="{n_lines}" '
+        f'NumberOfStrips="0" NumberOfPolys="{n_polys}">\n',
+        "      <Points>\n",
+        _data_array("Points", V, binary, ind),
+        "      </Points>\n",
+    ]
+    if lines is not None:
+        conn, offs = lines
+        out += ["      <Lines>\n", _data_array("connectivity", conn, binary, ind)]
+        out += [_data_array("offsets", offs, binary, ind), "      </Lines>\n"]
+    if polys is not None:
+        offs = np.arange(3, 3 * n_polys + 1, 3, dtype=np.int64)
+        out += ["      <Polys>\n", _data_array("connectivity", polys.reshape(-1), binary, ind)]
+        out += [_data_array("offsets", offs, binary, ind), "      </Polys>\n"]
+    for tag, data in (("PointData", point_data), ("CellData", cell_data)):
+        if data:
+            attr = f" {point_attributes}" if tag == "PointData" and point_attributes else ""
+            normals = data.get("Normals")
+            if not attr and normals is not None and normals.ndim == 2:
+                attr = ' Normals="Normals"'
+            out.append(f"      <{tag}{attr}>\n")
+            out.extend(_data_array(k, v, binary, ind) for k, v in data.items())
+            out.append(f"      </{tag}>\n")
+    out += ["    </Piece>\n", "  </PolyData>\n", "</VTKFile>\n"]
+    return "".join(out)
+
+
 def write_polydata_vtp(
     path,
     V,
@@ -1055,31 +1107,8 @@ def write_polydata_vtp(
     V, F = _check_arrays(V, F, 3, "F", src)
     pdata = _check_data(point_data, len(V), "point_data", src)
     cdata = _check_data(cell_data, len(F), "cell_data", src)
-    ind = "      "
-    out = [
-        '<?xml version="1.0"?>\n',
-        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n',
-        "  <PolyData>\n",
-        f'    <Piece NumberOfPoints="{len(V)}" NumberOfVerts="0" NumberOfLines="0" '
-        f'NumberOfStrips="0" NumberOfPolys="{len(F)}">\n',
-        "      <Points>\n",
-        _data_array("Points", V, binary, ind + "  "),
-        "      </Points>\n",
-        "      <Polys>\n",
-        _data_array("connectivity", F.reshape(-1), binary, ind + "  "),
-        _data_array("offsets", np.arange(3, 3 * len(F) + 1, 3, dtype=np.int64), binary, ind + "  "),
-        "      </Polys>\n",
-    ]
-    for tag, data in (("PointData", pdata), ("CellData", cdata)):
-        if data:
-            # Mark a 3-component "Normals" array as the normals attribute (ParaView shading).
-            normals = data.get("Normals")
-            attr = ' Normals="Normals"' if normals is not None and normals.ndim == 2 else ""
-            out.append(f"      <{tag}{attr}>\n")
-            out.extend(_data_array(k, v, binary, ind + "  ") for k, v in data.items())
-            out.append(f"      </{tag}>\n")
-    out += ["    </Piece>\n", "  </PolyData>\n", "</VTKFile>\n"]
-    return atomic_write(path, "".join(out))
+    text = polydata_xml(V, polys=F, point_data=pdata, cell_data=cdata, binary=binary)
+    return atomic_write(path, text)
 
 
 def write_vtm(path, block_files: Sequence, names: Sequence[str] | None = None) -> Path:

@@ -29,7 +29,6 @@ line writes.
 
 from __future__ import annotations
 
-import base64
 import math
 from dataclasses import dataclass
 
@@ -1171,17 +1170,14 @@ def toolpath_csv(tp: Toolpath) -> str:
     return "".join(lines)
 
 
-def _b64(a: np.ndarray) -> str:
-    raw = np.ascontiguousarray(a).tobytes()
-    return base64.b64encode(np.uint64(len(raw)).tobytes() + raw).decode("ascii")
-
-
 def toolpath_vtp(tp: Toolpath) -> str:
     """The printing moves as VTK XML PolyData polylines (one per run between travels).
 
     Point data: ``direction`` (P_V, 3 components), ``thickness``, ``E``, ``layer``, ``island``.
-    Binary inline base64 with a UInt64 header (ParaView and VTK read it).
+    Binary inline base64 with a UInt64 header (:func:`curvelab.io.polydata_xml`).
     """
+    from curvelab.io import polydata_xml
+
     n = len(tp)
     start = np.flatnonzero(np.asarray(tp.travel, bool)) if n else np.zeros(0, np.int64)
     if n and (len(start) == 0 or start[0] != 0):
@@ -1194,35 +1190,16 @@ def toolpath_vtp(tp: Toolpath) -> str:
         if len(start)
         else np.zeros(0, np.int64)
     )
-    offs = np.cumsum(ends - start)
-
-    def arr(name, a, vtype, ncomp=1):
-        return (
-            f'        <DataArray type="{vtype}" Name="{name}" NumberOfComponents="{ncomp}" '
-            f'format="binary">{_b64(a)}</DataArray>\n'
-        )
-
-    P = np.asarray(tp.points, "<f8")
-    out = [
-        '<?xml version="1.0"?>\n',
-        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n',
-        "  <PolyData>\n",
-        f'    <Piece NumberOfPoints="{n}" NumberOfVerts="0" NumberOfLines="{len(start)}" '
-        'NumberOfStrips="0" NumberOfPolys="0">\n',
-        "      <Points>\n",
-        arr("Points", P, "Float64", 3),
-        "      </Points>\n",
-        "      <Lines>\n",
-        arr("connectivity", conn.astype("<i8"), "Int64"),
-        arr("offsets", offs.astype("<i8"), "Int64"),
-        "      </Lines>\n",
-        '      <PointData Vectors="direction" Scalars="thickness">\n',
-        arr("direction", np.asarray(tp.directions, "<f8"), "Float64", 3),
-        arr("thickness", np.asarray(tp.thickness, "<f8"), "Float64"),
-        arr("E", np.asarray(tp.extrusion, "<f8"), "Float64"),
-        arr("layer", np.asarray(tp.layer, "<i8"), "Int64"),
-        arr("island", np.asarray(tp.island, "<i8"), "Int64"),
-        "      </PointData>\n",
-        "    </Piece>\n  </PolyData>\n</VTKFile>\n",
-    ]
-    return "".join(out)
+    data = {
+        "direction": np.asarray(tp.directions, np.float64),
+        "thickness": np.asarray(tp.thickness, np.float64),
+        "E": np.asarray(tp.extrusion, np.float64),
+        "layer": np.asarray(tp.layer, np.int64),
+        "island": np.asarray(tp.island, np.int64),
+    }
+    return polydata_xml(
+        np.asarray(tp.points, np.float64),
+        lines=(conn.astype(np.int64), np.cumsum(ends - start).astype(np.int64)),
+        point_data=data,
+        point_attributes='Vectors="direction" Scalars="thickness"',
+    )
