@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from curvelab.errors import InputError
-from curvelab.folders._common import read_summary, stamp, to_json
+from curvelab.folders._common import markdown_table, read_summary, stamp, to_json
 
 __all__ = ["KIND", "FORMAT", "JobSpec", "run_job", "report_markdown"]
 
@@ -379,14 +379,16 @@ def report_markdown(numbers: dict, *, reused: list, timings: dict, pictures: lis
             return f"{v:.4g}"
         return "not checked" if v is None else str(v)
 
-    lines = [f"# curvelab plan: {numbers.get('model')}", "", "| quantity | value |", "|---|---:|"]
-    lines += [f"| {k} | {fmt(v)} |" for k, v in numbers.items() if k != "model"]
-    lines += ["", "Stages reused from the previous run: " + (", ".join(reused) or "none") + "."]
-    lines += ["", "| stage | seconds |", "|---|---:|"]
-    lines += [f"| {k} | {v:.2f} |" for k, v in timings.items()]
-    for pic in pictures:
-        lines += ["", f"![{pic}]({pic})"]
-    return "\n".join(lines) + "\n"
+    rows = [[k, fmt(v)] for k, v in numbers.items() if k != "model"]
+    lines = [
+        f"# curvelab plan: {numbers.get('model')}",
+        "",
+        markdown_table(["quantity", "value"], rows),
+    ]
+    lines += ["Stages reused from the previous run: " + (", ".join(reused) or "none") + ".", ""]
+    lines += [markdown_table(["stage", "seconds"], [[k, f"{v:.2f}"] for k, v in timings.items()])]
+    lines += [f"![{pic}]({pic})\n" for pic in pictures]
+    return "\n".join(lines)
 
 
 def run_job(spec: JobSpec, out, *, overwrite: bool = False, progress=None, on_stage=None) -> dict:

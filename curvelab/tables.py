@@ -336,30 +336,30 @@ def _fmt(v) -> str:
 
 def to_markdown(result: dict) -> str:
     """Table 1 and Table 2 as Markdown (full-metric numbers)."""
-    lines = [f"## Table 1 ({result['mode']} mode): V_O, V_U, VE (mm^3) by method", ""]
-    lines.append(
-        "| model | tets | planar V_O | planar VE | geodesic V_O | geodesic V_U | geodesic VE "
-        "| RBF V_O | RBF V_U | RBF VE | RBF N_B |"
-    )
-    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
+    from curvelab.folders._common import markdown_table
+
+    head1 = ["model", "tets", "planar V_O", "planar VE", "geodesic V_O", "geodesic V_U"]
+    head1 += ["geodesic VE", "RBF V_O", "RBF V_U", "RBF VE", "RBF N_B"]
+    rows1 = []
     for m in result["models"]:
         r = {row["method"]: row for row in m["table1"]}
         pl, ge, rb = r["planar"], r["geodesic"], r["rbf"]
-        lines.append(
-            f"| {m['model']} | {m['tets']} | {pl['V_O']} | {_fmt(pl['VE'])} | {ge['V_O']} | "
-            f"{ge['V_U']} | {_fmt(ge['VE'])} | {rb['V_O']} | {rb['V_U']} | {_fmt(rb['VE'])} | "
-            f"{rb.get('N_B', '')} |"
+        rows1.append(
+            [m["model"], m["tets"], pl["V_O"], _fmt(pl["VE"]), ge["V_O"], ge["V_U"], _fmt(ge["VE"])]
+            + [rb["V_O"], rb["V_U"], _fmt(rb["VE"]), rb.get("N_B", "")]
         )
-    lines += ["", f"## Table 2 ({result['mode']} mode): RBF by number of centres N_B", ""]
-    head = "| model |" + "".join(f" N_B {lo}-{hi} V_O | V_U | VE |" for lo, hi in NB_RANGES)
-    lines.append(head)
-    lines.append("|---|" + "---|---|---|" * len(NB_RANGES))
-    for m in result["models"]:
-        cells = "".join(
-            f" {row['V_O']} | {row['V_U']} | {_fmt(row['VE'])} |" for row in m["table2"]
-        )
-        lines.append(f"| {m['model']} |{cells}")
-    return "\n".join(lines) + "\n"
+    head2 = ["model"] + [f"N_B {lo}-{hi} {q}" for lo, hi in NB_RANGES for q in ("V_O", "V_U", "VE")]
+    rows2 = [
+        [m["model"]] + [v for row in m["table2"] for v in (row["V_O"], row["V_U"], _fmt(row["VE"]))]
+        for m in result["models"]
+    ]
+    mode = result["mode"]
+    return (
+        f"## Table 1 ({mode} mode): V_O, V_U, VE (mm^3) by method\n\n"
+        + markdown_table(head1, rows1, right=())
+        + f"\n## Table 2 ({mode} mode): RBF by number of centres N_B\n\n"
+        + markdown_table(head2, rows2, right=())
+    )
 
 
 def to_csv(result: dict) -> str:
