@@ -6,8 +6,9 @@
 - :mod:`curvelab.machine.planning` — planning (:func:`plan_robot` -> :class:`Plan`) and the
   re-validation of a trajectory before it is sent (:func:`check_trajectory`).
 - :mod:`curvelab.machine.urscript` — the URScript program; :mod:`curvelab.machine.report` — the
-  dry-run report and its text. (:mod:`curvelab.machine.ur` re-exports all of these, kept for
-  compatibility.)
+  dry-run report and its text.
+- :mod:`curvelab.machine.gcode`, :mod:`curvelab.machine.profile` — the 5-axis table-table
+  G-code writer, its reader and the machine profile (``profiles/table_table.toml``).
 - :mod:`curvelab.machine.rtde` — :class:`RobotSession` and the executor interface (a real
   ur_rtde executor and a recording executor for tests); ur_rtde is imported only when used.
 - :mod:`curvelab.machine.plots` — a joint-angle / singularity-margin figure (matplotlib, lazy).

@@ -153,7 +153,7 @@ def robot_browser(plan, *, every=None):
     plate and the path printed so far (in the robot base frame, mm)."""
     import ipywidgets as widgets
 
-    from curvelab.machine.ur import fk_frames
+    from curvelab.machine.kinematics import fk_frames
 
     pv = _pv()
     cell = plan.cell
