@@ -158,9 +158,9 @@ def test_robot_figure_is_decimated_to_its_width_and_keeps_the_speed_peak(tmp_pat
     top = max(np.nanmax(line.get_ydata()) for line in speeds.lines[:6])
     assert top == pytest.approx(peak, rel=0.02)
     assert "not shaded" in angles.get_title()  # 200 stops are too many for 500 columns
-    from curvelab.machine.plots import plot_joints
+    from curvelab.viz import plot_robot_plan
 
-    assert plot_joints(_LongPlan(), tmp_path / "joints.png") is None
+    assert plot_robot_plan(_LongPlan(), tmp_path / "joints.png") is None
     assert (tmp_path / "joints.png").stat().st_size > 10_000
 
 

@@ -244,9 +244,9 @@ def write_plan_files(
     atomic_write(folder / "cell.toml", cell_to_toml(plan.cell))
     atomic_write(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
     if png:
-        from curvelab.machine.plots import plot_joints  # matplotlib, only when asked
+        from curvelab.viz import plot_robot_plan  # matplotlib, only when asked
 
-        plot_joints(plan, folder / "joints.png")
+        plot_robot_plan(plan, folder / "joints.png")
     return report
 
 

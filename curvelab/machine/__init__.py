@@ -11,7 +11,6 @@
   G-code writer, its reader and the machine profile (``profiles/table_table.toml``).
 - :mod:`curvelab.machine.rtde` — :class:`RobotSession` and the executor interface (a real
   ur_rtde executor and a recording executor for tests); ur_rtde is imported only when used.
-- :mod:`curvelab.machine.plots` — a joint-angle / singularity-margin figure (matplotlib, lazy).
 """
 
 from curvelab.machine.cell import Cell, PlanOptions, cell_to_toml, default_cell, load_cell
