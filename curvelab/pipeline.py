@@ -279,6 +279,7 @@ class ToolpathResult:
     print_time: dict
     floor: float
     timings: dict = field(default_factory=dict)
+    repair: object = None  # curvelab.repair.RepairResult with orient="repair"
 
     @property
     def alpha(self) -> float:
@@ -309,8 +310,11 @@ def plan_toolpath(
     layers : list of Layer, as sliced (e.g. read back from a run folder)
     params : curvelab.toolpath.ToolpathParams (``alpha``/``beta`` used with ``orient="fixed"``)
     nozzle : curvelab.collision.Nozzle, optional (default nozzle)
-    orient : "fixed" (params' alpha/beta) or "auto" (search alpha, beta = 1 - alpha, for the
-        fewest collisions without more overhang violations than ``max_violations``)
+    orient : "fixed" (params' alpha/beta), "auto" (search one alpha, beta = 1 - alpha, for the
+        fewest collisions without more overhang violations than ``max_violations``) or
+        "repair" (params' alpha/beta, then every colliding point gets the collision-free
+        direction nearest to it within the tilt, overhang and turn-rate bounds:
+        :func:`curvelab.repair.repair_orientation`; points with none are reported infeasible)
     collision : bool, check the nozzle against the printed material
     remesh : bool, remesh the layers at the line width before contouring
     """
@@ -327,7 +331,7 @@ def plan_toolpath(
 
     params = ToolpathParams() if params is None else params
     nozzle = Nozzle() if nozzle is None else nozzle
-    P.check_choice("orient", orient, ("fixed", "auto"))
+    P.check_choice("orient", orient, ("fixed", "auto", "repair"))
     timings = {}
     if remesh:
         from curvelab.remesh import remesh_layers
@@ -361,8 +365,19 @@ def plan_toolpath(
         layers, mesh, alpha=params.alpha, beta=params.beta, mean_normal_scope=params.mean_normal
     )
     timings["orient_extrude_s"] = time.perf_counter() - t0
+    fixed = None
+    if orient == "repair":
+        from curvelab.repair import path_frames, repair_orientation
+
+        t0 = time.perf_counter()
+        normals, outward = path_frames(geom, tp, mesh)
+        fixed = repair_orientation(
+            tp, nozzle, up=mesh.up, floor=floor, normals=normals, outward=outward
+        )
+        tp = fixed.toolpath
+        timings["repair_s"] = time.perf_counter() - t0
     coll = None
-    if collision:
+    if collision or fixed is not None:
         t0 = time.perf_counter()
         if found is not None:
             coll = found.report
@@ -382,6 +397,7 @@ def plan_toolpath(
         print_time=print_time(tp, params),
         floor=floor,
         timings=timings,
+        repair=fixed,
     )
 
 

@@ -59,6 +59,12 @@ def add_toolpath_args(p, *, orient_required: bool) -> None:
         help="search alpha (beta = 1 - alpha) for the fewest collisions",
     )
     p.add_argument(
+        "--repair",
+        action="store_true",
+        help="after Eq. 12, turn each colliding point to the nearest collision-free direction "
+        "(tilt, overhang and turn-rate bounds); points with none are reported infeasible",
+    )
+    p.add_argument(
         "--beta", type=float, default=None, help="weight of the local normal (default 1 - alpha)"
     )
     p.add_argument(
@@ -173,7 +179,10 @@ def params_from_args(args):
         "holder_height": args.holder_height,
     }
     nozzle = Nozzle(**{k: v for k, v in given.items() if v is not None})
-    return params, nozzle, "auto" if args.auto_orient else "fixed"
+    if args.repair and args.auto_orient:
+        raise InputError("--repair: goes with --alpha, not with --auto-orient")
+    orient = "auto" if args.auto_orient else ("repair" if args.repair else "fixed")
+    return params, nozzle, orient
 
 
 def profile_from_args(args):

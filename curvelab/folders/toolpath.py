@@ -85,8 +85,18 @@ def summary_of(result, mesh, *, run=None) -> dict:
             "evaluated": [list(e) for e in orient.evaluated],
             "baseline_violations": orient.baseline_violations,
         },
+        "repair": None if result.repair is None else _repair_summary(result.repair),
         "timings_s": {k: round(v, 3) for k, v in result.timings.items()},
     }
+
+
+def _repair_summary(rep) -> dict:
+    out = dict(rep.summary())
+    out["infeasible_points"] = [
+        {"layer": int(k), "x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+        for k, p in zip(rep.infeasible_layer[:1000], rep.infeasible_points[:1000], strict=True)
+    ]
+    return out
 
 
 def _collisions_csv(tp, coll) -> str:
