@@ -1,0 +1,203 @@
+"""Geodesic distance from a layer's boundary, and the contour values it is cut at."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from curvelab.meshops import boundary_edges, boundary_vertices
+
+# ----------------------------------------------------------------------------------------------
+# Islands and the boundary distance
+
+
+def _distance_to_segments(X, A, B, k: int = 8):
+    """Euclidean distance from each row of X to the nearest of the segments A[i]-B[i]."""
+    from scipy.spatial import cKDTree
+
+    k = min(k, len(A))
+    _, idx = cKDTree(0.5 * (A + B)).query(X, k=k)
+    idx = idx.reshape(len(X), k)
+    a, d = A[idx], B[idx] - A[idx]
+    dd = np.einsum("ijk,ijk->ij", d, d)
+    t = np.clip(np.einsum("ijk,ijk->ij", X[:, None] - a, d) / np.where(dd > 0, dd, 1.0), 0, 1)
+    return np.linalg.norm(a + t[..., None] * d - X[:, None], axis=2).min(axis=1)
+
+
+def boundary_distance(
+    V: np.ndarray, F: np.ndarray, sources: np.ndarray | None = None, *, band: float = 0.0
+) -> np.ndarray:
+    """Surface geodesic distance from the boundary (or ``sources``) to every vertex, mm.
+
+    Parameters
+    ----------
+    V : (k,3) float64, mm; F : (f,3) int64, one connected surface with a boundary
+    sources : (s,) int64 source vertex ids (default: the boundary vertices)
+    band : float, mm. Exact geodesics from boundary *vertices* give the distance to the nearest
+        vertex, longer than the distance to the boundary curve by up to
+        ``sqrt(d^2 + s^2/4) - d`` (s the vertex spacing). Within ``band`` of the boundary, where a
+        layer is flat to within a micrometre over the distance (chord and arc differ by
+        ``d^3 k^2 / 24``), the straight distance to the boundary edges replaces it wherever the
+        two agree to ``s/2``; over the next ``band/2`` the two are blended. 0: no correction.
+
+    Returns
+    -------
+    D : (k,) float64, 0 on the sources; ``inf`` where no source is reachable.
+
+    Uses ``igl.exact_geodesic`` (libigl 2.6 signature ``(V, F, VS, FS, VT, FT)``,
+    Mitchell–Mount–Papadimitriou). Non-finite answers (degenerate triangles can upset the exact
+    method) are replaced by shortest paths along edges (longer by a few per cent).
+    """
+    import igl
+
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    if sources is None:
+        sources = boundary_vertices(F)
+    sources = np.ascontiguousarray(sources, dtype=np.int64)
+    if len(sources) == 0:
+        return np.full(len(V), np.inf)
+    none = np.zeros(0, dtype=np.int64)
+    D = igl.exact_geodesic(V, F, sources, none, np.arange(len(V), dtype=np.int64), none)
+    D = np.asarray(D, dtype=float)
+    bad = ~np.isfinite(D) | (D > 1e30)
+    if bad.any():
+        D[bad] = _edge_distance(V, F, sources)[bad]
+    if band > 0:
+        E = np.sort(boundary_edges(F), axis=1)
+        if len(E):
+            A, B = V[E[:, 0]], V[E[:, 1]]
+            half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
+            near = np.flatnonzero(D < 1.5 * band + half)
+            if len(near):
+                dE = _distance_to_segments(V[near], A, B)
+                ok = (dE <= D[near] + 1e-12) & (D[near] - dE <= half + 1e-9)
+                lam = np.clip((dE - band) / (0.5 * band), 0.0, 1.0)  # 0 inside band, 1 beyond
+                corr = (1 - lam) * dE + lam * D[near]
+                D[near] = np.where(ok, np.minimum(corr, D[near]), D[near])
+    return D
+
+
+def _edge_distance(V, F, sources):
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    G = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(len(V), len(V))).tocsr()
+    return dijkstra(G, directed=False, indices=sources, min_only=True)
+
+
+def refine_boundary(
+    V: np.ndarray, F: np.ndarray, attrs: dict | None = None, max_len: float = 0.125
+):
+    """Split boundary edges so that none is longer than ``max_len``; interior edges unchanged.
+
+    Exact geodesics from boundary *vertices* measure the distance to the nearest vertex, which
+    exceeds the distance to the boundary curve by ``sqrt(d^2 + s^2/4) - d`` (s the vertex
+    spacing: 0.2 mm at d = 0.5 mm on a 1 mm mesh). Splitting the boundary into pieces of
+    ``max_len`` brings that below ``max_len^2 / (8 d)``. A triangle with one boundary edge is
+    fanned from its opposite vertex; one with more gets a new vertex at its centroid.
+
+    Parameters
+    ----------
+    V : (k,3) float64; F : (f,3) int64, consistently oriented
+    attrs : dict name -> (k,) or (k,c) per-vertex arrays, interpolated linearly (optional)
+    max_len : float, mm
+
+    Returns
+    -------
+    V2 (k2,3), F2 (f2,3) same orientation, attrs2 (same keys), is_boundary (k2,) bool
+    """
+    attrs = {} if attrs is None else attrs
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    isb = (cnt[inv.ravel()] == 1).reshape(3, -1).T  # (f,3): local edge (i, i+1) is boundary
+    nb = isb.sum(axis=1)
+    bnd = np.zeros(n, bool)
+    bnd[he[isb.T.ravel()].ravel()] = True
+    if not nb.any():
+        return V, F, dict(attrs), bnd
+    newV = [V]
+    newA = {k: [np.asarray(a, dtype=float)] for k, a in attrs.items()}
+    newF = [F[nb == 0]]
+    newB = [bnd]
+    count = n
+
+    def add_points(a, b, k):
+        """Points a + (b-a) * i/k, i = 1..k-1, for arrays of edges; returns their ids (e,k+1)."""
+        nonlocal count
+        e = len(a)
+        reps = k - 1
+        idx = np.repeat(np.arange(e), reps)
+        i = np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps) + 1
+        s = i / k[idx]
+        newV.append(V[a[idx]] + s[:, None] * (V[b[idx]] - V[a[idx]]))
+        for name, arr in attrs.items():
+            arr = np.asarray(arr, dtype=float)
+            x = arr[a[idx]] + (s.reshape((-1,) + (1,) * (arr.ndim - 1))) * (
+                arr[b[idx]] - arr[a[idx]]
+            )
+            newA[name].append(x)
+        newB.append(np.ones(len(idx), bool))
+        ids = count + np.arange(len(idx))
+        count += len(idx)
+        return idx, i, ids
+
+    one = np.flatnonzero(nb == 1)
+    if len(one):
+        le = np.argmax(isb[one], axis=1)
+        a = F[one, le]
+        b = F[one, (le + 1) % 3]
+        c = F[one, (le + 2) % 3]
+        k = np.maximum(1, np.ceil(np.linalg.norm(V[b] - V[a], axis=1) / max_len - 1e-9)).astype(
+            np.int64
+        )
+        idx, i, ids = add_points(a, b, k)
+        # chain per edge: a, new..., b
+        starts = np.cumsum(k + 1) - (k + 1)
+        chain = np.empty(int((k + 1).sum()), np.int64)
+        chain[starts] = a
+        chain[starts + k] = b
+        chain[starts[idx] + i] = ids
+        e_of = np.repeat(np.arange(len(one)), k)
+        j = np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)
+        p0 = chain[starts[e_of] + j]
+        p1 = chain[starts[e_of] + j + 1]
+        newF.append(np.stack([p0, p1, c[e_of]], axis=1))
+    for f in np.flatnonzero(nb > 1).tolist():
+        tri = F[f]
+        ring = []
+        for le in range(3):
+            a, b = tri[le], tri[(le + 1) % 3]
+            ring.append(a)
+            if isb[f, le]:
+                k = max(1, math.ceil(float(np.linalg.norm(V[b] - V[a])) / max_len - 1e-9))
+                if k > 1:
+                    _, _, ids = add_points(np.array([a]), np.array([b]), np.array([k]))
+                    ring.extend(ids.tolist())
+        cen = count
+        count += 1
+        newV.append(V[tri].mean(axis=0)[None])
+        for name, arr in attrs.items():
+            newA[name].append(np.asarray(arr, dtype=float)[tri].mean(axis=0)[None])
+        newB.append(np.zeros(1, bool))
+        ring = np.array(ring, np.int64)
+        newF.append(np.stack([ring, np.roll(ring, -1), np.full(len(ring), cen)], axis=1))
+    V2 = np.vstack(newV)
+    F2 = np.vstack(newF).astype(np.int64)
+    A2 = {k: np.concatenate(v) for k, v in newA.items()}
+    return V2, F2, A2, np.concatenate(newB)
+
+
+def contour_values(D: np.ndarray, line_width: float, contours: int | None) -> np.ndarray:
+    """Iso-distances ``line_width * (k + 1/2)``: the first ``contours`` (None: all below max D)."""
+    top = float(np.max(D[np.isfinite(D)])) if np.isfinite(D).any() else 0.0
+    n = int(np.floor(top / line_width - 0.5 - 1e-9)) + 1 if top > line_width / 2 else 0
+    if contours is not None:
+        n = min(n, int(contours))
+    return line_width * (np.arange(n) + 0.5)
