@@ -19,16 +19,18 @@ from pathlib import Path
 
 from curvelab.io import load_model
 from curvelab.machine.gcode import (
-    PATH_BEGIN,
-    PATH_END,
     TableTable,
     parse_gcode,
-    tip_deviation,
     toolpath_gcode,
+)
+from curvelab.machine.profile import default_profile
+from curvelab.machine.program import (
+    PATH_BEGIN,
+    PATH_END,
+    tip_deviation,
     verify_program,
     write_program,
 )
-from curvelab.machine.profile import default_profile
 from curvelab.pipeline import SliceParams, slice_model
 from curvelab.remesh import remesh_layers
 from curvelab.toolpath import ToolpathParams, build_toolpath, plan_geometry, print_time

@@ -433,21 +433,22 @@ def gcode_program(
     """A complete 5-axis table-table program: ``(text, summary)``.
 
     The tip stays within ``tol`` of the path under linear interpolation of the five axes and no
-    move turns the nozzle more than ``max_turn_deg`` (:func:`curvelab.machine.gcode.write_program`,
-    defaults there). The feeds are the toolpath's ``speeds`` (print, travel; mm/s), so the
-    toolpath's and the program's print times start from the same rates. ``collisions`` > 0
+    move turns the nozzle more than ``max_turn_deg``
+    (:func:`curvelab.machine.program.write_program`, defaults there). The feeds are the
+    toolpath's ``speeds`` (print, travel; mm/s), so the toolpath's and the program's print times
+    start from the same rates. ``collisions`` > 0
     refuses the program unless ``allow_collisions``. With ``verify`` the program is read back
     and compared with the toolpath (``summary["verify"]``); a mismatch is an error.
     """
     from dataclasses import replace
 
-    from curvelab.machine import gcode
+    from curvelab.machine import program
     from curvelab.machine.profile import load_profile
 
     profile = load_profile(None) if profile is None else profile
     profile = replace(profile, print_feed=60.0 * speeds[0], travel_feed=60.0 * speeds[1])
     kw = {k: v for k, v in {"tol": tol, "max_turn_deg": max_turn_deg}.items() if v is not None}
-    text, summary = gcode.write_program(
+    text, summary = program.write_program(
         toolpath,
         profile,
         up=mesh.up,
@@ -459,8 +460,8 @@ def gcode_program(
         **kw,
     )
     if verify:
-        check = gcode.verify_program(
-            text, toolpath, profile, up=mesh.up, floor=floor, tol=kw.get("tol", gcode.TIP_TOL)
+        check = program.verify_program(
+            text, toolpath, profile, up=mesh.up, floor=floor, tol=kw.get("tol", program.TIP_TOL)
         )
         summary["verify"] = check
         if not check.get("ok"):

@@ -11,19 +11,21 @@ import pytest
 
 from curvelab.errors import InputError
 from curvelab.machine.gcode import (
-    PATH_BEGIN,
-    PATH_END,
     TableTable,
     forward_kinematics,
     gcode_to_toolpath,
     inverse_kinematics,
     parse_gcode,
+)
+from curvelab.machine.profile import default_profile, load_profile, profile_from_dict
+from curvelab.machine.program import (
+    PATH_BEGIN,
+    PATH_END,
     split_moves,
     tip_deviation,
     verify_program,
     write_program,
 )
-from curvelab.machine.profile import default_profile, load_profile, profile_from_dict
 from curvelab.toolpath import Toolpath
 
 TOL = 0.05  # mm, the default tip tolerance

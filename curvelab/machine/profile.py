@@ -1,6 +1,6 @@
 """Machine profiles for the table–table 5-axis G-code writer (TOML files).
 
-Contract: a :class:`MachineProfile` holds what :func:`curvelab.machine.gcode.write_program`
+Contract: a :class:`MachineProfile` holds what :func:`curvelab.machine.program.write_program`
 needs beyond the toolpath — the machine's kinematics and soft limits (a
 :class:`~curvelab.machine.gcode.TableTable`), output units, feeds, temperatures, prime and
 retract lengths, how C is unwound, and the start and end code. ``profiles/table_table.toml``
