@@ -16,8 +16,8 @@ taken and C is unwrapped (never jumps by 360 deg). Where n is within ``singular_
 closest to +z with that C, so the nozzle vector is off by less than ``singular_deg`` there
 (default 0.5 deg) and C does not swing.
 
-Tip path (:func:`curvelab.machine.program.write_program`). A controller moves all five axes linearly from one line to
-the next; the tip then leaves the straight segment between the two intended tip positions
+Tip path (:mod:`curvelab.machine.program`). A controller moves all five axes linearly from one
+line to the next; the tip then leaves the straight segment between the two intended tip positions
 (by ``r (1 - cos(dC/2))`` for a turn dC at distance r from the C axis). Each move is split into
 k pieces whose end points lie on the segment, with B and C linear in between, k chosen so that
 the interpolated tip (forward kinematics of densely sampled axis values) stays within ``tol``
