@@ -14,7 +14,8 @@ with the same defaults. Reading and writing the folders lives in :mod:`curvelab.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -318,87 +319,89 @@ def plan_toolpath(
     collision : bool, check the nozzle against the printed material
     remesh : bool, remesh the layers at the line width before contouring
     """
-    from dataclasses import replace
-
-    from curvelab.collision import Nozzle, PrintedPart, auto_orient, check_collisions
-    from curvelab.toolpath import (
-        ToolpathParams,
-        build_toolpath,
-        overhang_check,
-        plan_geometry,
-        print_time,
-    )
+    from curvelab.collision import Nozzle
+    from curvelab.toolpath import ToolpathParams, build_toolpath, overhang_check, print_time
 
     params = ToolpathParams() if params is None else params
     nozzle = Nozzle() if nozzle is None else nozzle
     P.check_choice("orient", orient, ("fixed", "auto", "repair"))
     timings = {}
-    if remesh:
-        from curvelab.remesh import remesh_layers
-
-        t0 = time.perf_counter()
-        layers, _ = remesh_layers(layers, params.line_width)
-        timings["remesh_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    geom, report = plan_geometry(layers, params, progress=progress)
-    timings["contours_s"] = time.perf_counter() - t0
-    if len(geom) == 0:
-        raise InputError(f"no toolpath: {len(layers)} layers gave no contour", mesh.source)
+    layers, geom, report = _contours(mesh, layers, params, remesh, timings, progress)
     floor = float((mesh.V @ mesh.up).min())
     found = None
     if orient == "auto":
-        t0 = time.perf_counter()
-        found = auto_orient(
-            geom,
-            nozzle,
-            layers=layers,
-            mesh=mesh,
-            params=replace(params, alpha=0.0, beta=1.0),
-            max_violations=max_violations,
-            progress=progress,
-        )
+        with _timed(timings, "auto_orient_s"):
+            found = _auto_orient(mesh, layers, geom, params, nozzle, max_violations, progress)
         params = replace(params, alpha=found.alpha, beta=found.beta)
-        timings["auto_orient_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    tp = build_toolpath(geom, params)
-    over = overhang_check(
-        layers, mesh, alpha=params.alpha, beta=params.beta, mean_normal_scope=params.mean_normal
-    )
-    timings["orient_extrude_s"] = time.perf_counter() - t0
+    with _timed(timings, "orient_extrude_s"):
+        tp = build_toolpath(geom, params)
+        over = overhang_check(
+            layers, mesh, alpha=params.alpha, beta=params.beta, mean_normal_scope=params.mean_normal
+        )
     fixed = None
     if orient == "repair":
-        from curvelab.repair import path_frames, repair_orientation
-
-        t0 = time.perf_counter()
-        normals, outward = path_frames(geom, tp, mesh)
-        fixed = repair_orientation(
-            tp, nozzle, up=mesh.up, floor=floor, normals=normals, outward=outward
-        )
+        with _timed(timings, "repair_s"):
+            fixed = _repair(mesh, geom, tp, nozzle, floor)
         tp = fixed.toolpath
-        timings["repair_s"] = time.perf_counter() - t0
     coll = None
     if collision or fixed is not None:
-        t0 = time.perf_counter()
-        if found is not None:
-            coll = found.report
-        else:
-            coll = check_collisions(tp, PrintedPart(tp, up=mesh.up, floor=floor), nozzle)
-        timings["collision_s"] = time.perf_counter() - t0
+        with _timed(timings, "collision_s"):
+            coll = found.report if found is not None else _collisions(mesh, tp, nozzle, floor)
     return ToolpathResult(
-        layers=list(layers),
-        geometry=geom,
-        report=report,
-        toolpath=tp,
-        params=params,
-        overhang=over,
-        collision=coll,
-        orient=found,
-        nozzle=nozzle,
-        print_time=print_time(tp, params),
-        floor=floor,
-        timings=timings,
-        repair=fixed,
+        layers=list(layers), geometry=geom, report=report, toolpath=tp, params=params,
+        overhang=over, collision=coll, orient=found, nozzle=nozzle,
+        print_time=print_time(tp, params), floor=floor, timings=timings, repair=fixed,
+    )  # fmt: skip
+
+
+@contextmanager
+def _timed(timings: dict, key: str):
+    t0 = time.perf_counter()
+    yield
+    timings[key] = time.perf_counter() - t0
+
+
+def _contours(mesh, layers, params, remesh: bool, timings: dict, progress):
+    """Remesh at the line width (optionally) and contour: ``(layers, geometry, report)``."""
+    from curvelab.toolpath import plan_geometry
+
+    if remesh:
+        from curvelab.remesh import remesh_layers
+
+        with _timed(timings, "remesh_s"):
+            layers, _ = remesh_layers(layers, params.line_width)
+    with _timed(timings, "contours_s"):
+        geom, report = plan_geometry(layers, params, progress=progress)
+    if len(geom) == 0:
+        raise InputError(f"no toolpath: {len(layers)} layers gave no contour", mesh.source)
+    return layers, geom, report
+
+
+def _auto_orient(mesh, layers, geom, params, nozzle, max_violations, progress):
+    from curvelab.collision import auto_orient
+
+    return auto_orient(
+        geom,
+        nozzle,
+        layers=layers,
+        mesh=mesh,
+        params=replace(params, alpha=0.0, beta=1.0),
+        max_violations=max_violations,
+        progress=progress,
     )
+
+
+def _repair(mesh, geom, tp, nozzle, floor: float):
+    from curvelab.repair import path_frames, repair_orientation
+
+    normals, outward = path_frames(geom, tp, mesh)
+    return repair_orientation(tp, nozzle, up=mesh.up, floor=floor, normals=normals, outward=outward)
+
+
+def _collisions(mesh, tp, nozzle, floor: float):
+    from curvelab.collision import PrintedPart, check_collisions
+
+    return check_collisions(tp, PrintedPart(tp, up=mesh.up, floor=floor), nozzle)
 
 
 def toolpath_gcode(result: ToolpathResult, mesh: TetMesh, profile=None, **kw) -> tuple[str, dict]:

@@ -97,3 +97,16 @@ def test_a_refused_program_leaves_no_toolpath_folder(part, tmp_path, monkeypatch
     assert main(argv) == 2
     assert "collision points" in capsys.readouterr().err
     assert not out.exists() and not g.exists()
+
+
+def test_toolpath_repair_reports_in_the_summary(part, tmp_path):
+    run, out = tmp_path / "run", tmp_path / "tp"
+    assert main(["slice", str(part), "--method", "planar", "--out", str(run)]) == 0
+    argv = ["toolpath", str(run), "--alpha", "0", "--contours", "1", "--repair", "--out", str(out)]
+    assert main(argv) == 0
+    s = json.loads((out / "summary.json").read_text())
+    rep = s["repair"]
+    assert rep["hits_after"] == s["collision"]["hits"] == 0 and rep["infeasible"] == 0
+    assert "repair_s" in s["timings_s"]
+    both = ["toolpath", str(run), "--auto-orient", "--repair", "--out", str(tmp_path / "x")]
+    assert main(both) == 2 and not (tmp_path / "x").exists()
