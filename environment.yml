@@ -34,4 +34,5 @@ dependencies:
       - anywidget>=0.9
       - cholespy>=2.2.0
       - pyamg>=5.4.1
+      - pytetwild>=0.4
       - -e .

@@ -62,6 +62,7 @@ class JobSpec:
     up: object = "+z"
     scale: float = 1.0
     target_tets: int | None = None
+    mesher: str = "tetgen"
     slice: object = None
     rbf: object = None  # OptimizeParams when slice.method == "rbf" (set by the caller)
     metrics: object = None
@@ -143,8 +144,8 @@ def stage_keys(spec: JobSpec) -> dict[str, str]:
 
     keys = {}
     keys["run"] = _key(
-        __version__, _file_hash(spec.model), spec.up, spec.scale, spec.target_tets, spec.slice,
-        spec.rbf,
+        __version__, _file_hash(spec.model), spec.up, spec.scale, spec.target_tets, spec.mesher,
+        spec.slice, spec.rbf,
     )  # fmt: skip
     keys["metrics"] = _key(keys["run"], spec.metrics)
     keys["toolpath"] = _key(keys["run"], spec.toolpath, spec.nozzle, spec.orient, spec.collision)
@@ -195,7 +196,7 @@ def _stage_run(st: _State) -> None:
     spec = st.spec
     t0 = time.perf_counter()
     mesh = pipeline.load_model(
-        spec.model, up=spec.up, scale=spec.scale, target_tets=spec.target_tets
+        spec.model, up=spec.up, scale=spec.scale, target_tets=spec.target_tets, mesher=spec.mesher
     )
     load_s = time.perf_counter() - t0
     sp = spec.slice or pipeline.SliceParams()

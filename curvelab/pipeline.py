@@ -92,12 +92,14 @@ class SliceResult:
         }
 
 
-def load_model(path, *, up="+z", scale: float = 1.0, target_tets: int | None = None) -> TetMesh:
-    """A validated :class:`TetMesh` from a volume mesh or a closed surface (see
-    :func:`curvelab.io.load_model`)."""
+def load_model(
+    path, *, up="+z", scale: float = 1.0, target_tets: int | None = None, **kw
+) -> TetMesh:
+    """A validated :class:`TetMesh` from a volume mesh or a surface (see
+    :func:`curvelab.io.load_model`; ``kw``: ``mesher``, ``max_tets``)."""
     from curvelab.io import load_model as _load
 
-    return _load(path, up=up, scale=scale, target_tets=target_tets)
+    return _load(path, up=up, scale=scale, target_tets=target_tets, **kw)
 
 
 def field_for(mesh: TetMesh, params: SliceParams, base: np.ndarray | None = None) -> Field:

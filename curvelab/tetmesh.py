@@ -412,7 +412,8 @@ def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
         raise InputError(
             f"surface is open: {len(open_e)} boundary edges used by one triangle only "
             f"(first: {_first_pairs(open_e)}); close the surface, "
-            "e.g. with pymeshlab's meshing_close_holes",
+            "e.g. with pymeshlab's meshing_close_holes, or use --mesher ftetwild "
+            "(fTetWild fills open, self-intersecting and non-manifold surfaces)",
             src,
         )
     nm = key[cnt > 2]
@@ -420,7 +421,7 @@ def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
         raise InputError(
             f"surface is not manifold: {len(nm)} edges used by more than two triangles "
             f"(first: {_first_pairs(nm)}); repair non-manifold edges, "
-            "e.g. with pymeshlab's meshing_repair_non_manifold_edges",
+            "e.g. with pymeshlab's meshing_repair_non_manifold_edges, or use --mesher ftetwild",
             src,
         )
     return V, F
@@ -517,6 +518,62 @@ def tetrahedralize(
     return Vt, Tt
 
 
+MESHERS = ("tetgen", "ftetwild")
+
+
+def tetrahedralize_robust(
+    Vs,
+    Fs,
+    *,
+    target_tets: int | None = None,
+    source: str = "",
+    max_tets: int = MAX_TARGET_TETS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fill a possibly broken triangle surface (open, self-intersecting, non-manifold) with
+    tetrahedra by fTetWild (``pytetwild``, MPL-2.0): the result lies within an envelope of
+    1e-3 x the bounding-box diagonal of the input surface, so it is not conforming to it.
+
+    ``target_tets`` sets the ideal edge length ``(6 sqrt(2) V / target_tets)^(1/3)`` from the
+    surface's enclosed volume V (fTetWild's default, diagonal / 20, otherwise); the count it
+    reaches is within a factor of about two of the target.
+
+    Returns
+    -------
+    V : (p,3) float64, T : (m,4) int64, positively oriented.
+    """
+    src = source or None
+    try:
+        import pytetwild
+    except ImportError:
+        raise InputError(
+            "mesher ftetwild: the pytetwild package is not installed (pip install pytetwild)", src
+        ) from None
+    V = np.asarray(Vs, dtype=np.float64)
+    F = np.asarray(Fs)
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise InputError(
+            f"surface: expected (n,3) vertices and (k,3) triangles, got {V.shape}, {F.shape}", src
+        )
+    target_tets = check_target_tets(target_tets, max_tets)
+    kw = {}
+    if target_tets is not None:
+        enclosed = abs(np.einsum("ij,ij->", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]]))) / 6
+        if enclosed > 0:
+            kw["edge_length_abs"] = float((6 * np.sqrt(2) * enclosed / target_tets) ** (1 / 3))
+    try:
+        Vt, Tt = pytetwild.tetrahedralize(V, F.astype(np.int32), quiet=True, **kw)
+    except Exception as exc:  # the C++ library raises plain RuntimeError/ValueError
+        raise InputError(f"fTetWild failed ({' '.join(str(exc).split())[:80]})", src) from None
+    Vt, Tt = np.asarray(Vt, np.float64), np.asarray(Tt, np.int64)
+    if len(Tt) == 0:
+        raise InputError("fTetWild produced no tetrahedra (is the surface empty or flat?)", src)
+    if len(Tt) > max_tets:
+        raise InputError(f"fTetWild produced {len(Tt)} tets, above the limit of {max_tets}", src)
+    neg = tet_volumes(Vt, Tt) < 0
+    Tt[neg] = Tt[neg][:, [0, 1, 3, 2]]
+    return Vt, Tt
+
+
 def _split_bound(v: np.ndarray, target: int) -> float:
     """Volume bound a with sum(max(1, v / a)) == target (bisection in log a)."""
     lo, hi = float(v.min()) * 1e-3, float(v.sum())
@@ -531,7 +588,8 @@ def _split_bound(v: np.ndarray, target: int) -> float:
 
 _SELF_INTERSECTION_HINT = (
     "; check for self-intersections, e.g. with pymeshlab's "
-    "compute_selection_by_self_intersections_per_face"
+    "compute_selection_by_self_intersections_per_face, or use --mesher ftetwild "
+    "(fTetWild fills self-intersecting surfaces)"
 )
 
 

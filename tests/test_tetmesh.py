@@ -252,3 +252,38 @@ def test_parse_up(up, expect):
 def test_parse_up_rejects(up):
     with pytest.raises(InputError, match="up"):
         parse_up(up)
+
+
+def _two_cubes(offset):
+    from conftest import CUBE_F, CUBE_V
+
+    V = np.r_[CUBE_V * 10.0, CUBE_V * 10.0 + offset]
+    return V, np.r_[CUBE_F, CUBE_F + 8]
+
+
+def test_ftetwild_fills_a_self_intersecting_surface_tetgen_refuses(tmp_path):
+    from curvelab.io import write_surface
+    from curvelab.tetmesh import tet_volumes, tetrahedralize, tetrahedralize_robust
+
+    V, F = _two_cubes([5.0, 5.0, 5.0])  # overlapping: union volume 2000 - 125 mm^3
+    with pytest.raises(InputError, match="--mesher ftetwild"):
+        tetrahedralize(V, F)
+    Vt, Tt = tetrahedralize_robust(V, F, target_tets=20000)
+    vol = tet_volumes(Vt, Tt)
+    assert np.all(vol > 0)  # oriented like TetGen's
+    assert vol.sum() == pytest.approx(1875.0, rel=0.01)  # within fTetWild's 1e-3 envelope
+    write_surface(tmp_path / "two.obj", V, F)
+    from curvelab.io import load_model
+
+    mesh = load_model(tmp_path / "two.obj", mesher="ftetwild", target_tets=20000)
+    assert "fTetWild" in " ".join(mesh.findings) and mesh.n_tets > 1000
+    with pytest.raises(InputError, match="mesher: expected one of"):
+        load_model(tmp_path / "two.obj", mesher="cgal")
+
+
+def test_broken_surface_errors_name_ftetwild():
+    from conftest import CUBE_F, CUBE_V
+    from curvelab.tetmesh import tetrahedralize
+
+    with pytest.raises(InputError, match="surface is open.*--mesher ftetwild"):
+        tetrahedralize(CUBE_V, CUBE_F[:-1])

@@ -56,6 +56,13 @@ def add_model_args(p) -> None:
         help="approximate tet count when tetrahedralising a surface",
     )
     p.add_argument(
+        "--mesher",
+        choices=("tetgen", "ftetwild"),
+        default="tetgen",
+        help="tetrahedraliser for surfaces: tetgen (keeps the surface; needs it closed and "
+        "manifold) or ftetwild (fTetWild: open, self-intersecting, non-manifold surfaces)",
+    )
+    p.add_argument(
         "--max-tets",
         type=int,
         default=None,
@@ -68,10 +75,9 @@ def load_model_from_args(args) -> TetMesh:
 
     if args.target_tets is not None and args.target_tets < 100:
         raise InputError(f"--target-tets: expected at least 100, got {args.target_tets}")
-    limit = {} if getattr(args, "max_tets", None) is None else {"max_tets": args.max_tets}
-    mesh = load_model(
-        args.model, up=args.up, scale=args.scale, target_tets=args.target_tets, **limit
-    )
+    kw = {} if getattr(args, "max_tets", None) is None else {"max_tets": args.max_tets}
+    kw["mesher"] = getattr(args, "mesher", "tetgen")
+    mesh = load_model(args.model, up=args.up, scale=args.scale, target_tets=args.target_tets, **kw)
     for line in input_hints(mesh, getattr(args, "layer_height", None)):
         print(f"curvelab: warning: {line}", file=sys.stderr)
     return mesh

@@ -69,6 +69,7 @@ def spec_from_args(args):
         up=args.up,
         scale=args.scale,
         target_tets=args.target_tets,
+        mesher=args.mesher,
         slice=sp,
         rbf=rbf,
         metrics=None if args.no_metrics else MetricParams(base_tol=args.base_tol),

@@ -15,12 +15,14 @@ from curvelab.errors import InputError
 from curvelab.tetmesh import (
     MAX_COORD_MM,
     MAX_TARGET_TETS,
+    MESHERS,
     MIN_EXTENT_MM,
     TetMesh,
     check_scale,
     check_target_tets,
     parse_up,
     tetrahedralize,
+    tetrahedralize_robust,
     validate,
 )
 
@@ -547,6 +549,7 @@ def load_model(
     scale: float = 1.0,
     target_tets: int | None = None,
     max_tets: int = MAX_TARGET_TETS,
+    mesher: str = "tetgen",
 ) -> TetMesh:
     """Read a model file into a validated :class:`TetMesh`.
 
@@ -571,6 +574,10 @@ def load_model(
     max_tets : int
         Bound on work for TetGen (default ``MAX_TARGET_TETS`` = 5e6); raise it explicitly for
         larger meshes.
+    mesher : str
+        ``"tetgen"`` (default; keeps the surface triangles, needs a closed manifold surface
+        without self-intersections) or ``"ftetwild"`` (fTetWild: accepts broken surfaces, the
+        result lies within 1e-3 x the diagonal of the input surface).
 
     Raises
     ------
@@ -578,6 +585,8 @@ def load_model(
         Missing file, folder, empty file, unknown extension, malformed content, unusable mesh,
         a bad ``up``, ``scale`` or ``target_tets``; the message names the file or argument.
     """
+    if mesher not in MESHERS:
+        raise InputError(f"mesher: expected one of {', '.join(MESHERS)}, got {mesher!r}")
     up_vec = parse_up(up)
     scale = check_scale(scale)
     if isinstance(max_tets, bool) or not isinstance(max_tets, int | np.integer) or max_tets < 1:
@@ -595,9 +604,17 @@ def load_model(
     elif ext in SURFACE_EXTENSIONS:
         Vs, Fs = read_surface(path)
         Vs = _apply_scale(Vs, scale, src)
-        V, T = tetrahedralize(Vs, Fs, target_tets=target_tets, source=src, max_tets=int(max_tets))
+        if mesher == "ftetwild":
+            V, T = tetrahedralize_robust(
+                Vs, Fs, target_tets=target_tets, source=src, max_tets=int(max_tets)
+            )
+        else:
+            V, T = tetrahedralize(
+                Vs, Fs, target_tets=target_tets, source=src, max_tets=int(max_tets)
+            )
         notes.append(
-            f"tetrahedralised {len(Fs)} surface triangles into {len(T)} tets (TetGen"
+            f"tetrahedralised {len(Fs)} surface triangles into {len(T)} tets "
+            f"({'fTetWild' if mesher == 'ftetwild' else 'TetGen'}"
             + (f", target {target_tets})" if target_tets else ")")
         )
     else:
