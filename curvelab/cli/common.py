@@ -103,7 +103,8 @@ def input_hints(mesh: TetMesh, layer_height=None) -> list[str]:
             f"coordinates are read as mm: use --scale (e.g. --scale {guess:.3g} for a "
             f"100 mm part)"
         )
-    if layer_height is not None and not (P.H_MIN <= lh <= P.H_MAX):
+    too_many = lh > 0 and height / lh > P.MAX_LAYERS  # the slicer refuses it: no warning first
+    if layer_height is not None and not (P.H_MIN <= lh <= P.H_MAX) and not too_many:
         hints.append(
             f"--layer-height {lh:g} mm is outside the printable range [{P.H_MIN:g}, "
             f"{P.H_MAX:g}] mm (paper §3.1.3); the thickness checks will flag most layers"
