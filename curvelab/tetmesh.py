@@ -560,10 +560,17 @@ def tetrahedralize_robust(
         enclosed = abs(np.einsum("ij,ij->", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]]))) / 6
         if enclosed > 0:
             kw["edge_length_abs"] = float((6 * np.sqrt(2) * enclosed / target_tets) ** (1 / 3))
-    try:
-        Vt, Tt = pytetwild.tetrahedralize(V, F.astype(np.int32), quiet=True, **kw)
-    except Exception as exc:  # the C++ library raises plain RuntimeError/ValueError
-        raise InputError(f"fTetWild failed ({' '.join(str(exc).split())[:80]})", src) from None
+    # fTetWild writes a scratch file (__tracked_surface.stl) into the current folder: run it in
+    # a temporary one so nothing lands in the user's folder.
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory(prefix="curvelab-ftetwild-") as scratch:
+        try:
+            os.chdir(scratch)
+            Vt, Tt = pytetwild.tetrahedralize(V, F.astype(np.int32), quiet=True, **kw)
+        except Exception as exc:  # the C++ library raises plain RuntimeError/ValueError
+            raise InputError(f"fTetWild failed ({' '.join(str(exc).split())[:80]})", src) from None
+        finally:
+            os.chdir(cwd)
     Vt, Tt = np.asarray(Vt, np.float64), np.asarray(Tt, np.int64)
     if len(Tt) == 0:
         raise InputError("fTetWild produced no tetrahedra (is the surface empty or flat?)", src)

@@ -261,14 +261,16 @@ def _two_cubes(offset):
     return V, np.r_[CUBE_F, CUBE_F + 8]
 
 
-def test_ftetwild_fills_a_self_intersecting_surface_tetgen_refuses(tmp_path):
+def test_ftetwild_fills_a_self_intersecting_surface_tetgen_refuses(tmp_path, monkeypatch):
     from curvelab.io import write_surface
     from curvelab.tetmesh import tet_volumes, tetrahedralize, tetrahedralize_robust
 
     V, F = _two_cubes([5.0, 5.0, 5.0])  # overlapping: union volume 2000 - 125 mm^3
     with pytest.raises(InputError, match="--mesher ftetwild"):
         tetrahedralize(V, F)
+    monkeypatch.chdir(tmp_path)
     Vt, Tt = tetrahedralize_robust(V, F, target_tets=20000)
+    assert list(tmp_path.iterdir()) == []  # fTetWild's scratch file stays out of the folder
     vol = tet_volumes(Vt, Tt)
     assert np.all(vol > 0)  # oriented like TetGen's
     assert vol.sum() == pytest.approx(1875.0, rel=0.01)  # within fTetWild's 1e-3 envelope
