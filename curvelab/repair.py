@@ -414,13 +414,13 @@ def path_frames(geom, tp, mesh=None, *, base_tol: float = 0.5):
         return normals, outward
     import igl
 
-    from curvelab.toolpath import _surface_without_base
+    from curvelab.toolpath import surface_without_base
 
     own = np.zeros(len(tp), bool)
     own[np.flatnonzero(np.asarray(tp.points == np.asarray(geom.points)[idx]).all(axis=1))] = True
     rim = np.flatnonzero(own & (np.asarray(geom.level)[idx] == 0))
     if len(rim):
-        Fb, nrm = _surface_without_base(mesh, base_tol)
+        Fb, nrm = surface_without_base(mesh, base_tol)
         _, fi, _ = igl.point_mesh_squared_distance(np.asarray(tp.points)[rim], mesh.V, Fb)
         outward[rim] = nrm[fi]
     return normals, outward

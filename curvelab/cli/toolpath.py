@@ -88,6 +88,13 @@ def add_toolpath_args(p, *, orient_required: bool) -> None:
     p.add_argument("--print-speed", type=float, default=20.0, help="mm/s")
     p.add_argument("--travel-speed", type=float, default=60.0, help="mm/s")
     n = p.add_argument_group("nozzle (collision check; defaults: curvelab.collision.Nozzle)")
+    n.add_argument(
+        "--nozzle",
+        choices=("v6", "cone"),
+        default="v6",
+        help="v6: an E3D V6-class hot end with heater block and heat sink (default); "
+        "cone: tip, cone and holder only",
+    )
     n.add_argument("--tip-diameter", type=float, default=None, help="mm")
     n.add_argument("--cone-angle", type=float, default=None, help="cone half-angle, degrees")
     n.add_argument("--cone-height", type=float, default=None, help="mm")
@@ -178,7 +185,10 @@ def params_from_args(args):
         "holder_diameter": args.holder_diameter,
         "holder_height": args.holder_height,
     }
-    nozzle = Nozzle(**{k: v for k, v in given.items() if v is not None})
+    given = {k: v for k, v in given.items() if v is not None}
+    if args.nozzle == "cone":
+        given["body"] = ()
+    nozzle = Nozzle(**given)
     if args.repair and args.auto_orient:
         raise InputError("--repair: goes with --alpha, not with --auto-orient")
     orient = "auto" if args.auto_orient else ("repair" if args.repair else "fixed")

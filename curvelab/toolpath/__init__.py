@@ -48,8 +48,8 @@ from curvelab.toolpath.orient import (
 )
 from curvelab.toolpath.overhang import (
     OverhangReport,
-    _surface_without_base,  # noqa: F401  (curvelab.repair)
     overhang_check,
+    surface_without_base,
 )
 from curvelab.toolpath.paths import PathGeometry, island_path, layer_paths, mean_normal
 from curvelab.toolpath.types import (
@@ -83,6 +83,7 @@ __all__ = [
     "plan_toolpath",
     "print_time",
     "overhang_check",
+    "surface_without_base",
     "mean_normal",
     "waypoints_text",
     "toolpath_csv",

@@ -43,7 +43,9 @@ class OverhangReport:
     overhang_deg: float
 
 
-def _surface_without_base(mesh, base_tol: float):
+def surface_without_base(mesh, base_tol: float):
+    """The model's boundary triangles without those on the platform (all three vertices within
+    ``base_tol`` of it) and their unit outward normals: ``(F (k,3), N (k,3))``."""
     Fb = mesh.boundary_faces
     h = mesh.height
     keep = ~(h[Fb] <= base_tol).all(axis=1)
@@ -78,7 +80,7 @@ def overhang_check(
 
     if mean_normal_scope not in MEAN_NORMAL_SCOPES:
         raise InputError(f"mean_normal_scope: expected layer or island, got {mean_normal_scope!r}")
-    Fb, nrm = _surface_without_base(mesh, base_tol)
+    Fb, nrm = surface_without_base(mesh, base_tol)
     pts, pv, lay = [], [], []
     for layer in layers:
         bv = layer.boundary_vertices
