@@ -388,13 +388,7 @@ def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
     if len(V) == 0 or len(F) == 0:
         raise InputError(f"surface is empty ({len(V)} vertices, {len(F)} triangles)", src)
     _check_finite(V, "surface", src)
-    bad = np.any((F < 0) | (F >= len(V)), axis=1)
-    if bad.any():
-        raise InputError(
-            f"surface: {int(bad.sum())} triangles have vertex indices outside 0..{len(V) - 1} "
-            f"(first: triangle {int(np.flatnonzero(bad)[0])})",
-            src,
-        )
+    check_face_indices(F, len(V), src)
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
     area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     bad = area2 / 2 <= _REL_TOL * diag**2
@@ -425,6 +419,17 @@ def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
             src,
         )
     return V, F
+
+
+def check_face_indices(F: np.ndarray, n_vertices: int, src) -> None:
+    """Raise :class:`InputError` unless every triangle of ``F`` indexes ``0..n_vertices-1``."""
+    bad = np.any((F < 0) | (F >= n_vertices), axis=1)
+    if bad.any():
+        raise InputError(
+            f"surface: {int(bad.sum())} triangles have vertex indices outside "
+            f"0..{n_vertices - 1} (first: triangle {int(np.flatnonzero(bad)[0])})",
+            src,
+        )
 
 
 def tetrahedralize(

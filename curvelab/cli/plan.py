@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 
 from curvelab.cli.common import add_model_args, add_out_args
-from curvelab.cli.slice import add_slice_args
+from curvelab.cli.slice import add_slice_args, slice_params_from_args
 from curvelab.cli.toolpath import add_machine_args, add_toolpath_args
 
 __all__ = ["register", "cmd_plan"]
@@ -48,16 +48,8 @@ def spec_from_args(args):
     from curvelab.cli.toolpath import gcode_options, params_from_args, profile_from_args
     from curvelab.job import JobSpec
     from curvelab.metrics import MetricParams
-    from curvelab.pipeline import SliceParams
 
-    sp = SliceParams(
-        method=args.method,
-        layer_height=args.layer_height,
-        base_tol=args.base_tol,
-        t_factor=args.t_factor,
-        max_layers=args.max_layers,
-        solver=args.solver,
-    )
+    sp = slice_params_from_args(args)
     rbf = None
     if args.method == "rbf":
         from curvelab.pipeline import rbf_params

@@ -18,6 +18,7 @@ from curvelab.tetmesh import (
     MESHERS,
     MIN_EXTENT_MM,
     TetMesh,
+    check_face_indices,
     check_scale,
     check_target_tets,
     parse_up,
@@ -488,13 +489,7 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
         )
     if len(F) == 0:
         raise InputError("the surface has no faces", src)
-    bad = np.any((F < 0) | (F >= len(V)), axis=1)
-    if bad.any():
-        raise InputError(
-            f"surface: {int(bad.sum())} triangles have vertex indices outside 0..{len(V) - 1} "
-            f"(first: triangle {int(np.flatnonzero(bad)[0])})",
-            src,
-        )
+    check_face_indices(F, len(V), src)
     if len(V):
         U, first, inv = np.unique(V, axis=0, return_index=True, return_inverse=True)
         if len(U) < len(V):  # weld, keeping the first occurrence's order
