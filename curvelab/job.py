@@ -364,6 +364,8 @@ def _numbers(tmp: Path) -> dict:
         g = json.loads((tmp / "gcode.json").read_text())
         out["gcode_lines"] = g.get("lines")
         out["gcode_worst_tip_deviation_mm"] = g.get("worst_tip_deviation_mm")
+        if out.get("collision_points"):  # only with --allow-collisions: say so in the report
+            out["gcode_written_despite_collisions"] = out["collision_points"]
     rep = tmp / "robot" / "report.json"
     if rep.is_file():
         r = json.loads(rep.read_text())
