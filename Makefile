@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml scripts/system-deps.sh
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/curvelab plan data/ring_genus1.tet --gcode --allow-collisions --robot --out out/demo --overwrite
+	$(BIN)/curvelab plan data/ring_genus1.tet --gcode --allow-collisions --out out/demo --overwrite
 
 test: $(STAMP)
 	CURVELAB_DATA=$(abspath $(SHARED)) $(BIN)/python -m pytest -q
