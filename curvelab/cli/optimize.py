@@ -59,10 +59,21 @@ def register(sub) -> None:
 
     p = sub.add_parser("tables", help="rerun the paper's Tables 1 and 2 on the shared models")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--quick", dest="quick", action="store_true", default=True)
-    g.add_argument("--full", dest="quick", action="store_false")
+    g.add_argument(
+        "--quick",
+        dest="quick",
+        action="store_true",
+        default=True,
+        help="coarse models and a small GA budget, minutes; checks the orderings (default)",
+    )
+    g.add_argument(
+        "--full",
+        dest="quick",
+        action="store_false",
+        help="the shared models at full resolution and the real GA budget (the tables' numbers)",
+    )
     p.add_argument("--models", default="kitten,genus2,genus3", help="comma-separated names")
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--workers", type=int, default=1, help="processes for the GA (default 1)")
     p.add_argument(
         "--data",
         default=None,

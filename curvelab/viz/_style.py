@@ -133,9 +133,26 @@ def layer_colouring(layer_ids, *, title: str | None = None) -> dict:
     }
 
 
-def decorate(p) -> None:
-    """Orientation axes (x, y, z) in the corner of the plotter's current renderer."""
+def decorate(p, *, scale_bar: bool = True) -> None:
+    """Orientation axes (x, y, z) in the corner of the plotter's current renderer and, once the
+    scene holds something, a scale bar in mm along the bottom edge of its bounding box."""
     p.add_axes(line_width=3, labels_off=False)
+    if not scale_bar:
+        return
+    try:
+        x0, x1, y0, _, z0, _ = (float(b) for b in p.bounds)
+    except (TypeError, ValueError):
+        return
+    if not all(map(math.isfinite, (x0, x1, y0, z0))) or x1 - x0 <= 0:
+        return
+    p.add_ruler(
+        pointa=[x0, y0, z0],
+        pointb=[x1, y0, z0],
+        title="mm",
+        number_labels=3,
+        label_format="%.0f",
+        font_size_factor=0.5,
+    )
 
 
 def subsample_note(every: int, n_layers: int) -> str:
