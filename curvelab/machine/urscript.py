@@ -5,8 +5,9 @@ of one URScript program (``servoj`` or ``movej`` steps, the extruder on the stan
 analog outputs); :func:`adaptive_samples` picks the fewest servo samples that keep the nozzle
 within a tolerance (mm) of the path under joint-linear motion. Joints rad, times s, lengths mm.
 Long prints make long programs (see :func:`curvelab.machine.report.program_info` for the size
-against the controller limit); streaming (:class:`~curvelab.machine.rtde.RobotSession`) has no
-such limit.
+against the controller limit): :func:`urscript_parts` cuts one into complete programs, each
+within a byte limit, that run one after the other; streaming
+(:class:`~curvelab.machine.rtde.RobotSession`) has no such limit.
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ import numpy as np
 from curvelab.errors import InputError
 from curvelab.machine.kinematics import point_under_nozzle
 from curvelab.machine.planning import Plan, extruder_levels
+from curvelab.machine.report import URSCRIPT_LIMIT_BYTES
 
-__all__ = ["adaptive_samples", "urscript"]
+__all__ = ["adaptive_samples", "urscript", "urscript_parts"]
 
 
 def _ur_list(q):
@@ -92,24 +94,104 @@ def urscript(
     Long prints make long programs; streaming (:class:`~curvelab.machine.rtde.RobotSession`)
     has no such limit.
     """
+    _check_args(plan, mode, sampling)
+    qs, durs, on, lvl = _program_steps(plan, sampling, tol)
+    c = plan.cell
+    comment = f"{plan.report['waypoints']} waypoints, {plan.duration:.2f} s planned, {c.robot}"
+    blocks = _motion_blocks(qs, durs, on, lvl, mode, c, (False, 0.0))
+    return _program(name, comment, qs[0], (False, 0.0), blocks, mode, c)
+
+
+def urscript_parts(
+    plan: Plan,
+    *,
+    limit_bytes: int = URSCRIPT_LIMIT_BYTES,
+    mode: str = "servoj",
+    sampling: str = "adaptive",
+    tol: float = 0.05,
+    name: str = "curvelab_print",
+) -> list[str]:
+    """The program of :func:`urscript` cut into parts of at most ``limit_bytes`` bytes each.
+
+    One part (the text of :func:`urscript`) when the whole program fits. Otherwise each part is
+    a complete program ``{name}_001``, ``{name}_002``, ...: it moves (``movej`` at the cell's
+    ``move_speed`` / ``move_accel``) to the joint position where the previous part ended,
+    restores the extruder outputs that were set there, runs its share of the steps, stops and
+    switches the extruder off. Parts are cut between motion steps (where the extruder state is
+    the one set before the next step), preferring a step boundary where the extruder is off
+    when one lies in the second half of the part.
+
+    Returns
+    -------
+    list of str
+        The program texts, in running order; concatenating their motion steps (without each
+        later part's first ``movej``, which goes where the robot already is) gives the motion
+        and extruder state sequence of :func:`urscript`.
+
+    Raises
+    ------
+    InputError
+        For the arguments of :func:`urscript`, a ``limit_bytes`` < 1, or a limit too small for
+        a part with one step.
+    """
+    if not limit_bytes >= 1:
+        raise InputError(f"limit_bytes: must be >= 1, got {limit_bytes!r}")
+    whole = urscript(plan, mode=mode, sampling=sampling, tol=tol, name=name)
+    if len(whole.encode("utf-8")) <= limit_bytes:
+        return [whole]
+    qs, durs, on, lvl = _program_steps(plan, sampling, tol)
+    c = plan.cell
+    m = len(durs)
+    # the extruder state in force before step i (after the lines of step i - 1)
+    before = [(False, 0.0)] + [(bool(o), float(v)) for o, v in zip(on, lvl, strict=True)]
+    parts, i = [], 0
+    while i < m:
+        k = len(parts) + 1
+        comment = f"part {k:03d}, steps {i}.., {c.robot}"
+        fixed = _program(f"{name}_{k:03d}", comment, qs[i], before[i], [], mode, c)
+        budget = limit_bytes - len(fixed.encode("utf-8"))
+        blocks = _motion_blocks(qs[i:], durs[i:], on[i:], lvl[i:], mode, c, before[i])
+        size = np.cumsum([len(b.encode("utf-8")) + 1 for b in blocks])
+        n_fit = int(np.searchsorted(size, budget, side="right"))
+        if n_fit == 0:
+            raise InputError(
+                f"limit_bytes: {limit_bytes} is too small for a URScript part with one step "
+                f"(needs {len(fixed.encode('utf-8')) + int(size[0])} bytes)"
+            )
+        if i + n_fit < m:
+            off = [j for j in range(max(1, n_fit // 2), n_fit + 1) if not before[i + j][0]]
+            n_fit = off[-1] if off else n_fit
+        text = _program(f"{name}_{k:03d}", comment, qs[i], before[i], blocks[:n_fit], mode, c)
+        parts.append(text)
+        i += n_fit
+    return parts
+
+
+def _check_args(plan: Plan, mode: str, sampling: str) -> None:
     if mode not in ("servoj", "movej"):
         raise InputError(f"mode: expected 'servoj' or 'movej', got {mode!r}")
     if sampling not in ("adaptive", "waypoints", "dense"):
         raise InputError(f"sampling: expected 'adaptive', 'waypoints' or 'dense', got {sampling!r}")
     if not plan.valid:
         raise InputError(f"plan is invalid ({len(plan.problems)} problems: {plan.problems[0]})")
-    qs, durs, on, lvl = _program_steps(plan, sampling, tol)
-    c = plan.cell
+
+
+def _program(name, comment, q0, state, blocks, mode, c) -> str:
+    """A complete program: extruder off, ``movej`` to ``q0``, the extruder ``state`` (on,
+    level) restored, the motion ``blocks``, stop, extruder off."""
     do, ao = c.extruder_digital_out, c.extruder_analog_out
     lines = [
         f"def {name}():",
-        f"  # generated by curvelab: {plan.report['waypoints']} waypoints, "
-        f"{plan.duration:.2f} s planned, {c.robot}",
+        f"  # generated by curvelab: {comment}",
         f"  set_standard_digital_out({do}, False)",
         f"  set_standard_analog_out({ao}, 0.0)",
-        f"  movej({_ur_list(qs[0])}, a={c.move_accel:.4f}, v={c.move_speed:.4f})",
+        f"  movej({_ur_list(q0)}, a={c.move_accel:.4f}, v={c.move_speed:.4f})",
     ]
-    lines += _motion_lines(qs, durs, on, lvl, mode, c)
+    if state[1] != 0.0:
+        lines.append(f"  set_standard_analog_out({ao}, {state[1]:.4f})")
+    if state[0]:
+        lines.append(f"  set_standard_digital_out({do}, True)")
+    lines += blocks
     if mode == "servoj":
         lines.append("  stopj(2.0)")
     lines += [
@@ -142,13 +224,14 @@ def _program_steps(plan: Plan, sampling: str, tol: float):
     return plan.q_waypoints, durs, on, lvl
 
 
-def _motion_lines(qs, durs, on, lvl, mode, c) -> list[str]:
-    """One motion line per step, the extruder outputs set before the step they apply to."""
+def _motion_blocks(qs, durs, on, lvl, mode, c, state) -> list[str]:
+    """The text of each step (its extruder output lines, then one motion line; joined by
+    newlines), starting from the extruder ``state`` (on, level)."""
     do, ao = c.extruder_digital_out, c.extruder_analog_out
     min_t = 1.0 / c.servo_rate
-    lines = []
-    state = (False, 0.0)
+    blocks = []
     for i in range(len(durs)):
+        lines = []
         s = (bool(on[i]), float(lvl[i]))
         if s != state:
             if s[1] != state[1]:
@@ -164,4 +247,5 @@ def _motion_lines(qs, durs, on, lvl, mode, c) -> list[str]:
             )
         else:
             lines.append(f"  movej({_ur_list(qs[i + 1])}, t={t:.5f})")
-    return lines
+        blocks.append("\n".join(lines))
+    return blocks
