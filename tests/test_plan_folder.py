@@ -30,6 +30,7 @@ from curvelab.machine.cell import cell_to_toml, default_cell, load_cell
 from curvelab.machine.planning import check_trajectory, plan_robot
 from curvelab.machine.report import URSCRIPT_LIMIT_BYTES, format_report, program_info
 from curvelab.machine.rtde import RecordingExecutor, RobotSession
+from curvelab.machine.urscript import urscript
 from curvelab.outputs import MARKER
 
 HERE = Path(__file__).resolve().parent
@@ -406,6 +407,27 @@ def test_program_size_is_stated_and_a_big_program_is_warned(plan, folder, capsys
     small = program_info("x" * URSCRIPT_LIMIT_BYTES, mode="servoj", sampling="dense")
     assert small["over_limit"] is False
     assert "warning" not in format_report({**plan.report, "program": small})
+
+
+def test_a_program_over_the_limit_is_written_in_parts(plan, tmp_path):
+    whole = urscript(plan, sampling="dense")
+    limit = len(whole.encode()) // 3
+    report = write_plan(plan, tmp_path / "p", script_sampling="dense", script_limit_bytes=limit)
+    folder = tmp_path / "p"
+    prog = report["program"]
+    assert not (folder / "program.script").exists()
+    files = sorted(f.name for f in folder.glob("program_*.script"))
+    assert files == [f["file"] for f in prog["files"]] and len(files) >= 3
+    assert files[0] == "program_001.script"
+    sizes = [(folder / f).stat().st_size for f in files]
+    assert sizes == [f["bytes"] for f in prog["files"]] and max(sizes) <= limit
+    assert prog["limit_bytes"] == limit and prog["over_limit"] is False
+    assert prog["bytes"] == sum(sizes)
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["program"] == prog
+    text = (folder / "report.txt").read_text()
+    assert f"{len(files)} parts program_001.script .. {files[-1]}" in text
+    assert "warning" not in text
 
 
 def test_cli_plan_prints_the_program_size(tmp_path, capsys):

@@ -9,7 +9,8 @@ Layout (format 1)::
       trajectory.csv   t_s,q1_rad..q6_rad,extruder_on,extruder_rate_mm_s (one row per servo step)
       waypoints.csv    i,t_s,q1_rad..q6_rad,psi_deg,branch,wrist_margin,elbow_margin,
                        shoulder_margin (one row per toolpath point; margins are unitless)
-      program.script   URScript (valid plans only)
+      program.script   URScript (valid plans only); over the controller limit, the parts
+                       program_001.script, program_002.script, ... instead (run in order)
       report.json      the dry-run report, with "kind", "format" and the program size
       report.txt       the same as text
       cell.toml        the cell used
@@ -40,8 +41,8 @@ from curvelab.errors import InputError
 from curvelab.machine.cell import cell_from_dict, cell_to_toml
 from curvelab.machine.kinematics import singularity_margins
 from curvelab.machine.planning import Plan
-from curvelab.machine.report import format_report, program_info
-from curvelab.machine.urscript import urscript
+from curvelab.machine.report import URSCRIPT_LIMIT_BYTES, format_report, program_info
+from curvelab.machine.urscript import urscript_parts
 from curvelab.outputs import atomic_dir, atomic_write
 
 __all__ = [
@@ -210,20 +211,36 @@ def plan_dir(out, *, inputs=(), overwrite: bool = False) -> Iterator[Path]:
 
 
 def write_plan_files(
-    folder, plan: Plan, *, script_mode="servoj", script_sampling="adaptive", png=False
+    folder,
+    plan: Plan,
+    *,
+    script_mode="servoj",
+    script_sampling="adaptive",
+    script_limit_bytes=URSCRIPT_LIMIT_BYTES,
+    png=False,
 ) -> dict:
     """Write every file of a plan folder into ``folder`` (an existing, empty folder: the one
     :func:`plan_dir` yields). Returns the report as written to ``report.json`` (the plan's
-    report with ``kind``, ``format`` and the URScript ``program`` size)."""
+    report with ``kind``, ``format`` and the URScript ``program`` size).
+
+    A program over ``script_limit_bytes`` is written as the parts ``program_001.script``, ...
+    (:func:`~curvelab.machine.urscript.urscript_parts`, each within the limit, run in order)
+    instead of ``program.script``."""
     folder = Path(folder)
     arrays = plan_to_arrays(plan)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     atomic_write(folder / "plan.npz", buf.getvalue())
-    text = urscript(plan, mode=script_mode, sampling=script_sampling) if plan.valid else None
-    if text is not None:
-        atomic_write(folder / "program.script", text)
-    program = program_info(text, mode=script_mode, sampling=script_sampling)
+    parts = None
+    if plan.valid:
+        parts = urscript_parts(
+            plan, limit_bytes=script_limit_bytes, mode=script_mode, sampling=script_sampling
+        )
+    program = program_info(
+        parts, mode=script_mode, sampling=script_sampling, limit_bytes=script_limit_bytes
+    )
+    for text, f in zip(parts or [], program.get("files", []), strict=True):
+        atomic_write(folder / f["file"], text)
     report = {"kind": KIND, "format": FORMAT, **plan.report, "program": program}
     summary = {
         "kind": KIND,
@@ -258,6 +275,7 @@ def write_plan(
     overwrite: bool = False,
     script_mode: str = "servoj",
     script_sampling: str = "adaptive",
+    script_limit_bytes: int = URSCRIPT_LIMIT_BYTES,
     png: bool = False,
 ) -> dict:
     """Write the plan folder ``out`` atomically (see the module docstring); returns the report
@@ -265,7 +283,12 @@ def write_plan(
     :func:`curvelab.outputs.atomic_dir`."""
     with plan_dir(out, inputs=inputs, overwrite=overwrite) as tmp:
         return write_plan_files(
-            tmp, plan, script_mode=script_mode, script_sampling=script_sampling, png=png
+            tmp,
+            plan,
+            script_mode=script_mode,
+            script_sampling=script_sampling,
+            script_limit_bytes=script_limit_bytes,
+            png=png,
         )
 
 

@@ -157,21 +157,44 @@ def plan_report(plan) -> dict:
     return dict(plan.report)
 
 
-def program_info(text: str | None, *, mode: str, sampling: str) -> dict:
-    """Size of a URScript program against :data:`URSCRIPT_LIMIT_BYTES` (``text`` None: none
-    written, the plan is invalid)."""
+def program_info(
+    text: str | list[str] | None,
+    *,
+    mode: str,
+    sampling: str,
+    limit_bytes: int = URSCRIPT_LIMIT_BYTES,
+) -> dict:
+    """Size of a URScript program against a controller limit (default
+    :data:`URSCRIPT_LIMIT_BYTES`).
+
+    ``text`` is the program, or the list of its parts from
+    :func:`~curvelab.machine.urscript.urscript_parts` (one part: ``program.script``; more:
+    ``program_001.script``, ... each listed with its size), or None: none written (the plan is
+    invalid). ``over_limit`` is True when the program, or any part, is over ``limit_bytes``.
+    """
     if text is None:
         return {"written": False, "mode": mode, "sampling": sampling}
-    size = len(text.encode("utf-8"))
-    return {
+    texts = [text] if isinstance(text, str) else list(text)
+    names = (
+        ["program.script"]
+        if len(texts) == 1
+        else [f"program_{k:03d}.script" for k in range(1, len(texts) + 1)]
+    )
+    sizes = [len(t.encode("utf-8")) for t in texts]
+    lines = [t.count("\n") for t in texts]
+    out = {
         "written": True,
         "mode": mode,
         "sampling": sampling,
-        "bytes": size,
-        "lines": text.count("\n"),
-        "limit_bytes": URSCRIPT_LIMIT_BYTES,
-        "over_limit": size > URSCRIPT_LIMIT_BYTES,
+        "bytes": sum(sizes),
+        "lines": sum(lines),
+        "limit_bytes": limit_bytes,
+        "over_limit": max(sizes) > limit_bytes,
+        "files": [
+            {"file": f, "bytes": b, "lines": n} for f, b, n in zip(names, sizes, lines, strict=True)
+        ],
     }
+    return out
 
 
 class _Num:
@@ -199,15 +222,24 @@ def _percent(x):
 def _program_lines(p: dict) -> list[str]:
     if not p.get("written"):
         return ["  program          none written (the plan is invalid)"]
-    line = (
-        f"  program          program.script {p['bytes'] / 1e6:.2f} MB, {p['lines']} lines "
-        f"({p['mode']}, {p['sampling']}); controller limit {p['limit_bytes'] / 1e6:.2f} MB"
-    )
+    files = p.get("files") or [{"file": "program.script", "bytes": p["bytes"]}]
+    how = f"({p['mode']}, {p['sampling']}); controller limit {p['limit_bytes'] / 1e6:.2f} MB"
+    if len(files) == 1:
+        line = (
+            f"  program          {files[0]['file']} {p['bytes'] / 1e6:.2f} MB, {p['lines']} lines "
+        )
+    else:
+        largest = max(f["bytes"] for f in files)
+        line = (
+            f"  program          {len(files)} parts {files[0]['file']} .. {files[-1]['file']}, "
+            f"{p['bytes'] / 1e6:.2f} MB in all (largest {largest / 1e6:.2f} MB), run in order "
+        )
+    line += how
     if not p["over_limit"]:
         return [line]
     return [
         line,
-        "  warning: program.script is over the controller limit; stream the plan with "
+        "  warning: the program is over the controller limit; stream the plan with "
         "`curvelab robot run PLAN --host IP --live` instead of loading the program",
     ]
 
