@@ -12,6 +12,7 @@ dependencies:
   - pyvista>=0.43
   - matplotlib>=3.8
   - ipywidgets>=8.1
+  - imageio>=2.31
   - trame>=3.5
   - trame-vtk>=2.8
   - trame-vuetify>=2.4

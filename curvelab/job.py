@@ -312,8 +312,7 @@ def _stage_pictures(st: _State) -> None:
     from curvelab import viz
 
     viz.render_run(st.tmp / "run", st.tmp / "layers.png")
-    if hasattr(viz, "render_toolpath"):
-        viz.render_toolpath(st.tmp / "toolpath", st.tmp / "toolpath.png")
+    viz.render_preview(st.tmp / "toolpath", st.tmp / "toolpath.png")
 
 
 _RUNNERS = {

@@ -109,15 +109,30 @@ def register(sub) -> None:
     )
     p.set_defaults(func=cmd_model)
 
-    p = sub.add_parser("render", help="draw the layer stack of a run folder off-screen")
-    p.add_argument("run", metavar="RUN_DIR", help="folder written by 'curvelab slice'")
+    p = sub.add_parser(
+        "render",
+        help="draw a run folder's layers, a toolpath folder or a G-code file off-screen",
+    )
+    p.add_argument(
+        "run",
+        metavar="RUN_DIR|TOOLPATH_DIR|GCODE",
+        help="folder written by 'curvelab slice' or 'curvelab toolpath', or a .gcode file",
+    )
     p.add_argument("--png", required=True, help="picture to write (.png)")
     p.add_argument(
         "--color",
-        choices=("layer", "thickness"),
-        default="layer",
-        help="colour the layers by index or by local thickness (mm)",
+        choices=("layer", "thickness", "tilt", "feed", "order"),
+        default=None,
+        help="run: layer | thickness (mm); toolpath: layer | tilt (deg) | thickness; "
+        "G-code: tilt | feed | order (default: the first)",
     )
+    p.add_argument(
+        "--animate",
+        default=None,
+        help="toolpath or G-code: also a .gif building the print up layer by layer",
+    )
+    p.add_argument("--up", default=None, help="G-code: the build direction it was written for")
+    p.add_argument("--machine-profile", default=None, help="G-code: the machine profile (.toml)")
     p.set_defaults(func=cmd_render)
 
 
@@ -206,14 +221,32 @@ def cmd_render(args) -> int:
     from curvelab import viz
     from curvelab.io import read_layers_vtp
 
-    run = Path(args.run)
+    src = Path(args.run)
     png = check_output_file(args.png, ".png", "--png")
-    if not (run / "layers.vtp").is_file():
-        raise InputError("no layers.vtp (expected a folder written by 'curvelab slice')", str(run))
-    _, _, data = read_layers_vtp(run / "layers.vtp")  # a damaged file: one line, not VTK's errors
-    needed = "layer" if args.color == "layer" else "thickness"
-    if needed not in data:
-        raise InputError(f"layers.vtp has no {needed!r} point data", str(run))
-    viz.render_run(run, png, color=args.color)
-    print(f"picture: {args.png}")
+    gif = check_output_file(args.animate, ".gif", "--animate") if args.animate else None
+    is_toolpath = src.is_dir() and any(
+        (src / n).is_file() for n in ("toolpath.npz", "toolpath.csv")
+    )
+    if is_toolpath or src.is_file():
+        up = None
+        if args.up is not None:
+            from curvelab.tetmesh import parse_up
+
+            up = parse_up(args.up)
+        viz.render_preview(src, png, color=args.color, up=up, profile=args.machine_profile,
+                           animate=gif)  # fmt: skip
+        print(f"picture: {png}" + (f", animation: {gif}" if gif else ""))
+        return 0
+    if gif is not None:
+        raise InputError("--animate: goes with a toolpath folder or a G-code file")
+    if not (src / "layers.vtp").is_file():
+        raise InputError("no layers.vtp (expected a folder written by 'curvelab slice')", str(src))
+    color = args.color or "layer"
+    if color not in ("layer", "thickness"):
+        raise InputError(f"--color: a run folder is coloured by layer or thickness, not {color}")
+    _, _, data = read_layers_vtp(src / "layers.vtp")  # a damaged file: one line, not VTK's
+    if color not in data:
+        raise InputError(f"layers.vtp has no {color!r} point data", str(src))
+    viz.render_run(src, png, color=color)
+    print(f"picture: {png}")
     return 0

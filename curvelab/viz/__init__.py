@@ -65,6 +65,7 @@ from curvelab.viz.paper import (
     table_orderings,
     tables_beside_paper,
 )
+from curvelab.viz.preview import render_preview
 from curvelab.viz.rbf import rbf_browser, show_weight
 from curvelab.viz.robot import plot_robot_plan, robot_browser
 from curvelab.viz.toolpath import nozzle_browser, show_toolpath, toolpath_polydata
@@ -102,6 +103,7 @@ __all__ = [
     "rbf_browser",
     "render_layers",
     "render_run",
+    "render_preview",
     "robot_browser",
     "save",
     "save_figure",
