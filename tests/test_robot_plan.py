@@ -2,6 +2,7 @@
 singular and unreachable inputs, cell files, plan files, URScript."""
 
 import dataclasses
+import re
 import time
 import tomllib
 
@@ -22,7 +23,7 @@ from curvelab.machine.kinematics import constraint_errors, dh_table, fk
 from curvelab.machine.planning import plan_robot
 from curvelab.machine.report import format_report
 from curvelab.machine.urscript import adaptive_samples, urscript
-from curvelab.toolpath import Toolpath
+from curvelab.toolpath import Toolpath, ToolpathParams, print_time
 
 FILAMENT_PER_MM = 0.7 * 1.0 * 0.3 / (np.pi * 0.875**2)  # Eq. 13 at h = 0.3 mm
 
@@ -484,3 +485,74 @@ def test_extruding_in_place_is_reported_not_slowed():
     assert not plan.valid
     assert plan.problems[0] == "toolpath extrudes without moving at 2 segments (first: 0)"
     assert plan.duration < 2.0  # 10 mm at 20 mm/s with two stops, not slowed down 50 times
+
+
+def straight_line(length=20.0, spacing=1.0):
+    """A straight printing line along +x on the plate, nozzle vertical."""
+    n = int(round(length / spacing)) + 1
+    p = np.zeros((n, 3))
+    p[:, 0] = np.linspace(-length / 2, length / 2, n)
+    travel = np.zeros(n, bool)
+    travel[0] = True
+    return Toolpath(
+        points=p,
+        directions=np.tile([0.0, 0.0, 1.0], (n, 1)),
+        thickness=np.full(n, 0.3),
+        extrusion=np.linspace(0, length * FILAMENT_PER_MM, n),
+        layer=np.zeros(n, np.int64),
+        island=np.zeros(n, np.int64),
+        travel=travel,
+    )
+
+
+def test_print_time_of_a_straight_line_is_feed_time_plus_one_ramp():
+    """One straight line from rest to rest: L / v + v / a (accelerating and braking at a)."""
+    cell, tp = default_cell(), straight_line()
+    plan = plan_robot(tp, cell)
+    assert plan.valid, plan.problems
+    r = plan.report
+    ref = print_time(tp, ToolpathParams(print_speed=cell.feed_rate, travel_speed=cell.travel_rate))
+    assert r["feed_time_s"] == pytest.approx(ref["total_s"], rel=1e-12)
+    assert r["feed_time_s"] == pytest.approx(20.0 / cell.feed_rate, rel=1e-12)
+    assert r["feed_rates_mm_s"] == {
+        "print": cell.feed_rate,
+        "travel": cell.travel_rate,
+        "from": "cell",
+    }
+    added = r["time_added_s"]
+    assert added["accelerations"] == pytest.approx(cell.feed_rate / cell.path_accel, abs=1e-6)
+    assert added["nozzle_turns"] == 0 and added["extruder"] == 0
+    assert r["feed_time_s"] + sum(added.values()) == pytest.approx(r["duration_s"], abs=1e-5)
+
+
+def test_print_time_extruder_and_joint_limit_shares():
+    tp = straight_line()
+    cell = dataclasses.replace(default_cell(), extruder_full_scale=1.0)
+    r = plan_robot(tp, cell).report
+    v, a = 1.0 / FILAMENT_PER_MM, cell.path_accel  # the extruder's speed cap, mm/s
+    extra = (20.0 / v + v / a) - (20.0 / cell.feed_rate + cell.feed_rate / a)
+    assert r["time_added_s"]["extruder"] == pytest.approx(extra, abs=1e-5)
+    assert r["feed_time_s"] + sum(r["time_added_s"].values()) == pytest.approx(
+        r["duration_s"], abs=1e-5
+    )
+    fast = plan_robot(dome_spiral(turns=1), default_cell()).report
+    slow_cell = dataclasses.replace(default_cell(), joint_speed=tuple(np.radians([15.0] * 6)))
+    slow = plan_robot(dome_spiral(turns=1), slow_cell).report
+    assert slow["feed_time_s"] == fast["feed_time_s"]
+    assert slow["time_added_s"]["joint_limits"] > fast["time_added_s"]["joint_limits"] + 1.0
+    assert slow["time_added_s"]["accelerations"] == fast["time_added_s"]["accelerations"]
+
+
+def test_format_report_prints_the_print_time_line():
+    r = plan_robot(straight_line(), default_cell()).report
+    line = [x for x in format_report(r).splitlines() if "print time" in x]
+    assert len(line) == 1
+    nums = [float(x) for x in re.findall(r"[-+]?\d+\.\d+(?= s)", line[0])]
+    a = r["time_added_s"]
+    want = [r["feed_time_s"], r["duration_s"], a["accelerations"], a["nozzle_turns"]]
+    want += [a["joint_limits"], a["extruder"]]
+    assert nums == pytest.approx(want, abs=0.05)
+    assert "toolpath model" in line[0] and "(feed rates 20/50 mm/s, the cell's)" in line[0]
+    long = {**r, "duration_s": 7200.0, "feed_time_s": 3600.0}
+    assert "toolpath model 1.00 h" in format_report(long)
+    assert "robot plan 2.00 h" in format_report(long)

@@ -15,7 +15,11 @@ Contract: the robot holds the build plate; the nozzle is fixed (frames and IK in
    accelerations with velocities averaged over the servoJ lookahead window (the controller's own
    smoothing; the raw per-step value is reported too), and the extruder's analog full scale, and
    time-scales the offending segments until they pass (or reports them);
-5. builds the extruder timeline (filament pushed per servo step -> on/off and a quantised rate).
+5. builds the extruder timeline (filament pushed per servo step -> on/off and a quantised rate);
+6. explains the duration against the toolpath's feed-rate model
+   (:func:`~curvelab.toolpath.print_time` with the cell's feeds): the time added by nozzle
+   turns, accelerations and stops, the extruder full scale and the joint-limit slow-down
+   (``_time_breakdown``).
 
 :func:`check_trajectory` re-validates a servo trajectory on its own (limits, steps, speeds,
 accelerations, margins, the tip on the path), without trusting a stored ``valid`` flag.
@@ -45,7 +49,7 @@ from curvelab.machine.kinematics import (
     wrap_angle,
 )
 from curvelab.machine.report import build_report
-from curvelab.toolpath import Toolpath
+from curvelab.toolpath import Toolpath, ToolpathParams, print_time
 
 __all__ = [
     "MAX_SLOWDOWN",
@@ -524,6 +528,53 @@ def _time_scale(pts, dirs, psi, E, branch, path: _Path, cell: Cell):
     return tr, {"slowdown_passes": passes, "segments_slowed": int(np.sum(slow > 1))}
 
 
+def _time_breakdown(toolpath: Toolpath, path: _Path, E, duration: float, cell: Cell) -> dict:
+    """The plan's duration explained against the toolpath's feed-rate model, in layers.
+
+    ``feed_time_s`` is :func:`~curvelab.toolpath.print_time` of the toolpath with the cell's
+    feeds (printing length / ``cell.feed_rate`` + travel length / ``cell.travel_rate``). Each
+    later model adds one thing, and the difference to the one before is its share (s):
+
+    - ``nozzle_turns``: segments in generalised mm ``max(length, rotation_radius * turn)`` at
+      the same feeds (the nozzle turning faster than the path moves);
+    - ``accelerations``: the trapezoidal profiles, junction speeds and stops where the
+      extruder switches (``cell.path_accel``), no other limit;
+    - ``extruder``: and each segment's speed capped so the extruder rate stays within its
+      full scale (``cell.extruder_full_scale``);
+    - ``joint_limits``: the rest, up to the planned ``duration`` (s): the slow-down passes for
+      the joint speed and acceleration limits (with their 2% margin and neighbour smoothing).
+
+    Cheap: three timing passes over the segments, no inverse kinematics.
+    """
+    params = ToolpathParams(print_speed=cell.feed_rate, travel_speed=cell.travel_rate)
+    feed = print_time(toolpath, params)["total_s"]
+    turns = float(np.sum(path.ell / path.vnom))
+    acc = np.full(len(path.ell), cell.path_accel)
+    _, _, dur = _timing(path.ell, path.vnom, acc, path.stop, path.deflection, cell)
+    nominal = float(np.sum(dur))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cap = np.where(
+            path.dwell | (np.diff(E) <= 0),
+            np.inf,
+            cell.extruder_full_scale * path.ell / np.diff(E),
+        )
+    _, _, dur = _timing(path.ell, np.minimum(path.vnom, cap), acc, path.stop, path.deflection, cell)
+    extruder = float(np.sum(dur))
+    return {
+        "feed_time_s": feed,
+        "feed_rates_mm_s": {"print": cell.feed_rate, "travel": cell.travel_rate, "from": "cell"},
+        "time_added_s": {  # rounded to the microsecond: no -0.0 from round-off
+            k: round(v, 6) + 0.0
+            for k, v in (
+                ("nozzle_turns", turns - feed),
+                ("accelerations", nominal - turns),
+                ("extruder", extruder - nominal),
+                ("joint_limits", duration - extruder),
+            )
+        },
+    }
+
+
 def _fit_limits(q, lo, hi):
     """Shift each joint by a multiple of 2*pi to fit [lo, hi]; returns (q, joints that don't)."""
     q = q.copy()
@@ -756,6 +807,7 @@ def plan_robot(
     )
     problems = _problems(kw, tr, stats, limit_bad, path.dwell, level_raw, cell)
     measured = _measurements(kw, tr, cell)
+    measured.update(_time_breakdown(toolpath, path, E, float(tr.cum[-1]), cell))
     measured.update(stats, keyframes=n_keys, dp_cost=dp_cost, accel_window=accel_window(cell))
     report = build_report(kw, measured, problems, time.perf_counter() - t_start)
     return Plan(valid=not problems, problems=tuple(problems), report=report, **kw)

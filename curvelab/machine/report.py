@@ -113,7 +113,9 @@ def build_report(kw: dict, measured: dict, problems: list, planning_time_s: floa
     measured : dict
         The planner's numbers: ``qd (k-1,6)`` rad/s, ``qdd (k-2,6)`` rad/s^2 (lookahead
         smoothed), ``accel_window``, ``keyframes``, ``slowdown_passes``, ``segments_slowed``,
-        ``max_tip_error_mm``, ``max_axis_error`` and the three ``max_deviation_*_mm``.
+        ``max_tip_error_mm``, ``max_axis_error``, the three ``max_deviation_*_mm``, and the
+        print-time model of ``curvelab.machine.planning._time_breakdown``
+        (``feed_time_s``, ``feed_rates_mm_s``, ``time_added_s``).
     problems : list of str
         Why the plan is invalid (empty: valid).
     planning_time_s : float
@@ -127,6 +129,9 @@ def build_report(kw: dict, measured: dict, problems: list, planning_time_s: floa
         "reachable_waypoints": int(kw["reachable"].sum()),
         "servo_samples": len(times),
         "duration_s": float(times[-1]),
+        "feed_time_s": measured["feed_time_s"],
+        "feed_rates_mm_s": measured["feed_rates_mm_s"],
+        "time_added_s": measured["time_added_s"],
         "path_length_mm": float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))),
         "keyframes": measured["keyframes"],
         "psi_range_deg": [float(np.degrees(kw["psi"].min())), float(np.degrees(kw["psi"].max()))],
@@ -244,6 +249,25 @@ def _program_lines(p: dict) -> list[str]:
     ]
 
 
+def _print_time_line(r) -> str:
+    """``print time: toolpath model X h (feed rates), robot plan Y h: +a h ...`` (seconds for
+    a plan under 0.1 h)."""
+    f, a = r["feed_rates_mm_s"], r["time_added_s"]
+    scale, unit = (3600.0, "h") if r["duration_s"].v >= 360 else (1.0, "s")
+    fmt = ".2f" if unit == "h" else ".1f"
+
+    def t(x, sign=""):
+        return f"{x.v / scale:{sign}{fmt}} {unit}"
+
+    return (
+        f"  print time       toolpath model {t(r['feed_time_s'])} (feed rates "
+        f"{f['print']:g}/{f['travel']:g} mm/s, the {f['from']}'s), robot plan "
+        f"{t(r['duration_s'])}: {t(a['accelerations'], '+')} accelerations, "
+        f"{t(a['nozzle_turns'], '+')} nozzle turns, {t(a['joint_limits'], '+')} joint limits, "
+        f"{t(a['extruder'], '+')} extruder"
+    )
+
+
 def format_report(report: dict) -> str:
     """A printable dry-run report (the dict from :func:`build_report`, optionally with a
     ``"program"`` entry from :func:`program_info`)."""
@@ -258,6 +282,8 @@ def format_report(report: dict) -> str:
         f"  psi              {r['psi_range_deg'][0]:.1f} .. {r['psi_range_deg'][1]:.1f} deg; "
         f"branches {', '.join(report['branches_used'])} ({r['branch_changes']} changes)",
     ]
+    if "feed_time_s" in report:
+        lines.append(_print_time_line(r))
     for name, m in r["min_margin"].items():
         lines.append(
             f"  {name:<9} margin {m['min']:.4f} (hard minimum {m['hard_min']}) "
