@@ -97,9 +97,8 @@ def urscript(
     _check_args(plan, mode, sampling)
     qs, durs, on, lvl = _program_steps(plan, sampling, tol)
     c = plan.cell
-    comment = f"{plan.report['waypoints']} waypoints, {plan.duration:.2f} s planned, {c.robot}"
     blocks = _motion_blocks(qs, durs, on, lvl, mode, c, (False, 0.0))
-    return _program(name, comment, qs[0], (False, 0.0), blocks, mode, c)
+    return _program(name, _comment(plan), qs[0], (False, 0.0), blocks, mode, c)
 
 
 def urscript_parts(
@@ -136,35 +135,44 @@ def urscript_parts(
     """
     if not limit_bytes >= 1:
         raise InputError(f"limit_bytes: must be >= 1, got {limit_bytes!r}")
-    whole = urscript(plan, mode=mode, sampling=sampling, tol=tol, name=name)
-    if len(whole.encode("utf-8")) <= limit_bytes:
-        return [whole]
+    _check_args(plan, mode, sampling)
     qs, durs, on, lvl = _program_steps(plan, sampling, tol)
     c = plan.cell
     m = len(durs)
+    # each step's text depends only on the state before it, so one pass serves every part
+    blocks = _motion_blocks(qs, durs, on, lvl, mode, c, (False, 0.0))
+    whole = _program(name, _comment(plan), qs[0], (False, 0.0), blocks, mode, c)
+    if len(whole.encode("utf-8")) <= limit_bytes:
+        return [whole]
+    del whole
     # the extruder state in force before step i (after the lines of step i - 1)
     before = [(False, 0.0)] + [(bool(o), float(v)) for o, v in zip(on, lvl, strict=True)]
+    end = np.concatenate([[0], np.cumsum([len(b.encode("utf-8")) + 1 for b in blocks])])
     parts, i = [], 0
     while i < m:
         k = len(parts) + 1
         comment = f"part {k:03d}, steps {i}.., {c.robot}"
         fixed = _program(f"{name}_{k:03d}", comment, qs[i], before[i], [], mode, c)
         budget = limit_bytes - len(fixed.encode("utf-8"))
-        blocks = _motion_blocks(qs[i:], durs[i:], on[i:], lvl[i:], mode, c, before[i])
-        size = np.cumsum([len(b.encode("utf-8")) + 1 for b in blocks])
-        n_fit = int(np.searchsorted(size, budget, side="right"))
-        if n_fit == 0:
+        n_fit = int(np.searchsorted(end, end[i] + budget, side="right")) - 1 - i
+        if n_fit <= 0:
             raise InputError(
                 f"limit_bytes: {limit_bytes} is too small for a URScript part with one step "
-                f"(needs {len(fixed.encode('utf-8')) + int(size[0])} bytes)"
+                f"(needs {len(fixed.encode('utf-8')) + int(end[i + 1] - end[i])} bytes)"
             )
+        n_fit = min(n_fit, m - i)
         if i + n_fit < m:
             off = [j for j in range(max(1, n_fit // 2), n_fit + 1) if not before[i + j][0]]
             n_fit = off[-1] if off else n_fit
-        text = _program(f"{name}_{k:03d}", comment, qs[i], before[i], blocks[:n_fit], mode, c)
-        parts.append(text)
+        parts.append(
+            _program(f"{name}_{k:03d}", comment, qs[i], before[i], blocks[i : i + n_fit], mode, c)
+        )
         i += n_fit
     return parts
+
+
+def _comment(plan: Plan) -> str:
+    return f"{plan.report['waypoints']} waypoints, {plan.duration:.2f} s planned, {plan.cell.robot}"
 
 
 def _check_args(plan: Plan, mode: str, sampling: str) -> None:
