@@ -51,6 +51,13 @@ def register(sub) -> None:
     p.add_argument(
         "--script-sampling", choices=("adaptive", "waypoints", "dense"), default="adaptive"
     )
+    p.add_argument(
+        "--script-limit",
+        type=float,
+        default=1.0,
+        help="largest URScript file the controller takes, MB; a longer program is written as "
+        "program_001.script, ... (default 1.0)",
+    )
     p.add_argument("--png", action="store_true", help="also draw joints.png (joints and margins)")
     p.set_defaults(func=cmd_plan)
 
@@ -95,6 +102,8 @@ def cmd_plan(args) -> int:
     from curvelab.machine.report import format_report
     from curvelab.progress import progress
 
+    if not (0.01 <= args.script_limit <= 1000):
+        raise InputError(f"--script-limit: expected 0.01..1000 MB, got {args.script_limit:g}")
     inputs = [args.input] + ([args.cell] if args.cell else [])
     with plan_dir(args.out, inputs=inputs, overwrite=args.overwrite) as tmp:
         toolpath = read_toolpath(args.input)
@@ -106,6 +115,7 @@ def cmd_plan(args) -> int:
             plan,
             script_mode=args.script_mode,
             script_sampling=args.script_sampling,
+            script_limit_bytes=int(args.script_limit * 1_000_000),
             png=args.png,
         )
     print(format_report(report))
