@@ -137,7 +137,7 @@ def _draw(p, data: dict, color: str, keep: np.ndarray, *, clim) -> None:
             p.add_points(pts, color=colour, point_size=7, render_points_as_spheres=True,
                          label=label)  # fmt: skip
     if any(len(v) for v in data["marks"].values()):
-        p.add_legend(bcolor="white", face="circle", loc="lower right", size=(0.3, 0.08))
+        p.add_legend(bcolor="white", face="circle", loc="lower center", size=(0.42, 0.09))
 
 
 def render_preview(source, png, *, color=None, up=None, profile=None, animate=None,
