@@ -4,7 +4,9 @@
 - :mod:`curvelab.machine.kinematics` — DH tables, FK, all-branch analytic IK, Jacobian,
   singularity margins, the workpiece/flange poses.
 - :mod:`curvelab.machine.planning` — planning (:func:`plan_robot` -> :class:`Plan`) and the
-  re-validation of a trajectory before it is sent (:func:`check_trajectory`).
+  re-validation of a trajectory before it is sent (:func:`check_trajectory`);
+  :mod:`curvelab.machine.timing` — its timing model (profiles, servo sampling, the print-time
+  breakdown).
 - :mod:`curvelab.machine.urscript` — the URScript program; :mod:`curvelab.machine.report` — the
   dry-run report and its text.
 - :mod:`curvelab.machine.gcode`, :mod:`curvelab.machine.profile` — the 5-axis table-table

@@ -114,7 +114,7 @@ def build_report(kw: dict, measured: dict, problems: list, planning_time_s: floa
         The planner's numbers: ``qd (k-1,6)`` rad/s, ``qdd (k-2,6)`` rad/s^2 (lookahead
         smoothed), ``accel_window``, ``keyframes``, ``slowdown_passes``, ``segments_slowed``,
         ``max_tip_error_mm``, ``max_axis_error``, the three ``max_deviation_*_mm``, and the
-        print-time model of ``curvelab.machine.planning._time_breakdown``
+        print-time model of ``curvelab.machine.timing._time_breakdown``
         (``feed_time_s``, ``feed_rates_mm_s``, ``time_added_s``).
     problems : list of str
         Why the plan is invalid (empty: valid).
