@@ -191,7 +191,7 @@ def _reuse(out: Path, tmp: Path, stage: str) -> bool:
 def _stage_run(st: _State) -> None:
     from curvelab import pipeline
     from curvelab.folders.run import write_run
-    from curvelab.outputs import MARKER
+    from curvelab.outputs import mark
 
     spec = st.spec
     t0 = time.perf_counter()
@@ -208,7 +208,7 @@ def _stage_run(st: _State) -> None:
     result.timings["load_s"] = load_s
     (st.tmp / "run").mkdir()
     write_run(st.tmp / "run", result, model_path=spec.model, extra=extra)
-    (st.tmp / "run" / MARKER).write_text(json.dumps({"kind": "run"}) + "\n")
+    mark(st.tmp / "run", "run")
 
 
 def _rbf_slice(mesh, sp, spec: JobSpec, progress):
@@ -248,7 +248,7 @@ def _stage_metrics(st: _State) -> None:
 def _stage_toolpath(st: _State) -> None:
     from curvelab import pipeline
     from curvelab.folders.toolpath import summary_of, write_toolpath_dir
-    from curvelab.outputs import MARKER
+    from curvelab.outputs import mark
 
     run = st.run()
     spec = st.spec
@@ -265,7 +265,7 @@ def _stage_toolpath(st: _State) -> None:
     folder = st.tmp / "toolpath"
     folder.mkdir()
     write_toolpath_dir(folder, result, summary_of(result, run.mesh, run=st.tmp / "run"))
-    (folder / MARKER).write_text(json.dumps({"kind": "toolpath"}) + "\n")
+    mark(folder, "toolpath")
 
 
 def _stage_gcode(st: _State) -> None:
@@ -293,14 +293,14 @@ def _stage_robot(st: _State) -> None:
     from curvelab.folders.plan import write_plan_files
     from curvelab.machine.cell import load_cell
     from curvelab.machine.planning import plan_robot
-    from curvelab.outputs import MARKER
+    from curvelab.outputs import mark
 
     run, tp = st.run(), st.toolpath()
     plan = plan_robot(tp, load_cell(st.spec.cell), up=run.mesh.up, progress=st.progress)
     folder = st.tmp / "robot"
     folder.mkdir()
     write_plan_files(folder, plan)
-    (folder / MARKER).write_text(json.dumps({"kind": "plan"}) + "\n")
+    mark(folder, "plan")
 
 
 def _stage_pictures(st: _State) -> None:

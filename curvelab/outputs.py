@@ -26,6 +26,7 @@ __all__ = [
     "check_output_dir",
     "check_output_path",
     "folder_kind",
+    "mark",
 ]
 
 
@@ -67,6 +68,12 @@ def _remove_empty(dirs: list[Path]) -> None:
 
 
 MARKER = ".curvelab"  # JSON {"kind": ...} in every folder curvelab writes
+
+
+def mark(folder, kind: str) -> None:
+    """Write the marker that says curvelab wrote ``folder`` and what kind of folder it is (for
+    folders nested in an output, e.g. the run inside a ``curvelab plan`` job)."""
+    (Path(folder) / MARKER).write_text(json.dumps({"kind": kind}) + "\n")
 
 
 def folder_kind(path) -> str | None:
@@ -193,7 +200,7 @@ def atomic_dir(
         raise _parent_error(parent, exc) from None
     try:
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private (0700)
-        (tmp / MARKER).write_text(json.dumps({"kind": kind or "output"}) + "\n")
+        mark(tmp, kind or "output")
         yield tmp
         _move_into_place(tmp, path)
     except BaseException:

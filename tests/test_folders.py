@@ -37,6 +37,7 @@ def test_run_round_trip_gives_the_same_layers(sliced, run_dir):
     summary = run.summary
     assert summary["kind"] == "run" and summary["format"] == 1
     np.testing.assert_array_equal(run.field.phi, sliced.field.phi)
+    np.testing.assert_array_equal(run.field.grad, sliced.field.grad)  # stored, not recomputed
     layers = run.layers()
     assert len(layers) == len(sliced.layers) == 10
     for a, b in zip(layers, sliced.layers, strict=True):

@@ -237,11 +237,14 @@ def read_run(run_dir) -> Run:
     if "phi" not in pd:
         raise InputError("field.vtu has no 'phi' point data matching model.tet", str(run))
     phi = np.asarray(pd["phi"], dtype=float)
-    G, _ = gradient_operator(mesh.V, mesh.T)
+    grad = np.asarray(cd["grad"], float) if "grad" in cd else None
+    if grad is None or grad.shape != (mesh.n_tets, 3):  # written before grad was stored
+        G, _ = gradient_operator(mesh.V, mesh.T)
+        grad = (G @ phi).reshape(-1, 3)
     field = Field(
         phi=phi,
         H=np.asarray(cd["H"], float) if "H" in cd else np.zeros((mesh.n_tets, 3)),
-        grad=(G @ phi).reshape(-1, 3),
+        grad=grad,
         method=method,
         base=np.flatnonzero(np.asarray(pd.get("base", np.zeros(len(phi))))).astype(np.int64),
         weight=np.asarray(cd["weight"], float) if "weight" in cd else np.ones(mesh.n_tets),
