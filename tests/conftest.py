@@ -104,3 +104,19 @@ def box_file(folder: Path, name: str, nx: int, ny: int, nz: int, size) -> Path:
 def slab(tmp_path) -> Path:
     """A 6 x 6 x 4 mm box as a .tet file (8 planar layers at 0.5 mm)."""
     return box_file(tmp_path, "slab.tet", 3, 3, 8, (6.0, 6.0, 4.0))
+
+
+def make_toolpath(points, dirs, layer, travel, h=0.5):
+    """A :class:`curvelab.toolpath.Toolpath` from plain lists (no extrusion, one island)."""
+    from curvelab.toolpath import Toolpath
+
+    n = len(points)
+    return Toolpath(
+        points=np.asarray(points, float),
+        directions=np.asarray(dirs, float),
+        thickness=np.full(n, h),
+        extrusion=np.zeros(n),
+        layer=np.asarray(layer, np.int64),
+        island=np.zeros(n, np.int64),
+        travel=np.asarray(travel, bool),
+    )

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import make_toolpath
 from curvelab.collision import (
     COLLISION,
     GOUGE,
@@ -21,18 +22,7 @@ from curvelab.collision import (
 from curvelab.errors import InputError
 from curvelab.toolpath import PathGeometry, Toolpath, ToolpathParams, build_toolpath
 
-
-def _tp(points, dirs, layer, travel, h=0.5):
-    n = len(points)
-    return Toolpath(
-        points=np.asarray(points, float),
-        directions=np.asarray(dirs, float),
-        thickness=np.full(n, h),
-        extrusion=np.zeros(n),
-        layer=np.asarray(layer, np.int64),
-        island=np.zeros(n, np.int64),
-        travel=np.asarray(travel, bool),
-    )
+_tp = make_toolpath
 
 
 def _line(a, b, step):

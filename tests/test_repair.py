@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import make_toolpath
 from curvelab.collision import Nozzle, PrintedPart, check_collisions
 from curvelab.errors import InputError
 from curvelab.repair import (
@@ -26,17 +27,7 @@ SLIM = Nozzle(
 )
 
 
-def _tp(points, dirs, layer, travel, h=0.5):
-    n = len(points)
-    return Toolpath(
-        points=np.asarray(points, float),
-        directions=np.asarray(dirs, float),
-        thickness=np.full(n, h),
-        extrusion=np.zeros(n),
-        layer=np.asarray(layer, np.int64),
-        island=np.zeros(n, np.int64),
-        travel=np.asarray(travel, bool),
-    )
+_tp = make_toolpath
 
 
 def _line(a, b, step=0.5):
