@@ -7,13 +7,16 @@ Model: ``kitten_tet.mesh`` (54,660 tets, up +y), geodesic layers every 0.5 mm re
 - ``old``: the KD-tree checker (balls along the axis, Fenwick prefix trees, chords), loaded
   from git history (``--old-commit``), with its default nozzle (cone 10 mm, holder 20 x 40 mm);
 - ``new``: :func:`curvelab.collision.check_collisions` with the same nozzle (``body=()``);
-- ``previous V6``: the box tree as it was before the packed walk (``--prev-commit``: one
-  gather per column, three compactions and a part loop per level), the V6 nozzle;
-- ``new V6``: the current box tree with the default E3D V6-class nozzle.
+- ``previous V6``: the box tree as it was before the top-down split (``--prev-commit``: a
+  complete binary tree over the pieces in layer order, Morton order within a layer; the packed
+  float32 walk), the V6 nozzle;
+- ``new V6``: the current tree (layers split at their boundaries, then space at the median
+  of the longest axis) with the default E3D V6-class nozzle.
 
 Agreement: the hit points of old and new on the old nozzle, and of new and the brute-force
-checker (every bead laid before) on a seeded sample of points. Target: a full check of
-~150k points in <= 5 s on one core. ``--repair`` also times one
+checker (every bead laid before) on a seeded sample of points; the previous and new V6 hits
+must be the same point for point (kind and nozzle part). Target: a full check of ~150k points
+in <= 5 s on one core (CPU, the part's tree built inside the timing). ``--repair`` also times one
 :func:`curvelab.repair.repair_orientation` with the V6 nozzle (target <= 60 s), and with
 ``--repair-previous`` the repair of ``--prev-commit`` (its checker too) beside it.
 
@@ -41,7 +44,7 @@ from curvelab.toolpath import ToolpathParams, build_toolpath, plan_geometry
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 OLD_COMMIT = "d9c1c12"  # the last commit with the KD-tree checker
-PREV_COMMIT = "51e579b"  # the box tree before the packed walk, the repair before its fronts
+PREV_COMMIT = "525821b"  # the complete tree in Morton order (packed walk), and its repair
 
 
 def old_checker(commit: str):
@@ -63,14 +66,23 @@ def module_at(commit: str, path: str, name: str):
     return mod
 
 
-def timed(fn, repeats: int):
-    wall, cpu, out = [], [], None
+def timed(*fns, repeats: int):
+    """Median wall and CPU seconds of each of ``fns`` and its last result, ``(wall, cpu,
+    out)`` per function; the functions take turns (A B A B ...) so that a change in the
+    machine's load falls on all of them alike."""
+    wall = [[] for _ in fns]
+    cpu = [[] for _ in fns]
+    out = [None] * len(fns)
     for _ in range(repeats):
-        w0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        wall.append(time.perf_counter() - w0)
-        cpu.append(time.process_time() - c0)
-    return statistics.median(wall), statistics.median(cpu), out
+        for i, fn in enumerate(fns):
+            w0, c0 = time.perf_counter(), time.process_time()
+            out[i] = fn()
+            wall[i].append(time.perf_counter() - w0)
+            cpu[i].append(time.process_time() - c0)
+    return [
+        (statistics.median(w), statistics.median(c), o)
+        for w, c, o in zip(wall, cpu, out, strict=True)
+    ]
 
 
 def main() -> None:
@@ -118,15 +130,18 @@ def main() -> None:
     prev = module_at(args.prev_commit, "curvelab/collision/part.py", "prev_part")
 
     rows = []
-    w, c, rep_old = timed(run_old, args.repeats)
+    (w, c, rep_old), (w1, c1, rep_new) = timed(run_old, run_new(plain), repeats=args.repeats)
     rows.append(("old (KD-tree), old nozzle", w, c, rep_old.hits))
-    w, c, rep_new = timed(run_new(plain), args.repeats)
-    rows.append(("new (box tree), old nozzle", w, c, rep_new.hits))
-    w, c, rep_prev = timed(run_new(v6, prev.PrintedPart), args.repeats)
+    rows.append(("new tree, old nozzle", w1, c1, rep_new.hits))
+    (w, c, rep_prev), (w1, c1, rep_v6) = timed(
+        run_new(v6, prev.PrintedPart), run_new(v6), repeats=args.repeats
+    )
     rows.append(("previous box tree, V6 nozzle", w, c, rep_prev.hits))
-    w, c, rep_v6 = timed(run_new(v6), args.repeats)
-    rows.append(("new (box tree), V6 nozzle", w, c, rep_v6.hits))
-    print(f"\nfull check, median of {args.repeats} (wall and CPU seconds):")
+    rows.append(("new tree, V6 nozzle", w1, c1, rep_v6.hits))
+    same_v6 = np.array_equal(rep_prev.kind, rep_v6.kind) and np.array_equal(
+        rep_prev.part, rep_v6.part
+    )
+    print(f"\nfull check, median of {args.repeats}, in turns (wall and CPU seconds):")
     print(f"  {'checker':30s} {'wall s':>8s} {'cpu s':>8s} {'hits':>7s}")
     for name, w, c, h in rows:
         print(f"  {name:30s} {w:8.2f} {c:8.2f} {h:7d}")
@@ -135,7 +150,7 @@ def main() -> None:
         f"CPU {rows[0][2] / rows[1][2]:.2f}x; previous/new (V6): wall "
         f"{rows[2][1] / rows[3][1]:.2f}x, CPU {rows[2][2] / rows[3][2]:.2f}x; target <= 5 s: "
         f"{'met' if rows[3][2] <= 5 else 'not met'} (V6, CPU); same V6 hits as previous: "
-        f"{np.array_equal(rep_prev.kind, rep_v6.kind)}"
+        f"{same_v6}"
     )
     differ = np.flatnonzero((rep_old.kind > 0) != (rep_new.kind > 0))
     print(

@@ -1,4 +1,4 @@
-"""The printed part: bead pieces in print order in a tree of boxes, walked for many points."""
+"""The printed part: bead pieces in a tree of boxes (layers, then space), walked for many points."""
 
 from __future__ import annotations
 
@@ -42,18 +42,6 @@ def sample_triangles(V: np.ndarray, F: np.ndarray, spacing: float):
     return np.vstack(P), np.concatenate(fid), np.vstack(bary)
 
 
-def _morton(X: np.ndarray, bits: int = 16) -> np.ndarray:
-    """Z-order keys ``(k,)`` uint64 of points ``X (k,3)`` on a ``2^bits`` grid over their box."""
-    lo = X.min(axis=0)
-    span = max(float((X.max(axis=0) - lo).max()), 1e-12)
-    q = np.minimum(((X - lo) / span * (2**bits - 1)).astype(np.uint64), 2**bits - 1)
-    key = np.zeros(len(X), np.uint64)
-    for b in range(bits):
-        for j in range(3):
-            key |= ((q[:, j] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + j)
-    return key
-
-
 _MARGIN = 1e-3  # mm, slack of the float32 pruning tests (coordinates up to ~1000 mm)
 _PROOF_EVERY = 3  # tree levels between proof tests (speed only)
 _CHUNK = 2048  # queries per tree walk in PrintedPart.hits (bounds the memory)
@@ -69,18 +57,23 @@ class PrintedPart:
     depend on the nozzle vectors, so one part serves every orientation of the same path
     (:func:`auto_orient`, :func:`curvelab.repair.repair_orientation`).
 
-    The pieces are kept in print order and indexed by a complete binary tree of axis-aligned
-    boxes over runs of ``leaf`` consecutive pieces (see the module docstring).
+    The pieces are indexed by a binary tree of axis-aligned boxes built top down
+    (:func:`_tree_ranges`): a node holding pieces of several layers splits at the layer
+    boundary nearest its middle, a node within one layer at the median of its pieces along its
+    box's longest axis, down to at most ``leaf`` pieces. Upper nodes are runs of whole layers
+    in print order (their first-laid time prunes what is not yet printed), lower ones compact
+    patches of one layer (tight boxes, thin slabs).
 
     Parameters
     ----------
-    tp : Toolpath (only ``points``, ``travel`` and ``thickness`` are used)
+    tp : Toolpath (only ``points``, ``travel``, ``layer``, ``directions`` and ``thickness`` are
+        used)
     max_piece : float, longest segment piece, mm
     up : (3,) build direction for the platform test (default +z)
     floor : float, platform height along ``up``, mm (default: the lowest point minus its
         layer thickness)
     platform : bool, test the platform plane
-    leaf : int, pieces per leaf box (speed only)
+    leaf : int, most pieces per leaf box (speed only)
     """
 
     def __init__(
@@ -114,94 +107,31 @@ class PrintedPart:
             self.start = a + t0[:, None] * (b - a)
             self.end = a + t1[:, None] * (b - a)
             self.laid = m[move]
-            self._layer_of_piece = np.asarray(tp.layer)[self.laid]
-            self._dir_of_piece = np.asarray(tp.directions, float)[self.laid]
+            layer = np.asarray(tp.layer)[self.laid]
+            dirs = np.asarray(tp.directions, float)[self.laid]
         else:
             self.start = self.end = np.zeros((0, 3))
             self.laid = np.zeros(0, np.int64)
+            layer, dirs = np.zeros(0, np.int64), np.zeros((0, 3))
         self.leaf = int(leaf)
-        self._build_tree()
+        self._build_tree(layer, dirs)
         if floor is None:
             h = P @ self.up - np.asarray(tp.thickness, float) if len(P) else np.zeros(1)
             floor = float(h.min())
         self.floor = float(floor)
         self.platform = bool(platform)
 
-    def _build_tree(self) -> None:
-        """Boxes per tree level (root first), ``2^k`` nodes at level k.
-
-        Pieces are ordered layer by layer in print order (runs of one layer index) and, within
-        a layer, along a Morton (Z-order) curve of their midpoints, so that a node is a compact
-        patch of one layer (tight boxes) and its first-laid time still bounds when it matters.
-        """
-        s = len(self.laid)
-        if s:
-            lay = np.asarray(self._layer_of_piece)
-            run = np.cumsum(np.r_[0, lay[1:] != lay[:-1]])
-            order = np.lexsort((_morton(0.5 * (self.start + self.end)), run))
-            self.start, self.end, self.laid = self.start[order], self.end[order], self.laid[order]
-            dirs = self._dir_of_piece[order]
-        else:
-            dirs = np.zeros((0, 3))
-        n_leaves = max(1, -(-s // self.leaf))
-        depth = max(0, (n_leaves - 1).bit_length())
-        width = 1 << depth
-        pad = width * self.leaf - s
-        lo = np.minimum(self.start, self.end)
-        hi = np.maximum(self.start, self.end)
-        lo = np.vstack([lo, np.full((pad, 3), np.inf)]).reshape(width, self.leaf, 3).min(axis=1)
-        hi = np.vstack([hi, np.full((pad, 3), -np.inf)]).reshape(width, self.leaf, 3).max(axis=1)
-        big = np.iinfo(np.int64).max
-        laid_pad = np.r_[self.laid, np.full(pad, big)].reshape(width, self.leaf)
-        first = laid_pad.min(axis=1)
-        argfirst = np.arange(width) * self.leaf + laid_pad.argmin(axis=1)
-        levels = [(lo, hi, first, argfirst)]
-        while len(levels[-1][0]) > 1:
-            lo, hi, first, argfirst = levels[-1]
-            left = first[0::2] <= first[1::2]
-            levels.append(
-                (
-                    np.minimum(lo[0::2], lo[1::2]),
-                    np.maximum(hi[0::2], hi[1::2]),
-                    np.minimum(first[0::2], first[1::2]),
-                    np.where(left, argfirst[0::2], argfirst[1::2]),
-                )
-            )
-
-        # slabs: each node's pieces lie within t of its centre along a unit n (the mean of the
-        # directions they were laid with): thin for a patch of one layer, however tilted
-        def padded(X):
-            fill = X[-1:] if len(X) else np.zeros((1, 3))
-            return np.vstack([X, np.repeat(fill, pad, 0)])
-
-        S0, S1, Nd = padded(self.start), padded(self.end), padded(dirs)
-        # per level: a float32 row per node (below) and the first time laid; empty padding
-        # nodes (first laid = max) are never kept
-        f4 = np.float32
-        self._levels32 = []
-        for lev, (lo, hi, first, argfirst) in enumerate(levels[::-1]):
-            empty = first == big
-            lo = np.where(empty[:, None], 0.0, lo)
-            hi = np.where(empty[:, None], 0.0, hi)
-            c, e = 0.5 * (lo + hi), 0.5 * (hi - lo)
-            B = len(S0) >> lev
-            nrm = Nd.reshape(1 << lev, B, 3).sum(axis=1)
-            ln = np.linalg.norm(nrm, axis=1)
-            nrm = np.where((ln > 1e-9)[:, None], nrm / np.where(ln > 1e-9, ln, 1)[:, None], 0.0)
-            ps = np.einsum("kbj,kj->kb", S0.reshape(1 << lev, B, 3), nrm)
-            pe = np.einsum("kbj,kj->kb", S1.reshape(1 << lev, B, 3), nrm)
-            cn = np.einsum("kj,kj->k", c, nrm)
-            t = np.maximum(
-                np.abs(np.minimum(ps.min(axis=1), pe.min(axis=1)) - cn),
-                np.abs(np.maximum(ps.max(axis=1), pe.max(axis=1)) - cn),
-            )
-            # no mean direction (n = 0): the slab term is the bounding ball, valid as it is
-            t = np.where((ln > 1e-9) & ~empty, t, 0.0)
-            rad = np.sqrt((e * e).sum(axis=1))
-            # one row per node (a single gather per pair in the walk): centre, half extent,
-            # slab normal, slab half thickness, bounding radius
-            rows = np.hstack([c, e, nrm, t[:, None], rad[:, None]]).astype(f4)
-            self._levels32.append((rows, first, argfirst))
+    def _build_tree(self, layer: np.ndarray, dirs: np.ndarray) -> None:
+        """Reorder the pieces so that every tree node is a range of them, and store per level
+        (root first) the nodes' packed float32 rows, first-laid times and first-laid pieces,
+        first children (-1: a leaf) and ranges."""
+        perm, levels = _tree_ranges(self.start, self.end, layer, self.leaf)
+        self.start, self.end, self.laid = self.start[perm], self.end[perm], self.laid[perm]
+        dirs = dirs[perm]
+        self._levels = []
+        for S, E, kid in levels:
+            rows, first, argfirst = _node_rows(self.start, self.end, self.laid, dirs, S, E)
+            self._levels.append((rows, first, argfirst, kid, S, E))
 
     def hits(
         self,
@@ -330,11 +260,12 @@ class PrintedPart:
         """(query, piece) pairs that survive the tree walk, and what the walk proved.
 
         Each query walks the tree breadth first; a node goes when its first piece was laid
-        after the query's time, its box lies wholly below the query's ignore plane or above
-        the nozzle, or its bounding ball lies farther from the axis than the widest part of
-        the nozzle below the box's top (a table every 1/8 mm, :func:`_reach_table`). All tests
-        of a level run together with one compaction. Every ``_PROOF_EVERY`` levels (and at
-        the leaves), a node laid in time whose box lies wholly inside a
+        after the query's time, its box (or its slab, where that is thinner along the axis)
+        lies wholly below the query's ignore plane or above the nozzle, or its bounding ball
+        lies farther from the axis than the widest part of the nozzle below the box's top (a
+        table every 1/8 mm, :func:`_reach_table`). All tests of a level run together with one
+        compaction; the pieces of the leaves reached go to the exact test. Every
+        ``_PROOF_EVERY`` levels, a node laid in time whose box lies wholly inside a
         part (deeper than the tolerance) proves a hit of that part, its first-laid piece the
         witness; the query then needs only pieces that reach the parts above, so its ignore
         plane rises to the bottom of the next part (and it is done after the top part). The
@@ -365,8 +296,8 @@ class PrintedPart:
         raised = np.asarray(lower, float).copy()
         q = np.arange(k, dtype=np.int32)
         node = np.zeros(k, np.int32)
-        last = len(self._levels32) - 1
-        for depth, (rows, first, argfirst) in enumerate(self._levels32):
+        at_leaf = []  # (query, range start, range end) of the leaves reached
+        for depth, (rows, first, argfirst, kid, S, E) in enumerate(self._levels):
             G = rows.take(node, axis=0)
             Qg = Qrows.take(q, axis=0)
             w = G[:, 0:3] - Qg[:, 0:3]
@@ -382,23 +313,30 @@ class PrintedPart:
             keep = (first[node] <= when[q]) & (ahi > lo_q[q]) & (ac - ext < top)
             r = np.flatnonzero(keep & (rc2 < bound * bound))
             q, node, ac, ext, rc2, rad = q[r], node[r], ac[r], ext[r], rc2[r], G[r, 10]
-            if depth % _PROOF_EVERY == 0 or depth == last:
+            if depth % _PROOF_EVERY == 0:
                 q, node = self._prove(
                     q, node, ac, ext, rc2, rad, first, argfirst, when, cert, cert_piece,
                     raised, lo_q, (P0, P1, Pr, H, tolerance),
                 )  # fmt: skip
-            if depth < last:
-                q = np.repeat(q, 2)
-                node = np.repeat(2 * node, 2)
-                node[1::2] += 1
+            child = kid[node]
+            leaf = child < 0
+            if leaf.any():
+                at_leaf.append((q[leaf], S[node[leaf]], E[node[leaf]]))
+                q, child = q[~leaf], child[~leaf]
+            if len(q) == 0:
+                break
+            q = np.repeat(q, 2)
+            node = np.repeat(child, 2)
+            node[1::2] += 1
         wit = np.full((k, 3), np.nan)
         proved = cert >= 0
         wit[proved] = self.start[cert_piece[proved]]
-        L = self.leaf
-        sj = (node[:, None] * L + np.arange(L)[None, :]).ravel()
-        qi = np.repeat(q, L)
-        ok = sj < len(self.laid)
-        qi, sj = qi[ok], sj[ok]
+        if at_leaf:
+            q, s0, s1 = (np.concatenate(x) for x in zip(*at_leaf, strict=True))
+        else:
+            q = s0 = s1 = np.zeros(0, np.int64)
+        sj, pair, _ = _ranges(s0, s1)
+        qi = q[pair]
         ok = self.laid[sj] <= when[qi]
         qi, sj = qi[ok], sj[ok]
         # pieces wholly below the ignore plane or above the nozzle
@@ -407,6 +345,109 @@ class PrintedPart:
         a1 = np.einsum("ij,ij->i", self.end[sj] - tips[qi], d)
         ok = (np.maximum(a0, a1) > raised[qi]) & (np.minimum(a0, a1) < nozzle.height)
         return qi[ok], sj[ok], cert, wit, raised
+
+
+def _ranges(S: np.ndarray, E: np.ndarray):
+    """Positions of the ranges ``[S, E)`` one after another, their node per position and
+    where each range begins in that list (``(p,)``, ``(p,)``, ``(m,)`` int64)."""
+    c = E - S
+    off = np.cumsum(c) - c
+    node = np.repeat(np.arange(len(S)), c)
+    return np.arange(int(c.sum())) - off[node] + S[node], node, off
+
+
+def _tree_ranges(start: np.ndarray, end: np.ndarray, layer: np.ndarray, leaf: int):
+    """The top-down split of the pieces of :class:`PrintedPart` into tree nodes.
+
+    A node with more than ``leaf`` pieces splits in two: at the layer boundary nearest its
+    middle if it holds pieces of several layers (runs of one layer index in print order),
+    otherwise at the median of its pieces' midpoints along the longest axis of their box.
+
+    Returns
+    -------
+    perm : (s,) int64 the order of the pieces in which every node is a range ``[S, E)``
+    levels : list, per level (root first), of ``(S, E, kid)``: ``(m,)`` int64 range starts and
+        ends, ``(m,)`` int32 the first child's index in the next level (the second follows it;
+        -1: a leaf)
+    """
+    s = len(start)
+    perm = np.arange(s)
+    if s == 0:
+        return perm, []
+    mid = 0.5 * (start + end)
+    run = np.cumsum(np.r_[0, layer[1:] != layer[:-1]])
+    # runs never mix (a node is sorted only within one run): positions keep their run
+    bounds = np.flatnonzero(run[1:] != run[:-1]) + 1
+    S, E = np.zeros(1, np.int64), np.full(1, s, np.int64)
+    levels = []
+    while True:
+        split = E - S > leaf
+        kid = np.full(len(S), -1, np.int32)
+        kid[split] = 2 * np.arange(int(split.sum()), dtype=np.int32)
+        levels.append((S, E, kid))
+        if not split.any():
+            return perm, levels
+        S, E = S[split], E[split]
+        cut = (S + E) // 2
+        multi = run[S] != run[E - 1]
+        if multi.any():
+            cut[multi] = _nearest_bound(bounds, S[multi], E[multi])
+        one = ~multi
+        if one.any():
+            pos, node, off = _ranges(S[one], E[one])
+            X = mid[perm[pos]]
+            ax = np.argmax(np.maximum.reduceat(X, off) - np.minimum.reduceat(X, off), axis=1)
+            order = np.lexsort((X[np.arange(len(pos)), ax[node]], node))
+            perm[pos] = perm[pos[order]]
+        S, E = np.ravel(np.stack([S, cut], 1)), np.ravel(np.stack([cut, E], 1))
+
+
+def _nearest_bound(bounds: np.ndarray, S: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """Per range ``[S, E)`` that holds at least one of the sorted ``bounds`` inside
+    (``S < b < E``), the one nearest the range's middle."""
+    h = 0.5 * (S + E)
+    j = np.searchsorted(bounds, h)
+    below = bounds[np.maximum(j - 1, 0)]
+    above = bounds[np.minimum(j, len(bounds) - 1)]
+    ok_below = (below > S) & (below < E)
+    ok_above = (above > S) & (above < E)
+    return np.where(ok_below & (~ok_above | (h - below <= above - h)), below, above)
+
+
+def _node_rows(start, end, laid, dirs, S, E):
+    """Per node (range ``[S, E)`` of pieces): the packed float32 row the walk gathers (box
+    centre, half extent, slab normal, slab half thickness, bounding radius), the first time
+    laid and the position of the first-laid piece.
+
+    The slab: the node's pieces lie within ``t`` of its centre along the unit mean of the
+    directions they were laid with, thin for a patch of one layer however tilted; where those
+    directions cancel (no mean), the normal is 0 and ``t`` too, and the slab term of the walk
+    is the bounding ball, valid as it is.
+    """
+    pos, node, off = _ranges(S, E)
+    A, B = start[pos], end[pos]
+    lo = np.minimum.reduceat(np.minimum(A, B), off)
+    hi = np.maximum.reduceat(np.maximum(A, B), off)
+    when = laid[pos]
+    first = np.minimum.reduceat(when, off)
+    at = np.flatnonzero(when == first[node])
+    argfirst = pos[at[np.r_[True, node[at][1:] != node[at][:-1]]]]
+    c, e = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    nrm = np.add.reduceat(dirs[pos], off)
+    ln = np.linalg.norm(nrm, axis=1)
+    has = ln > 1e-9
+    nrm = np.where(has[:, None], nrm / np.where(has, ln, 1.0)[:, None], 0.0)
+    ps = np.einsum("ij,ij->i", A, nrm[node])
+    pe = np.einsum("ij,ij->i", B, nrm[node])
+    cn = np.einsum("kj,kj->k", c, nrm)
+    t = np.maximum(
+        np.abs(np.minimum.reduceat(np.minimum(ps, pe), off) - cn),
+        np.abs(np.maximum.reduceat(np.maximum(ps, pe), off) - cn),
+    )
+    t = np.where(has, t, 0.0)
+    rad = np.sqrt((e * e).sum(axis=1))
+    rows = np.hstack([c, e, nrm, t[:, None], rad[:, None]]).astype(np.float32)
+    return rows, first, argfirst
 
 
 def _reach_table(nozzle: Nozzle, per_mm: float = 8.0):
