@@ -129,9 +129,13 @@ class PrintedPart:
         self.start, self.end, self.laid = self.start[perm], self.end[perm], self.laid[perm]
         dirs = dirs[perm]
         self._levels = []
-        for S, E, kid in levels:
-            rows, first, argfirst = _node_rows(self.start, self.end, self.laid, dirs, S, E)
+        below = None
+        for S, E, kid in levels[::-1]:  # bottom up: inner nodes from their children
+            rows, first, argfirst, below = _node_rows(
+                self.start, self.end, self.laid, dirs, S, E, kid, below
+            )
             self._levels.append((rows, first, argfirst, kid, S, E))
+        self._levels.reverse()
 
     def hits(
         self,
@@ -375,6 +379,11 @@ def _tree_ranges(start: np.ndarray, end: np.ndarray, layer: np.ndarray, leaf: in
     if s == 0:
         return perm, []
     mid = 0.5 * (start + end)
+    # each piece's rank along x, y and z (exact, ties by index): a node's pieces sort along
+    # an axis by one integer key (node, rank)
+    rank = np.empty((3, s), np.int64)
+    for a in range(3):
+        rank[a, np.argsort(mid[:, a], kind="stable")] = np.arange(s)
     run = np.cumsum(np.r_[0, layer[1:] != layer[:-1]])
     # runs never mix (a node is sorted only within one run): positions keep their run
     bounds = np.flatnonzero(run[1:] != run[:-1]) + 1
@@ -397,7 +406,7 @@ def _tree_ranges(start: np.ndarray, end: np.ndarray, layer: np.ndarray, leaf: in
             pos, node, off = _ranges(S[one], E[one])
             X = mid[perm[pos]]
             ax = np.argmax(np.maximum.reduceat(X, off) - np.minimum.reduceat(X, off), axis=1)
-            order = np.lexsort((X[np.arange(len(pos)), ax[node]], node))
+            order = np.argsort(node * s + rank[ax[node], perm[pos]])
             perm[pos] = perm[pos[order]]
         S, E = np.ravel(np.stack([S, cut], 1)), np.ravel(np.stack([cut, E], 1))
 
@@ -414,40 +423,62 @@ def _nearest_bound(bounds: np.ndarray, S: np.ndarray, E: np.ndarray) -> np.ndarr
     return np.where(ok_below & (~ok_above | (h - below <= above - h)), below, above)
 
 
-def _node_rows(start, end, laid, dirs, S, E):
-    """Per node (range ``[S, E)`` of pieces): the packed float32 row the walk gathers (box
-    centre, half extent, slab normal, slab half thickness, bounding radius), the first time
-    laid and the position of the first-laid piece.
+def _node_rows(start, end, laid, dirs, S, E, kid, below):
+    """Per node of one level (ranges ``[S, E)`` of pieces, first children ``kid``): the
+    packed float32 row the walk gathers (box centre, half extent, slab normal, slab half
+    thickness, bounding radius), the first time laid and the position of the first-laid
+    piece; and the box, times and summed directions again for the level above (``below`` is
+    that of the level below, None for the last).
 
-    The slab: the node's pieces lie within ``t`` of its centre along the unit mean of the
-    directions they were laid with, thin for a patch of one layer however tilted; where those
-    directions cancel (no mean), the normal is 0 and ``t`` too, and the slab term of the walk
-    is the bounding ball, valid as it is.
+    A leaf's box, first time and direction sum come from its pieces, an inner node's from its
+    two children. The slab: the node's pieces lie within ``t`` of its centre along the unit
+    mean of the directions they were laid with, thin for a patch of one layer however tilted;
+    where those directions cancel (no mean), the normal is 0 and ``t`` too, and the slab term
+    of the walk is the bounding ball, valid as it is.
     """
-    pos, node, off = _ranges(S, E)
-    A, B = start[pos], end[pos]
-    lo = np.minimum.reduceat(np.minimum(A, B), off)
-    hi = np.maximum.reduceat(np.maximum(A, B), off)
-    when = laid[pos]
-    first = np.minimum.reduceat(when, off)
-    at = np.flatnonzero(when == first[node])
-    argfirst = pos[at[np.r_[True, node[at][1:] != node[at][:-1]]]]
+    s, m = len(laid), len(S)
+    lo, hi, nsum = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
+    first, argfirst = np.empty(m, np.int64), np.empty(m, np.int64)
+    leaf = kid < 0
+    if leaf.any():
+        pos, node, off = _ranges(S[leaf], E[leaf])
+        A, B, when = start[pos], end[pos], laid[pos]
+        lo[leaf] = np.minimum.reduceat(np.minimum(A, B), off)
+        hi[leaf] = np.maximum.reduceat(np.maximum(A, B), off)
+        nsum[leaf] = np.add.reduceat(dirs[pos], off)
+        f = np.minimum.reduceat(when, off)
+        k = np.flatnonzero(when == f[node])
+        first[leaf], argfirst[leaf] = f, pos[k[np.r_[True, node[k][1:] != node[k][:-1]]]]
+    if not leaf.all():
+        blo, bhi, bfirst, bargfirst, bnsum = below
+        i, j = kid[~leaf], kid[~leaf] + 1
+        lo[~leaf] = np.minimum(blo[i], blo[j])
+        hi[~leaf] = np.maximum(bhi[i], bhi[j])
+        nsum[~leaf] = bnsum[i] + bnsum[j]
+        first[~leaf] = np.minimum(bfirst[i], bfirst[j])
+        argfirst[~leaf] = np.where(bfirst[i] <= bfirst[j], bargfirst[i], bargfirst[j])
     c, e = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    nrm = np.add.reduceat(dirs[pos], off)
-    ln = np.linalg.norm(nrm, axis=1)
+    ln = np.linalg.norm(nsum, axis=1)
     has = ln > 1e-9
-    nrm = np.where(has[:, None], nrm / np.where(has, ln, 1.0)[:, None], 0.0)
-    ps = np.einsum("ij,ij->i", A, nrm[node])
-    pe = np.einsum("ij,ij->i", B, nrm[node])
+    nrm = np.where(has[:, None], nsum / np.where(has, ln, 1.0)[:, None], 0.0)
+    # the pieces' extent along their node's normal: reduceat at S and E in turn (over one
+    # row past the end, so that E = s is an index), every other result kept
+    pos, node, _ = _ranges(S, E)
+    of = np.full(s + 1, m)  # node per position (m: in no node of this level)
+    of[pos] = node
+    n_of = np.vstack([nrm, np.zeros((1, 3))])[of]
+    ps = np.einsum("ij,ij->i", np.vstack([start, start[-1:]]), n_of)
+    pe = np.einsum("ij,ij->i", np.vstack([end, end[-1:]]), n_of)
+    at = np.ravel(np.stack([S, E], axis=1))
     cn = np.einsum("kj,kj->k", c, nrm)
     t = np.maximum(
-        np.abs(np.minimum.reduceat(np.minimum(ps, pe), off) - cn),
-        np.abs(np.maximum.reduceat(np.maximum(ps, pe), off) - cn),
+        np.abs(np.minimum.reduceat(np.minimum(ps, pe), at)[0::2] - cn),
+        np.abs(np.maximum.reduceat(np.maximum(ps, pe), at)[0::2] - cn),
     )
     t = np.where(has, t, 0.0)
     rad = np.sqrt((e * e).sum(axis=1))
     rows = np.hstack([c, e, nrm, t[:, None], rad[:, None]]).astype(np.float32)
-    return rows, first, argfirst
+    return rows, first, argfirst, (lo, hi, first, argfirst, nsum)
 
 
 def _reach_table(nozzle: Nozzle, per_mm: float = 8.0):
