@@ -112,71 +112,119 @@ def layer_values(phi: np.ndarray, layer_height: float, first: float | None = Non
 
 
 def _tet_edge_ids(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Global edge list ``(e,2)`` and the per-tet edge ids ``(m,6)`` (order of ``_EDGES``)."""
-    E = np.sort(T[:, _EDGES].reshape(-1, 2), axis=1)
+    """Global edge list ``(e,2)`` (rows sorted, ``E[:,0] < E[:,1]``) and the per-tet edge ids
+    ``(m,6)`` (order of ``_EDGES``)."""
+    a, b = T[:, _EDGES[:, 0]], T[:, _EDGES[:, 1]]
     n = int(T.max()) + 1
-    key, inv = np.unique(E[:, 0] * n + E[:, 1], return_inverse=True)
-    return np.stack([key // n, key % n], axis=1), inv.reshape(-1, 6)
+    key, inv = np.unique((np.minimum(a, b) * n + np.maximum(a, b)).ravel(), return_inverse=True)
+    return np.stack(np.divmod(key, n), axis=1), inv.reshape(-1, 6)
 
 
-def _march(V, T, phi, values, TE=None, grad=None):
-    """All iso-surfaces at once. Returns per-layer (P, F, face_tet) lists."""
+def _edge_points(V, E, phi, values):
+    """Every crossing of an edge by an iso-value, welded once, in output order.
+
+    An edge ``(a, b)`` is crossed by the values in ``(min phi, max phi]``; a value equal to
+    the upper vertex's phi *snaps* the crossing to that vertex (shared by all its edges).
+    Points are laid out layer by layer; within a layer the edge points by edge id, then the
+    snapped vertices by vertex id (the order of the earlier per-corner ``np.unique``).
+
+    Returns ``P (k,3)``, ``p_start (L+1,)`` (layer ``j``'s points are
+    ``P[p_start[j]:p_start[j+1]]``), ``k_lo (e,)`` (first value crossing each edge),
+    ``c_start (e,)`` (its first crossing's id) and ``pos (c,)`` (the point of each crossing),
+    so the point of edge ``e`` at value ``k`` is ``pos[c_start[e] + k - k_lo[e]]``.
+    """
+    n, L = len(V), len(values)
+    pa, pb = phi[E[:, 0]], phi[E[:, 1]]
+    swap = pa > pb  # crossing edges run from the lower to the upper vertex
+    lo_v = np.where(swap, E[:, 1], E[:, 0])
+    hi_v = np.where(swap, E[:, 0], E[:, 1])
+    p_lo, p_hi = np.minimum(pa, pb), np.maximum(pa, pb)
+    k_lo = np.searchsorted(values, p_lo, side="right")
+    count = np.searchsorted(values, p_hi, side="right") - k_lo
+    c_start = np.cumsum(count) - count
+    ce = np.repeat(np.arange(len(E)), count)  # crossing -> edge, edge-major
+    ck = np.repeat(k_lo - c_start, count) + np.arange(len(ce))  # crossing -> value id
+    F = values[ck]
+    a, b = lo_v[ce], hi_v[ce]
+    snapped = p_hi[ce] == F
+    # snapped crossings: one point per (value, vertex)
+    s_key = ck[snapped] * n + b[snapped]
+    s_u, s_inv = np.unique(s_key, return_inverse=True)
+    s_k = s_u // n
+    free = np.flatnonzero(~snapped)
+    k_free = ck[free]
+    idx_type = np.int16 if L < 2**15 else np.int64  # small ints: a radix sort
+    free = free[np.argsort(k_free.astype(idx_type), kind="stable")]  # by layer, then edge
+    n_free = np.bincount(k_free, minlength=L)
+    n_snap = np.bincount(s_k, minlength=L)
+    p_start = np.concatenate([[0], np.cumsum(n_free + n_snap)])
+    free_start = np.cumsum(n_free) - n_free
+    snap_start = np.cumsum(n_snap) - n_snap
+    pos = np.empty(len(ce), dtype=np.int64)
+    kf = ck[free]
+    pos[free] = p_start[kf] + np.arange(len(free)) - free_start[kf]
+    s_pos = p_start[s_k] + n_free[s_k] + np.arange(len(s_u)) - snap_start[s_k]
+    pos[snapped] = s_pos[s_inv]
+    P = np.empty((int(p_start[-1]), 3))
+    af, bf = a[free], b[free]
+    s = (F[free] - phi[af]) / (phi[bf] - phi[af])
+    P[pos[free]] = V[af] + s[:, None] * (V[bf] - V[af])
+    P[s_pos] = V[s_u % n]
+    return P, p_start, k_lo, c_start, pos, s_pos
+
+
+def _march(V, T, phi, values, TE=None, grad=None, E=None):
+    """All iso-surfaces at once. Returns per-layer (P, F, face_tet) lists.
+
+    Points come from the mesh edges, once per crossing (:func:`_edge_points`); each cut tet
+    gives its one or two triangles by the case table, their corners looked up by edge id.
+    """
     values = np.asarray(values, dtype=float)
-    if TE is None:
-        _, TE = _tet_edge_ids(T)
-    n, n_edges = len(V), int(TE.max()) + 1
+    if TE is None or E is None:
+        E, TE = _tet_edge_ids(T)
+    P, p_start, k_lo, c_start, pos, s_pos = _edge_points(V, E, phi, values)
     pt = phi[T]
     lo = np.searchsorted(values, pt.min(axis=1), side="right")  # first k with value > min
     hi = np.searchsorted(values, pt.max(axis=1), side="right")  # k with value <= max are < hi
     count = hi - lo
     tet = np.repeat(np.arange(len(T)), count)
-    k = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(count.sum())
-    F = values[k]
-    ptk = pt[tet]
-    above = ptk >= F[:, None]
-    case = (above * (1 << np.arange(4))).sum(axis=1)
+    k = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(len(tet))
+    above = pt[tet] >= values[k][:, None]
+    case = above @ (1 << np.arange(4))
     tris = _CASE_TRIS[case]  # (p,2,3) local edge ids, -1 for none
-    has = tris[:, :, 0] >= 0
-    pair_idx, slot = np.nonzero(has)
+    pair_idx, slot = np.nonzero(tris[:, :, 0] >= 0)
     le = tris[pair_idx, slot]  # (f,3) local edge ids
     ft = tet[pair_idx]
     fk = k[pair_idx]
-    Ff = F[pair_idx]
-    # endpoints of each crossed edge, ordered (below, above)
-    ea = T[ft[:, None], _EDGES[le, 0]]
-    eb = T[ft[:, None], _EDGES[le, 1]]
-    swap = phi[ea] >= Ff[:, None]
-    lo_v = np.where(swap, eb, ea)
-    hi_v = np.where(swap, ea, eb)
-    plo, phi_hi = phi[lo_v], phi[hi_v]
-    snapped = phi_hi == Ff[:, None]  # iso-value exactly on the upper vertex: the point is it
-    local_key = np.where(snapped, n_edges + hi_v, TE[ft[:, None], le])
-    key = fk[:, None].astype(np.int64) * (n_edges + n) + local_key
-    ukey, first, inv = np.unique(key.ravel(), return_index=True, return_inverse=True)
-    inv = inv.reshape(-1, 3)
-    s = ((Ff[:, None] - plo) / (phi_hi - plo)).ravel()[first]
-    a, b = lo_v.ravel()[first], hi_v.ravel()[first]
-    s = np.where(snapped.ravel()[first], 1.0, s)
-    P = V[a] + s[:, None] * (V[b] - V[a])
-    pk = ukey // (n_edges + n)
+    e = TE.reshape(-1)[ft[:, None] * 6 + le]
+    inv = pos[(c_start - k_lo)[e] + fk[:, None]]
     # drop triangles collapsed by snapping
     ok = (inv[:, 0] != inv[:, 1]) & (inv[:, 1] != inv[:, 2]) & (inv[:, 0] != inv[:, 2])
-    inv, ft, fk = inv[ok], ft[ok], fk[ok]
-    # orient along grad phi
-    nrm = np.cross(P[inv[:, 1]] - P[inv[:, 0]], P[inv[:, 2]] - P[inv[:, 0]])
+    if not ok.all():
+        inv, ft, fk = inv[ok], ft[ok], fk[ok]
+    # orient along grad phi: the sign of (b - a) x (c - a) . g
+    C = P[inv]  # (f,3,3) corners
+    u, w = C[:, 1] - C[:, 0], C[:, 2] - C[:, 0]
     g = grad[ft] if grad is not None else tet_gradient(V, T, phi, ft)
-    flip = np.einsum("ij,ij->i", nrm, g) < 0
+    dot = (u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]) * g[:, 0]
+    dot += (u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]) * g[:, 1]
+    dot += (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]) * g[:, 2]
+    flip = dot < 0
     inv[flip] = inv[flip][:, [0, 2, 1]]
-    # split into layers: points are sorted by key, hence by layer
+    # split into layers (faces in tet order within a layer)
+    idx_type = np.int16 if len(values) < 2**15 else np.int64
+    order = np.argsort(fk.astype(idx_type), kind="stable")
+    inv, ft = inv[order], ft[order]
+    f_start = np.concatenate([[0], np.cumsum(np.bincount(fk, minlength=len(values)))])
+    # only faces with snapped corners can repeat: a face of two cut tets lying on the value
+    snap = np.zeros(len(P), bool)
+    snap[s_pos] = True
     out = []
-    p_start = np.searchsorted(pk, np.arange(len(values) + 1))
-    order = np.argsort(fk, kind="stable")
-    inv, ft, fk = inv[order], ft[order], fk[order]
-    f_start = np.searchsorted(fk, np.arange(len(values) + 1))
     for j in range(len(values)):
         Fj = inv[f_start[j] : f_start[j + 1]] - p_start[j]
         tj = ft[f_start[j] : f_start[j + 1]]
-        Fj, tj = _dedupe_faces(Fj, tj)
+        if snap[p_start[j] : p_start[j + 1]].any():
+            Fj, tj = _dedupe_faces(Fj, tj)
         out.append((P[p_start[j] : p_start[j + 1]], Fj, tj))
     return out
 
@@ -245,8 +293,9 @@ def slice_field(mesh, phi: np.ndarray, values, *, grad=None, thickness=True, pro
     if values.ndim != 1 or np.any(np.diff(values) <= 0):
         raise InputError("values: iso-values must be a strictly increasing 1-D sequence")
     if "tet_edge_ids" not in mesh._cache:
-        mesh._cache["tet_edge_ids"] = _tet_edge_ids(mesh.T)[1]
-    raw = _march(mesh.V, mesh.T, phi, values, TE=mesh._cache["tet_edge_ids"], grad=grad)
+        mesh._cache["tet_edge_ids"] = _tet_edge_ids(mesh.T)
+    E, TE = mesh._cache["tet_edge_ids"]
+    raw = _march(mesh.V, mesh.T, phi, values, TE=TE, grad=grad, E=E)
     layers = []
     it = range(len(values)) if progress is None else progress(range(len(values)), desc="layers")
     prev = None

@@ -137,3 +137,67 @@ def test_kitten_geodesic_layers_cover_the_part_and_end_on_its_surface(kitten):
     assert worst < 1e-9 * kitten.bbox_diagonal()
     inner = np.concatenate([layer.thickness for layer in layers[1:]])
     assert 0.2 < np.median(inner) < 0.8
+
+
+def _march_one_tet_at_a_time(V, T, phi, value, grad):
+    """Plain reference: each tet cut on its own (points not welded), collapsed triangles
+    dropped, oriented along ``grad``, a repeated one kept as its first tet gives it; triangles
+    as corner coordinates from the smallest corner on."""
+    from curvelab.layers import _CASE_TRIS, _EDGES
+
+    tris = {}
+    for t, tet in enumerate(T):
+        p = phi[tet]
+        case = int(sum(1 << i for i in range(4) if p[i] >= value))
+        for le in _CASE_TRIS[case]:
+            if le[0] < 0:
+                continue
+            pts = []
+            for e in le:
+                a, b = tet[_EDGES[e]]
+                lo, hi = (a, b) if phi[a] < phi[b] else (b, a)
+                s = (value - phi[lo]) / (phi[hi] - phi[lo])
+                pts.append(V[hi] if phi[hi] == value else V[lo] + s * (V[hi] - V[lo]))
+            key = [tuple(np.round(q, 9)) for q in pts]
+            if len(set(key)) < 3:
+                continue
+            if np.dot(np.cross(pts[1] - pts[0], pts[2] - pts[0]), grad[t]) < 0:
+                key = [key[0], key[2], key[1]]
+            k = key.index(min(key))  # the rotation that starts at the smallest corner
+            tris.setdefault(tuple(sorted(key)), tuple(key[k:] + key[:k]))
+    return set(tris.values())
+
+
+@pytest.mark.parametrize("kind", ["smooth", "quantised", "ridge"])
+def test_vectorised_march_matches_one_tet_at_a_time(kind):
+    # Every layer at once, points welded along edges, against a per-tet loop. Quantised
+    # values put many vertices exactly on iso-values (the snapped case); the ridge puts whole
+    # tet faces on the top value with both their tets below (each would give the face).
+    from curvelab.field import gradient_operator
+    from curvelab.layers import _march
+
+    V, T = box_mesh(4, 3, 2, size=(4.0, 3.0, 3.0), jitter=0.15 if kind != "ridge" else 0.0)
+    phi = V @ [0.3, 0.5, 0.8] + 0.2 * np.sin(3 * V[:, 0])
+    if kind == "quantised":
+        phi = np.round(phi * 4) / 4
+    if kind == "ridge":
+        phi = 3.0 - np.abs(V[:, 2] - 1.5)
+    G, _ = gradient_operator(V, T)
+    grad = (G @ phi).reshape(-1, 3)
+    values = layer_values(phi, 0.25)
+    raw = _march(V, T, phi, values, grad=grad)
+    snapped, faces = 0, 0
+    for value, (P, F, _) in zip(values, raw, strict=True):
+        assert len(np.unique(np.round(P, 9), axis=0)) == len(P), "a point welded twice"
+        got = set()
+        for f in F:
+            key = [tuple(np.round(P[i], 9)) for i in f]
+            k = key.index(min(key))
+            got.add(tuple(key[k:] + key[:k]))
+        assert len(got) == len(F), "a repeated triangle"
+        assert got == _march_one_tet_at_a_time(V, T, phi, value, grad)
+        on_vertex = np.isin(np.round(P, 9), np.round(V, 9)).all(axis=1)
+        snapped += int(on_vertex.sum())
+        faces += int(on_vertex[F].all(axis=1).sum())
+    assert (snapped > 50) == (kind != "smooth")
+    assert (faces > 10) == (kind == "ridge")
