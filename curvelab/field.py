@@ -17,6 +17,7 @@ The factorisation is SciPy's SuperLU on small meshes and CHOLMOD's on large ones
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -224,22 +225,69 @@ class _Cholmod:
         return x
 
 
+def _openblas_threads():
+    """``(get, set)`` for the number of threads of numpy's OpenBLAS, or None where it cannot be
+    found (another BLAS, or a numpy built differently)."""
+    import ctypes
+    import glob
+    import os
+
+    libs = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
+    for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas*.so*"))):
+        try:
+            lib = ctypes.CDLL(path)  # already loaded by numpy: the same handle
+        except OSError:
+            continue
+        for suffix in ("64_", ""):
+            get = getattr(lib, f"scipy_openblas_get_num_threads{suffix}", None)
+            put = getattr(lib, f"scipy_openblas_set_num_threads{suffix}", None)
+            if get is not None and put is not None:
+                put.argtypes = [ctypes.c_int]
+                return get, put
+    return None
+
+
+@contextmanager
+def _one_blas_thread():
+    """Run the block with numpy's BLAS on one thread.
+
+    pyamg's setup (Arnoldi eigenvalue estimates) and CG (dot products, norms) call BLAS on
+    vectors of ~1e5 entries between sparse kernels; OpenBLAS's threads then spin against the
+    sparse work. Measured at 620k tets on the 2-core machine (setup + heat + one field, fresh
+    processes A B A B): 13.8 / 14.1 s CPU with the default threads, 6.3 / 6.2 s with one.
+    """
+    ctl = _openblas_threads()
+    if ctl is None:
+        yield
+        return
+    get, put = ctl
+    before = get()
+    put(1)
+    try:
+        yield
+    finally:
+        put(before)
+
+
 class _AMG:
     """Smoothed-aggregation AMG as a CG preconditioner (pyamg), relative residual ``tol``."""
 
     def __init__(self, A: sp.spmatrix, tol: float = 1e-12):
         import pyamg
 
-        self._ml = pyamg.smoothed_aggregation_solver(sp.csr_matrix(A), symmetry="symmetric")
+        with _one_blas_thread():
+            self._ml = pyamg.smoothed_aggregation_solver(sp.csr_matrix(A), symmetry="symmetric")
         self._tol = tol
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         b = np.asarray(b, dtype=float)
-        return self._ml.solve(b, tol=self._tol, accel="cg", maxiter=1000)
+        with _one_blas_thread():
+            return self._ml.solve(b, tol=self._tol, accel="cg", maxiter=1000)
 
     def v_cycle(self, b: np.ndarray) -> np.ndarray:
         """One V-cycle from zero (the floor of one preconditioner application)."""
-        return self._ml.solve(np.asarray(b, dtype=float), maxiter=1, cycle="V")
+        with _one_blas_thread():
+            return self._ml.solve(np.asarray(b, dtype=float), maxiter=1, cycle="V")
 
 
 def _factor_spd(A: sp.spmatrix, solver: str = "auto"):

@@ -207,3 +207,25 @@ def test_heat_step_uses_the_tetmesh_mean_edge_length():
     assert solver.t == pytest.approx(
         max(2.0 * reference(V, T), solver.mesh.bbox_diagonal() / 30.0) ** 2, rel=1e-13
     )
+
+
+def test_amg_runs_blas_on_one_thread_and_restores_it():
+    from curvelab.field import _one_blas_thread, _openblas_threads
+
+    ctl = _openblas_threads()
+    if ctl is None:  # another BLAS: the block runs unchanged
+        with _one_blas_thread():
+            pass
+        return
+    get, put = ctl
+    before = get()
+    put(2)
+    try:
+        with _one_blas_thread():
+            assert get() == 1
+        assert get() == 2
+        with pytest.raises(RuntimeError), _one_blas_thread():
+            raise RuntimeError
+        assert get() == 2
+    finally:
+        put(before)
