@@ -143,6 +143,49 @@ def _bad_token(toks, lines_no, conv, what, src) -> InputError:
     return InputError(f"{what} somewhere in the file", src)
 
 
+_PLAIN_FLOAT = b"0123456789.-+eE \n"
+_PLAIN_INT = b"0123456789 \n"
+
+
+def _plain_block(lines: list[str], per_line: int, chars: bytes) -> bytes | None:
+    """The lines joined when each holds ``per_line`` tokens of ``chars`` split by single spaces
+    (no tabs, no leading, trailing or double spaces); None otherwise."""
+    text = "\n".join(lines).encode("ascii", "replace")
+    if not lines or b"  " in text or b" \n" in text or b"\n " in text:
+        return None
+    if text.startswith(b" ") or text.endswith(b" ") or text.translate(None, chars):
+        return None
+    b = np.frombuffer(text, np.uint8)
+    ends = np.r_[np.flatnonzero(b == 10), len(b)]
+    spaces = np.searchsorted(np.flatnonzero(b == 32), ends)  # spaces before each line end
+    if np.any(np.diff(spaces, prepend=0) != per_line - 1):
+        return None
+    return text
+
+
+def _tet_body_plain(lines: list[str], n: int, m: int):
+    """``V, T`` of a ``.tet`` body written plainly (as :func:`curvelab.io.write_tet` does: one
+    space between tokens, no blank lines, nothing after the tets), parsed in C; None for any
+    other layout, which the line-by-line reader then checks and reports."""
+    if len(lines) != 2 + n + m or n == 0 or m == 0:
+        return None
+    vt = _plain_block(lines[2 : 2 + n], 3, _PLAIN_FLOAT)
+    tt = _plain_block(lines[2 + n :], 5, _PLAIN_INT)
+    if vt is None or tt is None:
+        return None
+    b = np.frombuffer(tt, np.uint8)
+    first = np.r_[0, np.flatnonzero(b == 10) + 1]  # each line starts "4 "
+    if np.any(b[first] != ord("4")) or np.any(b[first + 1] != ord(" ")):
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        V = np.fromstring(vt.decode("ascii"), dtype=np.float64, sep=" ")
+        T = np.fromstring(tt.decode("ascii"), dtype=np.int64, sep=" ")
+    if V.size != 3 * n or T.size != 5 * m or T.max() == np.iinfo(np.int64).max:
+        return None  # a malformed number, or an index past int64 (parsed as its maximum)
+    return V.reshape(n, 3), np.ascontiguousarray(T.reshape(m, 5)[:, 1:])
+
+
 def read_tet(path) -> tuple[np.ndarray, np.ndarray]:
     """Read a ``.tet`` file (the Manchester multi-axis printing format).
 
@@ -164,6 +207,9 @@ def read_tet(path) -> tuple[np.ndarray, np.ndarray]:
     lines = _read_text(p, src)
     n = _header_count(lines, 0, src)
     m = _header_count(lines, 1, src)
+    fast = _tet_body_plain(lines, n, m)
+    if fast is not None:
+        return fast
     toks, nos = [], []
     for no, line in enumerate(lines[2:], start=3):
         t = line.split()
