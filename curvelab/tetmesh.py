@@ -702,7 +702,9 @@ def _tetgen_isolated(V, F, opts: dict) -> tuple[np.ndarray, np.ndarray] | str:
 
 
 def _tetgen(V, F, max_volume, quality, src):
-    opts = {"order": 1, "quality": bool(quality), "quiet": True}
+    # steinerleft -1: no cap on added points (the binding's default, 100000, stops a kitten
+    # at ~610k tets whatever the volume bound; the work is bounded by max_tets beforehand)
+    opts = {"order": 1, "quality": bool(quality), "quiet": True, "steinerleft": -1}
     if quality:
         opts["minratio"] = 1.5
     if max_volume is not None:
@@ -752,6 +754,21 @@ def _as_index_array(T, name: str, src) -> np.ndarray:
     what = {"b": "bool", "c": "complex", "U": "strings", "S": "bytes", "O": "objects"}
     got = what.get(T.dtype.kind, str(T.dtype))
     raise InputError(f"{name}: expected integer vertex indices, got {got}", src)
+
+
+def _first_of_each_vertex_set(T: np.ndarray) -> np.ndarray:
+    """``(m,) bool``: tet i is the first with its vertex set (rows compared sorted; two int64
+    keys and a stable sort, ~4x faster than ``np.unique(..., axis=0)``)."""
+    S = np.sort(T, axis=1)
+    n = int(S.max()) + 1
+    k1, k2 = S[:, 0] * n + S[:, 1], S[:, 2] * n + S[:, 3]  # n < 3e9 vertices
+    order = np.lexsort((k2, k1))
+    a, b = k1[order], k2[order]
+    first = np.ones(len(T), dtype=bool)
+    first[1:] = (a[1:] != a[:-1]) | (b[1:] != b[:-1])
+    keep = np.zeros(len(T), dtype=bool)
+    keep[order[first]] = True
+    return keep
 
 
 def validate(V, T, *, source: str = "", return_map: bool = False):
@@ -833,12 +850,10 @@ def validate(V, T, *, source: str = "", return_map: bool = False):
             f"T: re-oriented {int(neg.sum())} inverted tetrahedra "
             f"(first: {int(np.flatnonzero(neg)[0])})"
         )
-    _, first = np.unique(np.sort(T, axis=1), axis=0, return_index=True)
-    if len(first) < len(T):
-        keep = np.zeros(len(T), dtype=bool)
-        keep[first] = True
+    keep = _first_of_each_vertex_set(T)
+    if not keep.all():
         findings.append(
-            f"T: removed {len(T) - len(first)} duplicate tetrahedra "
+            f"T: removed {int((~keep).sum())} duplicate tetrahedra "
             f"(first: {int(np.flatnonzero(~keep)[0])})"
         )
         T = T[keep]
