@@ -187,9 +187,11 @@ def main() -> None:
             old_rep = module_at(args.prev_commit, "curvelab/repair.py", "prev_repair")
             runs.insert(0, ("previous", old_rep.repair_orientation, prev.PrintedPart(
                 tp, up=mesh.up, floor=floor)))  # fmt: skip
+        repaired = []
         for name, fn, p in runs:
             w0, c0 = time.perf_counter(), time.process_time()
             res = fn(tp, v6, part=p, **kw)
+            repaired.append(res.toolpath.directions)
             s = res.summary()
             print(
                 f"repair (V6, {name}): wall {time.perf_counter() - w0:.1f} s, CPU "
@@ -200,6 +202,9 @@ def main() -> None:
                 f"the bound, overhang {s['overhang_before']} -> {s['overhang_after']}"
             )
             print(f"  summary: {s}")
+        if len(repaired) == 2:
+            same = np.array_equal(repaired[0], repaired[1])
+            print(f"previous and new repair: {'the same' if same else 'DIFFERENT'} directions")
     sys.stdout.flush()
 
 

@@ -59,10 +59,10 @@ class PrintedPart:
 
     The pieces are indexed by a binary tree of axis-aligned boxes built top down
     (:func:`_tree_ranges`): a node holding pieces of several layers splits at the layer
-    boundary nearest its middle, a node within one layer at the median of its pieces along its
-    box's longest axis, down to at most ``leaf`` pieces. Upper nodes are runs of whole layers
-    in print order (their first-laid time prunes what is not yet printed), lower ones compact
-    patches of one layer (tight boxes, thin slabs).
+    boundary nearest its middle, a node within one layer at the median of its pieces'
+    midpoints along the longest axis of their box, down to at most ``leaf`` pieces. Upper
+    nodes are runs of whole layers in print order (their first-laid time prunes what is not
+    yet printed), lower ones compact patches of one layer (tight boxes, thin slabs).
 
     Parameters
     ----------
@@ -74,6 +74,11 @@ class PrintedPart:
         layer thickness)
     platform : bool, test the platform plane
     leaf : int, most pieces per leaf box (speed only)
+
+    Attributes
+    ----------
+    start, end : (s,3) float64 the bead pieces' ends, mm, in tree order (every node a range)
+    laid : (s,) int64 the point each piece is laid into (it counts for queries at or after it)
     """
 
     def __init__(
