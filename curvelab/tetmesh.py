@@ -262,7 +262,11 @@ class TetMesh:
     @property
     def mean_edge_length(self) -> float:
         if "h" not in self._cache:
-            self._cache["h"] = mean_edge_length(self.V, self.T)
+            cut = self._cache.get("tet_edge_ids")  # (edges, per-tet ids) once layers were cut
+            E = cut[0] if cut is not None else tet_edges(self.T)  # the same sorted edges
+            self._cache["h"] = float(
+                np.linalg.norm(self.V[E[:, 0]] - self.V[E[:, 1]], axis=1).mean()
+            )
         return self._cache["h"]
 
     @property
