@@ -270,3 +270,61 @@ def test_the_hot_end_under_the_plate_makes_the_plan_invalid_unless_allowed():
     assert clear.problems(allow_platform=True) == []
     clean = dataclasses.replace(clear, platform={"samples": 0, "deepest_mm": 0.0})
     assert clean.problems() == []
+
+
+# ------------------------------------------------------------------- the search's link terms
+
+
+def test_tool_and_table_clearance_split_the_link_clearance():
+    from curvelab.machine.clearance import tool_and_table_clearance
+
+    c = default_cell()
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-np.pi, np.pi, size=(50, 6))
+    tool, table = tool_and_table_clearance(q, c)
+    both = link_clearance(q, c)
+    for i, name in enumerate(LINK_NAMES):
+        np.testing.assert_allclose(np.minimum(tool[:, i], table[:, i]), both[name])
+    # analytic: the shoulder capsule lies at the base's height d1 = 89.159 mm whatever q, so
+    # its table clearance is d1 less its radius; the base stands on the table
+    np.testing.assert_allclose(table[:, 1], 89.159 - c.link_radius[1])
+    assert np.all(np.isinf(table[:, 0]))
+
+
+def test_the_nearness_cost_follows_the_tool_not_the_table():
+    from curvelab.machine.search import _LINK_SOFT_MM, _link_penalty, _link_room
+
+    c = default_cell()
+    q = np.radians([10.0, -80.0, 70.0, -80.0, -90.0, 0.0])[None]  # forearm through the nozzle
+    tool, room = _link_room(q, np.ones(1, bool), c)
+    assert tool[0] < 0 and room[0] == pytest.approx(tool[0])
+    # the same pose under a nozzle 300 mm above the forearm: the shoulder's fixed height over
+    # the table (29.2 mm, 24.2 beyond the clearance) bounds the room; the tool's is the arm's
+    mid = link_capsules(q[0], c)[0][4].mean(axis=0)
+    far = _cell_with_nozzle_at(mid + [0, 0, 300.0], lift=0.0)
+    tool, room = _link_room(q, np.ones(1, bool), far, near=np.inf)
+    assert room[0] == pytest.approx(89.159 - c.link_radius[1] - c.clearance)
+    _, _, ro = hot_end_capsules(far)
+    assert room[0] < tool[0] <= 300.0 - c.link_radius[4] - ro[0] - c.clearance + 1e-9
+    # the penalty: the singularity penalty's form, zero from the soft room on, capped
+    assert _link_penalty(np.array([_LINK_SOFT_MM, 2 * _LINK_SOFT_MM, np.inf])).tolist() == [0, 0, 0]
+    assert _link_penalty(np.array([_LINK_SOFT_MM / 6]))[0] == pytest.approx(25.0)
+    r = np.linspace(1.0, _LINK_SOFT_MM, 50)
+    assert np.all(np.diff(_link_penalty(r)) < 0)
+    assert np.isfinite(_link_penalty(np.array([0.0, -10.0]))).all()
+
+
+def test_sharp_turns_get_keyframes_at_both_ends():
+    from curvelab.machine.search import _initial_keys
+
+    c = default_cell()
+    c = dataclasses.replace(c, planning=dataclasses.replace(c.planning, max_keyframes=10))
+    n = 1000
+    tilt = np.zeros(n)
+    tilt[338:] = np.radians(60.0)  # one 60 deg step: 337 -> 338
+    tilt[651:] += np.radians(10.0)  # a 10 deg step (650 -> 651): under the threshold
+    d = np.stack([np.sin(tilt), np.zeros(n), np.cos(tilt)], axis=1)
+    keys = _initial_keys(d, c)
+    assert {0, 337, 338, n - 1} <= set(keys.tolist())
+    assert 650 not in keys and 651 not in keys
+    assert len(keys) == 10 + 2 + 1  # every 100th, the last, the turn's two ends

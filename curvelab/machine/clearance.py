@@ -62,6 +62,7 @@ __all__ = [
     "hot_end",
     "hot_end_capsules",
     "link_clearance",
+    "tool_and_table_clearance",
     "sweep_samples",
     "check_clearance",
 ]
@@ -564,15 +565,26 @@ def _hull_points(points) -> np.ndarray:
         return points
 
 
-def _link_gaps(q, cell, nozzle, obs_names, near: float) -> dict:
-    """``{link: (gap (m,) mm, obstacle (m,) names)}`` at joints ``q (m, 6)``.
+def tool_and_table_clearance(q, cell: Cell, nozzle: Nozzle | None = None, *, near=np.inf):
+    """Clearance of every link at joints ``q (k, 6)`` from the tool (hot end and extruder
+    body) and from the table, apart: ``(tool (k, 8), table (k, 8))`` mm in
+    :data:`LINK_NAMES` order (the base's table clearance is inf: it stands on it). Links
+    further than ``near`` from the whole tool get a lower bound of their tool clearance."""
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    nozzle = hot_end(cell) if nozzle is None else nozzle
+    tool, _, table = _tool_table_gaps(q, cell, nozzle, near)
+    return tool, table
+
+
+def _tool_table_gaps(q, cell, nozzle, near: float):
+    """``(tool (m, 8), part (m, 8) index of the nearest tool capsule, table (m, 8))`` mm at
+    joints ``q (m, 6)``.
 
     Each link is first measured against one capsule around the whole tool (tip to the top of
     the body, the widest radius: a lower bound on every part's gap); only links nearer than
     ``near`` to it are measured part by part."""
     ends, r = link_capsules(q, cell)
     _, obs, ro = hot_end_capsules(cell, nozzle)
-    names = np.asarray(obs_names, dtype=object)
     a, b = ends[..., 0, :], ends[..., 1, :]
     # one capsule around the whole tool first: far links keep that lower bound
     best = segment_distance(a, b, obs[0, 0], obs[-1, 1]) - r - ro.max()  # (m, 8)
@@ -591,6 +603,14 @@ def _link_gaps(q, cell, nozzle, obs_names, near: float) -> dict:
         which[ka, la] = j
     low = np.min(ends[..., 2], axis=-1) - r[None, :] - cell.table_z
     low[:, 0] = np.inf  # the base stands on the table
+    return best, which, low
+
+
+def _link_gaps(q, cell, nozzle, obs_names, near: float) -> dict:
+    """``{link: (gap (m,) mm, obstacle (m,) names)}`` at joints ``q (m, 6)``: the nearer of
+    the tool (:func:`_tool_table_gaps`) and the table."""
+    best, which, low = _tool_table_gaps(q, cell, nozzle, near)
+    names = np.asarray(obs_names, dtype=object)
     out = {}
     for i, name in enumerate(LINK_NAMES):
         table = low[:, i] < best[:, i]

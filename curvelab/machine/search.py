@@ -6,8 +6,10 @@ unit directions ``(n,3)``) and a :class:`~curvelab.machine.cell.Cell` and return
 ``(n,)`` rad (unwrapped: it may wind when the psi range is a full turn), the branch ``(n,)``,
 the number of keyframes and the search's cost. Dynamic programming over (psi sample, branch,
 laps of joints 4 and 6) on keyframe waypoints; a state is infeasible below a hard singularity
-margin, outside a joint limit (laps included) or with a link within the clearance of the
-tool or table (:func:`~curvelab.machine.clearance.link_clearance`). Angles rad, lengths mm.
+margin, outside a joint limit (laps included) or with a link within the clearance (plus a
+margin) of the tool or table, and a state pays for a link near the tool, so that the motion
+between keyframes keeps clear too (:func:`~curvelab.machine.clearance.tool_and_table_clearance`:
+capsule distances, vectorised over the states). Angles rad, lengths mm.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 
 from curvelab.errors import InputError
 from curvelab.machine.cell import Cell, dp_memory_mb
-from curvelab.machine.clearance import link_clearance
+from curvelab.machine.clearance import tool_and_table_clearance
 from curvelab.machine.kinematics import (
     flange_poses,
     ik,
@@ -30,6 +32,12 @@ __all__ = ["psi_and_branches", "psi_periodic", "hard_margins", "unwrap_nan"]
 _UNREACHABLE = 1e12  # DP state cost of a pose with no IK solution on that branch
 _INFEASIBLE = 1e6  # DP state cost of a state below a hard margin or outside the joint limits
 _DP_LINK_MARGIN = 10.0  # mm of room beyond the clearance the search keeps between arm and tool
+#: mm of room beyond the clearance under which a keyframe state pays for the arm's nearness to
+#: the tool or table: ``_LINK_WEIGHT * (_LINK_SOFT_MM / room - 1)^2`` (the singularity
+#: penalty's form), so that the search keeps the arm away where it can and the motion between
+#: two keyframes seldom brings it within the clearance
+_LINK_SOFT_MM = 60.0
+_LINK_WEIGHT = 1.0  # rad^2 of joint motion per unit of the nearness penalty
 
 
 def _limits_feasible(q, lo, hi):
@@ -56,25 +64,50 @@ def _state_cost(Q, ok, cell: Cell):
         )
     cost = o.singularity_weight * np.sum(np.minimum(pen, 1e3) ** 2, axis=-1)
     bad = np.any(m < hard_margins(cell), axis=-1) | ~_limits_feasible(Qz, cell.q_min, cell.q_max)
-    bad |= _links_too_close(Qz, ok, cell)
+    # the links only where the state is otherwise feasible (an infeasible state costs the same)
+    tool, room = _link_room(Qz, ok & ~bad, cell)
+    bad |= room < _DP_LINK_MARGIN
+    cost = cost + _link_penalty(tool)
     cost = cost + np.where(bad, _INFEASIBLE, 0.0)
     return np.where(ok, cost, _UNREACHABLE)
+
+
+def _link_penalty(room) -> np.ndarray:
+    """The nearness cost of the arm whose nearest link has ``room`` mm beyond the clearance
+    from the tool (0 from :data:`_LINK_SOFT_MM` on; capped like the singularity penalty)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pen = np.maximum(0.0, _LINK_SOFT_MM / np.maximum(room, 1e-9) - 1.0)
+    return _LINK_WEIGHT * np.minimum(pen, 1e3) ** 2
+
+
+def _link_room(Q, ok, cell: Cell, *, near: float | None = None):
+    """``(tool, any)`` (...,) mm: how far the nearest link at joints ``Q (..., 6)`` is beyond
+    the cell's clearance from the tool (hot end and extruder body), and from the tool or the
+    table, where ``ok`` (inf elsewhere). Links further than ``near`` (default: the clearance
+    plus :data:`_LINK_SOFT_MM`, where the nearness costs nothing) from the tool get a lower
+    bound. Capsule distances, vectorised: the search calls it on every keyframe state.
+
+    The table enters the hard test only: the shoulder and the upper arm's root stand at a
+    fixed height over it whatever psi and branch (24 mm beyond the default clearance), which
+    would mask the nearness of the links that psi moves."""
+    flat, good = Q.reshape(-1, 6), ok.reshape(-1)
+    tool = np.full(len(flat), np.inf)
+    anyr = np.full(len(flat), np.inf)
+    gi = np.flatnonzero(good)
+    near = cell.clearance + _LINK_SOFT_MM if near is None else near
+    for s in range(0, len(gi), 100_000):
+        sel = gi[s : s + 100_000]
+        t, tab = tool_and_table_clearance(flat[sel], cell, near=near)
+        tool[sel] = t.min(axis=1) - cell.clearance
+        anyr[sel] = np.minimum(tool[sel], tab.min(axis=1) - cell.clearance)
+    return tool.reshape(ok.shape), anyr.reshape(ok.shape)
 
 
 def _links_too_close(Q, ok, cell: Cell) -> np.ndarray:
     """(...,) bool: some link at joints ``Q (..., 6)`` (where ``ok``) is nearer the hot end,
     extruder body or table than the cell's clearance plus :data:`_DP_LINK_MARGIN` (the search
     keeps the arm clear, with room for the motion between keyframes)."""
-    flat, good = Q.reshape(-1, 6), ok.reshape(-1)
-    close = np.zeros(len(flat), dtype=bool)
-    gi = np.flatnonzero(good)
-    for s in range(0, len(gi), 100_000):
-        sel = gi[s : s + 100_000]
-        gaps = link_clearance(flat[sel], cell)
-        close[sel] = (
-            np.min(np.stack(list(gaps.values())), axis=0) < cell.clearance + _DP_LINK_MARGIN
-        )
-    return close.reshape(ok.shape)
+    return _link_room(Q, ok, cell, near=cell.clearance + _DP_LINK_MARGIN)[1] < _DP_LINK_MARGIN
 
 
 def psi_periodic(cell: Cell) -> bool:
@@ -109,6 +142,10 @@ def _check_dp_size(n_keys: int, cell: Cell) -> None:
 _WOUND_JOINTS = (3, 5)
 _WHIP_RAD = np.pi  # a joint travelling half a turn more than the keyframes see is cut
 _REFINE_PASSES = 4  # keyframe refinements (each cuts a misjudged interval into 8)
+#: a step of the toolpath whose direction turns more than this gets keyframes at both ends:
+#: the arm moves most there (the repaired ring turns up to 100 deg in one 0.7 mm step), and a
+#: keyframe interval holding such a step is the one whose motion the search misjudges
+_TURN_KEY_RAD = np.radians(20.0)
 
 
 def _lap_range(lo: float, hi: float) -> np.ndarray:
@@ -277,29 +314,40 @@ def _refine_keys(keys, bad, splits: int = 8):
 
 def _close_intervals(keys, q, cell: Cell) -> np.ndarray:
     """Keyframe intervals (bool per interval) holding a waypoint ``q (n, 6)`` where some link
-    comes nearer the tool or table than the search allows (waypoints sampled, ~20k at most):
-    the states at their ends were clear, the motion between them is not."""
-    n = len(q)
-    at = np.arange(0, n, max(1, n // 20_000))
-    good = np.all(np.isfinite(q[at]), axis=1)
-    close = np.zeros(len(at), dtype=bool)
-    close[good] = _links_too_close(q[at][good], np.ones(int(good.sum()), bool), cell)
+    comes nearer the tool or table than the clearance plus :data:`_DP_LINK_MARGIN` (every
+    waypoint): the states at their ends were clear, the motion between them is not."""
+    good = np.all(np.isfinite(q), axis=1)
+    close = np.zeros(len(q), dtype=bool)
+    close[good] = _links_too_close(q[good], np.ones(int(good.sum()), bool), cell)
     out = np.zeros(len(keys) - 1, dtype=bool)
-    iv = np.clip(np.searchsorted(keys, at[close], side="right") - 1, 0, len(keys) - 2)
+    iv = np.clip(np.searchsorted(keys, np.flatnonzero(close), side="right") - 1, 0, len(keys) - 2)
     out[iv] = True
     return out
+
+
+def _initial_keys(dirs, cell: Cell) -> np.ndarray:
+    """The first keyframes: ``planning.max_keyframes`` evenly spread over the waypoints (the
+    first and last included), and both ends of every step whose direction ``dirs (n, 3)``
+    turns more than :data:`_TURN_KEY_RAD` (the sharpest ``max_keyframes / 2`` of them)."""
+    n = len(dirs)
+    step = max(1, int(np.ceil(n / cell.planning.max_keyframes)))
+    cos = np.sum(dirs[1:] * dirs[:-1], axis=1)
+    turn = np.flatnonzero(cos < np.cos(_TURN_KEY_RAD))
+    # at most max_keyframes more (the sharpest turns): a bound on the search's work
+    turn = turn[np.argsort(cos[turn], kind="stable")[: cell.planning.max_keyframes // 2]]
+    return np.unique(np.concatenate([np.arange(0, n, step), [n - 1], turn, turn + 1]))
 
 
 def psi_and_branches(pts, dirs, cell: Cell, progress):
     """psi (n,) rad and branch (n,) per waypoint: DP on keyframes, psi interpolated between.
 
-    The keyframes start evenly spread; the search is rerun (at most :data:`_REFINE_PASSES`
+    The keyframes start evenly spread, plus both ends of every step whose direction turns
+    more than :data:`_TURN_KEY_RAD`; the search is rerun (at most :data:`_REFINE_PASSES`
     times) with the intervals where its result misleads it cut: those whose joint motion it
     misjudged (a fast wrist motion or a lap of joint 4 or 6 between two keyframes) and those
     where a link comes too close to the tool or table between two clear keyframes."""
     n = len(pts)
-    step = max(1, int(np.ceil(n / cell.planning.max_keyframes)))
-    keys = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
+    keys = _initial_keys(dirs, cell)
     cache: dict = {}
     for refine in range(_REFINE_PASSES + 1):
         psi_k, br_k, dp_cost = _choose_psi_branch(pts, dirs, keys, cell, progress, cache)
