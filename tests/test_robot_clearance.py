@@ -328,3 +328,44 @@ def test_sharp_turns_get_keyframes_at_both_ends():
     assert {0, 337, 338, n - 1} <= set(keys.tolist())
     assert 650 not in keys and 651 not in keys
     assert len(keys) == 10 + 2 + 1  # every 100th, the last, the turn's two ends
+
+
+def test_plate_against_the_body_against_analytic_truth_and_dense_sampling():
+    from curvelab.machine.clearance import _plate_vs_body
+
+    c = default_cell()
+    nz = hot_end(c)
+    h0, R = nz.height, c.body_radius
+    # upright over the plate's middle, 10 mm over its top: the body's bottom face is h0 + 10
+    p, n = np.array([[0.0, 0.0, 10.0]]), np.array([[0.0, 0.0, 1.0]])
+    assert _plate_vs_body(p, n, c, nz, 0.0, need=np.inf)[0] == pytest.approx(h0 + 10.0, abs=3)
+    # tilted 100 deg at the rim of a ring's top (the repaired ring's layer 142): the body
+    # reaches under the plate's top; its bounding box says -22, the surface ~-3
+    rng = np.random.default_rng(5)
+    th = np.radians(rng.uniform(60, 110, 40))
+    az = rng.uniform(0, 2 * np.pi, 40)
+    n = np.stack([np.sin(th) * np.cos(az), np.sin(th) * np.sin(az), np.cos(th)], axis=1)
+    p = np.column_stack([rng.uniform(-40, 40, (40, 2)), rng.uniform(20, 70, 40)])
+    got = _plate_vs_body(p, n, c, nz, 0.0, need=np.inf)
+    sx, sy = np.asarray(c.plate_size) / 2
+    lo, hi = np.array([-sx, -sy, -c.plate_thickness]), np.array([sx, sy, 0.0])
+    t = np.linspace(h0, h0 + c.body_height, 241)
+    f = np.linspace(0, 2 * np.pi, 361)
+    r = np.linspace(0, R, 71)
+    for k in range(40):
+        u = np.cross(n[k], [1.0, 0, 0] if abs(n[k, 0]) < 0.9 else [0, 1.0, 0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n[k], u)
+        side = [(tt, R * np.cos(ff), R * np.sin(ff)) for tt in t for ff in f[::4]]
+        disc = [
+            (h, rr * np.cos(ff), rr * np.sin(ff)) for h in t[[0, -1]] for rr in r for ff in f[::4]
+        ]
+        loc = np.array(side + disc)
+        P = p[k] + loc[:, :1] * n[k] + loc[:, 1:2] * u + loc[:, 2:] * v
+        out = np.maximum(lo - P, P - hi)
+        inside = np.all(out <= 0, axis=1)
+        d = np.where(inside, out.max(axis=1), np.linalg.norm(np.maximum(out, 0), axis=1))
+        dense = float(d.min())
+        # a lower bound (the dense samples are near the truth), and within 3 mm of it
+        assert got[k] <= dense + 0.1, (k, got[k], dense)
+        assert got[k] >= dense - 3.0 or dense > 50, (k, got[k], dense)

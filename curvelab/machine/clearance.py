@@ -26,9 +26,11 @@ Geometry (robot base frame B unless said):
   it is not repeated here.
 
 Pairs: every link against the hot end and the body (capsule distances, exact for capsules)
-and, except the base, the table; the plate against the body (the body's bounding box against
-the plate box: conservative) and the table (its corners); the part against the body (covering
-spheres of the cylinder against the printed points) and the table. The hot end against the
+and, except the base, the table; the plate against the body (bounds first: the body's
+bounding box against the plate box, its lowest point over the plate's top; where they come
+within the clearance, sample points of the body's surface against the box, less their
+spacing) and the table (its corners); the part against the body (covering spheres of the
+cylinder against the printed points) and the table. The hot end against the
 plate and the part is the toolpath's collision check (its platform and bead tests); the plan
 measures the hot end's lowest point under the plate's top face at every sample and reports it
 (``platform``) without counting it again. The arm against itself and the plate is not checked.
@@ -370,9 +372,17 @@ def _plate_vs_hot_end(p, n, nozzle: Nozzle, top: float) -> np.ndarray:
     return low - top
 
 
-def _plate_vs_body(p, n, cell: Cell, nozzle: Nozzle, top: float) -> np.ndarray:
-    """(k,) mm: separation of the body cylinder's bounding box from the plate box (W frame;
-    negative: they overlap)."""
+def _plate_vs_body(p, n, cell: Cell, nozzle: Nozzle, top: float, need=np.inf) -> np.ndarray:
+    """(k,) mm: a lower bound on the separation of the body cylinder from the plate box (W
+    frame; negative: they overlap), within ~3 mm of the truth (the sampling error of
+    :func:`_body_surface`) wherever it is under ``need`` (k,) or scalar.
+
+    The larger of two bounds first: the cylinder's bounding box against the plate box, and the
+    cylinder's lowest point over the plate's top face (the box lies under it). Where that is
+    under ``need``, the distance of sample points of the cylinder's surface (its side and end
+    discs) from the box, less the largest distance of a surface point from its nearest sample:
+    the box and the cylinder are convex, so while they are apart their nearest points lie on
+    the surface; where they overlap the surface crosses the box."""
     h0 = nozzle.height
     a, b = p + h0 * n, p + (h0 + cell.body_height) * n
     ext = cell.body_radius * np.sqrt(np.maximum(0.0, 1.0 - n * n))
@@ -381,7 +391,58 @@ def _plate_vs_body(p, n, cell: Cell, nozzle: Nozzle, top: float) -> np.ndarray:
     box_lo = np.array([-sx, -sy, top - cell.plate_thickness])
     box_hi = np.array([sx, sy, top])
     sep = np.maximum(box_lo - hi, lo - box_hi)  # (k, 3) per-axis gaps
-    return np.max(sep, axis=1)
+    out = np.maximum(np.max(sep, axis=1), lo[:, 2] - top)
+    near = np.flatnonzero(out < np.broadcast_to(need, out.shape))
+    if len(near):
+        local, err = _body_surface(cell, nozzle)  # (s, 3): axis, then two radial coordinates
+        u, v = _perpendiculars(n[near])
+        for c in range(0, len(near), 256):
+            i = near[c : c + 256]
+            P = (
+                p[i, None, :]
+                + local[None, :, 0, None] * n[i, None, :]
+                + local[None, :, 1, None] * u[c : c + 256, None, :]
+                + local[None, :, 2, None] * v[c : c + 256, None, :]
+            )
+            d = _box_distance(P, box_lo, box_hi).min(axis=1) - err
+            out[i] = np.maximum(out[i], d)
+    return out
+
+
+_BODY_STEP_MM = 4.0  # sample spacing of the body's surface along its axis and its radius
+_BODY_STEP_RAD = np.radians(6.0)  # and around it
+
+
+def _body_surface(cell: Cell, nozzle: Nozzle):
+    """Sample points ``(s, 3)`` of the body cylinder's side and end discs, as (axis coordinate
+    from the tip, two radial coordinates) mm, and the furthest a point of that surface lies
+    from its nearest sample, mm (half a step along the axis or the radius with the chord of
+    half an angle step at the rim)."""
+    R, h0, h1 = cell.body_radius, nozzle.height, nozzle.height + cell.body_height
+    phi = np.arange(0.0, 2 * np.pi, _BODY_STEP_RAD)
+    t = np.linspace(h0, h1, int(np.ceil((h1 - h0) / _BODY_STEP_MM)) + 1)
+    r = np.linspace(0.0, R, int(np.ceil(R / _BODY_STEP_MM)) + 1)
+    side = [(tt, R * np.cos(f), R * np.sin(f)) for tt in t for f in phi]
+    discs = [(h, rr * np.cos(f), rr * np.sin(f)) for h in (h0, h1) for rr in r[:-1] for f in phi]
+    half = max(t[1] - t[0] if len(t) > 1 else 0.0, r[1] - r[0]) / 2
+    err = float(np.hypot(half, 2 * R * np.sin(_BODY_STEP_RAD / 4)))
+    return np.array(side + discs), err
+
+
+def _perpendiculars(n):
+    """Two unit vectors (k, 3) each, perpendicular to the unit ``n (k, 3)`` and each other."""
+    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u, np.cross(n, u)
+
+
+def _box_distance(P, lo, hi) -> np.ndarray:
+    """Distance (...,) of points ``P (..., 3)`` from the box [lo, hi]; negative inside (the
+    depth to its nearest face)."""
+    out = np.maximum(lo - P, P - hi)
+    inside = np.all(out <= 0, axis=-1)
+    return np.where(inside, np.max(out, axis=-1), np.linalg.norm(np.maximum(out, 0.0), axis=-1))
 
 
 def _body_spheres(p, n, cell: Cell, nozzle: Nozzle):
@@ -547,7 +608,8 @@ def check_clearance(
         "samples": int(np.sum(plate_hot < -PLATFORM_TOL_MM)),
         "deepest_mm": float(-min(0.0, plate_hot.min(initial=0.0))),
     }
-    body = _plate_vs_body(pj, nj, cell, nozzle, plate_top)
+    need = cell.clearance + np.where(np.isfinite(whalf), whalf, -np.inf) + 1.0
+    body = _plate_vs_body(pj, nj, cell, nozzle, plate_top, need)
     gaps["plate"].append((jdx, body, whalf, cell.clearance, "extruder body"))
     upto = np.asarray(printed_upto)[jdx]
     body = _part_vs_body(pj, nj, upto, part_points, part_layer, cell, nozzle, whalf)
