@@ -40,12 +40,26 @@ def _state(n_var=5) -> Checkpoint:
          "rej_V_O": 0.5, "rej_thickness": 0.0, "rej_layers": 0.0, "rej_failed": 0.5},
         {"gen": 2, "evals": 4, "best_VE": 1.5, "best_VU": 2.25, "feasible": 1, "s": 1.25,
          "rej_V_O": 0.0, "rej_thickness": 0.5, "rej_layers": 0.0, "rej_failed": 0.0},
-    ]
+    ]  # fmt: skip
+    fine = [
+        (rng.uniform(size=n_var), Scores(VE=2.0, VU=3.0, VO=1.0, SE=0.0, n_layers=12,
+                                         thickness_violation=0.0, source="sliced",
+                                         n_thickness_violations=17.0)),
+        (rng.uniform(size=n_var), Scores(VE=1.5, VU=2.5, VO=1.0, SE=2.0, n_layers=12,
+                                         thickness_violation=0.0, source="full",
+                                         n_thickness_violations=9.0)),
+        (rng.uniform(size=n_var), Scores.rejected("full")),
+    ]  # fmt: skip
+    fine_history = [{"gen": 1, "full_evals": 1, "sliced_evals": 1, "best_total": 1.9,
+                     "best_VE": 1.5, "best_VU": 2.5, "sigma": 0.1, "s": 3.5}]  # fmt: skip
     return Checkpoint(
         key="ab" * 20,
         X0=rng.uniform(size=(3, n_var)),
         archive={x.tobytes(): s for x, s in zip(X, scores, strict=True)},
         history=history,
+        fine=fine,
+        fine_key="cd" * 20,
+        fine_history=fine_history,
     )
 
 
@@ -68,6 +82,29 @@ def test_round_trip_is_exact(tmp_path):
         assert _same_scores(back.archive[k], st.archive[k])
     assert isinstance(back.archive[next(iter(back.archive))].n_layers, int)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.npz"]  # no temporary file left
+    # the fine archive (sliced and full scores after the GA) in order, n_thickness_violations kept
+    assert back.fine_key == st.fine_key and back.fine_history == st.fine_history
+    assert len(back.fine) == len(st.fine)
+    for (xa, sa), (xb, sb) in zip(back.fine, st.fine, strict=True):
+        np.testing.assert_array_equal(xa, xb)
+        assert _same_scores(sa, sb)
+    assert back.fine[0][1].n_thickness_violations == 17.0
+
+
+def test_version_3_files_are_read_with_an_empty_fine_archive(tmp_path):
+    a = _arrays(_state())
+    meta = json.loads(a["meta"].tobytes())
+    for k in ("fine_key", "fine_sources", "fine_history"):
+        meta.pop(k)
+    meta["version"] = 3
+    a = {k: v for k, v in a.items() if not k.startswith("fine_")}
+    a["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **a)
+    path = tmp_path / "v3.npz"
+    path.write_bytes(buf.getvalue())
+    back = load_checkpoint(path)
+    assert back.fine == [] and back.fine_key == "" and len(back.archive) == 4
 
 
 class _Payload:
@@ -141,6 +178,19 @@ def _corrupt_cases():
             {**good, "archive_scores": good["archive_scores"] + [0, 0, 0, 0, 0.5, 0]},
             "n_layers must be integers",
         ),
+        "v4 without fine": (
+            {k: v for k, v in good.items() if not k.startswith("fine_")},
+            "version 4 with",
+        ),
+        "fine scores shape": ({**good, "fine_scores": good["fine_scores"][:, :6]}, "disagree"),
+        "fine NaN gene": ({**good, "fine_X": good["fine_X"] * np.nan}, "must be finite"),
+        "fine sources count": (_with_meta(fine_sources=["full"]), "fine_sources must list 3"),
+        "fine sources name": (
+            _with_meta(fine_sources=["full", "full", "estimate"]),
+            "'sliced' or 'full'",
+        ),
+        "fine key": (_with_meta(fine_key="zz"), "fine_key must be a hex"),
+        "fine history": (_with_meta(fine_history=[{"gen": 1}]), "fine_history must be rows"),
     }
 
 
@@ -217,7 +267,7 @@ def _write_model(part, tmp_path) -> Path:
 
 def _argv(model, out, *extra):
     return ["optimize", str(model), "--nb", "2-3", "--pop", "6", "--gens", "1", "--rerank", "0",
-            "--layer-height", "0.8", "--out", str(out), *extra]  # fmt: skip
+            "--full-evals", "0", "--layer-height", "0.8", "--out", str(out), *extra]  # fmt: skip
 
 
 def _listing(root: Path) -> list[str]:
