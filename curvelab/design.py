@@ -554,6 +554,37 @@ class Evaluator:
         F, G = self.objectives(s)
         return F, G, s
 
+    def score_by(self, objective: str, x: np.ndarray) -> Scores:
+        """:class:`Scores` of GA vector ``x`` by another objective of :data:`_OBJECTIVES`
+        ("estimate", "sliced", "full") than the evaluator's own; a field that cannot be made or
+        scored gives rejected scores (source ``objective``)."""
+        if objective not in _OBJECTIVES:
+            raise InputError(f"objective: expected one of {sorted(_OBJECTIVES)}, got {objective!r}")
+        try:
+            fld = self.field_of(np.asarray(x, dtype=float))
+            if not (np.all(np.isfinite(fld.phi)) and np.all(np.isfinite(fld.grad))):
+                return Scores.rejected(objective)
+            return _OBJECTIVES[objective](self, fld)
+        except (InputError, FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
+            log.debug("%s objective failed: %s", objective, exc)
+            return Scores.rejected(objective)
+
+    def design_key(self, x: np.ndarray) -> bytes:
+        """Bytes that are equal for GA vectors giving the same weight field: the distinct centre
+        tets with their (averaged) values and widths, as :meth:`weight` uses them; every vector
+        whose values are all 1 is the geodesic field (``b"geodesic"``), wherever its centres
+        are. Caches of the slow objectives are keyed by it (identical designs are scored once).
+        """
+        tets, vals, eps = self.decode_slots(x)
+        if np.all(vals == 1.0):
+            return b"geodesic"
+        tets, inv = np.unique(tets, return_inverse=True)
+        inv = inv.ravel()
+        n = np.bincount(inv)
+        vals = np.bincount(inv, vals) / n
+        eps = np.bincount(inv, eps) / n if isinstance(eps, np.ndarray) else np.array([eps])
+        return b"".join(np.ascontiguousarray(a).tobytes() for a in (tets, vals, eps))
+
     def spec(self, objective: str | None = None, baseline: Scores | None = None) -> EvaluatorSpec:
         """What a worker needs to build this evaluator; ``objective`` (and its ``baseline``)
         to build one with another objective (the full-metric re-rank's workers)."""

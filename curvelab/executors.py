@@ -89,6 +89,11 @@ def _worker_eval(x: np.ndarray):
     return _WORKER["ev"].evaluate(x)
 
 
+def _worker_score(task: tuple):
+    objective, x = task
+    return _WORKER["ev"].score_by(objective, x)
+
+
 def _dask_eval_chunk(X: np.ndarray, key: str, spec):
     """Evaluate rows of ``X`` on a Dask worker, building its evaluator once per process."""
     lock = _WORKER.setdefault("lock", threading.Lock())
@@ -99,8 +104,25 @@ def _dask_eval_chunk(X: np.ndarray, key: str, spec):
         return [ev.evaluate(x) for x in X]
 
 
+def _dask_score_chunk(X: np.ndarray, objective: str, key: str, spec):
+    """:meth:`Evaluator.score_by` of rows of ``X`` on a Dask worker (its evaluator built once)."""
+    lock = _WORKER.setdefault("lock", threading.Lock())
+    with lock:
+        ev = _WORKER.get(key)
+        if ev is None:
+            ev = _WORKER[key] = spec.build()
+        return [ev.score_by(objective, x) for x in X]
+
+
 class _Executor:
+    """``map``: ``(F, G, scores)`` of each row by the evaluator's own objective; ``scores``:
+    :class:`~curvelab.estimate.Scores` of each row by another objective ("sliced", "full") on
+    the same workers and evaluators (no second pool, no second factorisation)."""
+
     def map(self, X) -> list:
+        raise NotImplementedError
+
+    def scores(self, X, objective: str) -> list:
         raise NotImplementedError
 
     def close(self) -> None:
@@ -121,6 +143,9 @@ class SerialExecutor(_Executor):
 
     def map(self, X) -> list:
         return [self.ev.evaluate(x) for x in X]
+
+    def scores(self, X, objective: str) -> list:
+        return [self.ev.score_by(objective, x) for x in X]
 
 
 class ProcessExecutor(_Executor):
@@ -145,6 +170,10 @@ class ProcessExecutor(_Executor):
     def map(self, X) -> list:
         chunk = max(1, len(X) // (2 * self.workers))
         return list(self.pool.map(_worker_eval, list(X), chunksize=chunk))
+
+    def scores(self, X, objective: str) -> list:
+        # one task per row: the slow objectives take seconds each, so balance beats batching
+        return list(self.pool.map(_worker_score, [(objective, x) for x in X]))
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
@@ -183,6 +212,15 @@ class DaskExecutor(_Executor):
         futs = [
             self.client.submit(_dask_eval_chunk, c, self.key, self.spec, pure=False) for c in chunks
         ]
+        return [r for part in self.client.gather(futs) for r in part]
+
+    def scores(self, X, objective: str) -> list:
+        X = np.asarray(X)
+        futs = [
+            self.client.submit(_dask_score_chunk, X[i : i + 1], objective, self.key, self.spec,
+                               pure=False)
+            for i in range(len(X))
+        ]  # fmt: skip
         return [r for part in self.client.gather(futs) for r in part]
 
     def close(self) -> None:

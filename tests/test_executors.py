@@ -58,6 +58,26 @@ def test_process_pool_builds_one_evaluator_per_worker_and_matches_serial(ev, tmp
             assert sa == sb
 
 
+def test_one_pool_serves_the_ga_and_the_slow_objectives(ev, tmp_path):
+    """``scores(X, objective)`` on the pool that ran the GA: the same workers and evaluators
+    (built once each), the same Scores as in this process, rejected scores for a NaN vector."""
+    rng = np.random.default_rng(1)
+    X = rng.uniform(ev.xl, ev.xu, size=(3, ev.n_var))
+    bad = X[:1].copy()
+    bad[0, 1] = np.nan
+    serial = SerialExecutor(ev).scores(np.vstack([X, bad]), "sliced")
+    log = tmp_path / "builds.txt"
+    with ProcessExecutor(CountingSpec(ev.spec(), log), 2) as ex:
+        ex.map(X)
+        pooled = ex.scores(np.vstack([X, bad]), "sliced")
+    assert len(log.read_text().split()) == 2
+    assert pooled[:3] == serial[:3] and all(s.source == "sliced" for s in pooled[:3])
+    assert all(s.n_thickness_violations >= 0 for s in pooled[:3])
+    assert not pooled[3].finite and not serial[3].finite
+    with pytest.raises(InputError, match="objective: expected one of"):
+        SerialExecutor(ev).scores(X[:1], "nonsense")
+
+
 def test_make_executor_checks_workers(ev):
     for bad in (0, -1, 1.5, True):
         with pytest.raises(InputError, match="workers: expected an integer >= 1"):
