@@ -5,7 +5,8 @@
     python bench/bench_optimize.py rank      # estimate vs full metric: Spearman over designs
     python bench/bench_optimize.py resume    # checkpoint size and write time, replay on resume
     python bench/bench_optimize.py kitten    # the whole kitten optimisation (GA, slicing screen,
-                                             # full-metric re-rank), time split against 15 min
+                                             # full-metric re-rank, full-metric stage), time
+                                             # split against 15 min
 
 Each mode prints one JSON object per measurement on stdout (and nothing else), so results can be
 pasted into notes. Models are read from ../shared/data (never copied into the repository).
@@ -234,31 +235,46 @@ def rank_study(model: str, n: int = 20, seed: int = 0, out: str | None = None) -
     return out_d
 
 
-def bench_kitten(workers: int = 2, rerank: int = 24, pop: int = 40, gens: int = 25) -> None:
-    """A full kitten optimisation as ``curvelab optimize`` runs it (seed 0): GA time, slicing
-    screen and full-metric re-rank time, their sum against the 15-minute target, and the
-    chosen design's full metric against the geodesic field's. Prints the load beside it."""
-    from curvelab.design import Evaluator, OptimizeParams
+def bench_kitten(workers: int = 2, rerank: int = 24, pop: int = 40, gens: int = 25,
+                 full_evals: int = 100, layer_budget: str | None = None,
+                 model: str = "kitten_tet.mesh") -> None:  # fmt: skip
+    """A whole optimisation as ``curvelab optimize`` runs it (seed 0, N_B 8): GA, slicing
+    screen and re-rank, the full-metric stage; their times against the 15-minute target, the
+    chosen design's full metric against the geodesic field's, and what the stage changed
+    against the re-rank alone. Prints the load beside it (others share the machine)."""
+    from curvelab.design import OptimizeParams
+    from curvelab.estimate import EstimateParams
     from curvelab.metrics import MetricParams
-    from curvelab.optimize import choose_by_full_metric, optimize
+    from curvelab.optimize import optimize_model
     from curvelab.pipeline import load_model
 
-    load0 = os.getloadavg()[0]
-    mesh = load_model(SHARED / "kitten_tet.mesh", up="+y")
+    load0 = os.getloadavg()
+    mesh = load_model(SHARED / model, up="+y")
+    mp = MetricParams()
+    params = OptimizeParams(pop_size=pop, n_gen=gens, layer_budget=layer_budget,
+                            estimate=EstimateParams.from_metric_params(mp))  # fmt: skip
     t0 = time.perf_counter()
-    ev = Evaluator(mesh, OptimizeParams(pop_size=pop, n_gen=gens), metric_params=MetricParams())
-    res = optimize(ev, workers=workers, progress=False)
-    t_ga = time.perf_counter() - t0
-    ch = choose_by_full_metric(ev, res, rerank, workers=workers)
+    run = optimize_model(mesh, params, metric_params=mp, rerank=rerank, refine=full_evals,
+                         workers=workers, progress=False)  # fmt: skip
     total = time.perf_counter() - t0
-    f, b = ch.scores, ch.baseline
-    _emit({"bench": "kitten", "tets": mesh.n_tets, "workers": workers, "pop": pop, "gens": gens,
-           "rerank": rerank, "screened": ch.screened, "t_ga_s": round(t_ga, 1),
-           "t_choice_s": round(ch.seconds, 1), "t_total_s": round(total, 1),
+    ch, b = run.choice, run.baseline_full
+    r = ch.rerank.scores if ch.rerank is not None else ch.scores
+
+    def ratios(f):
+        return {"VE": round(f.VE / b.VE, 4), "VU": round(f.VU / max(b.VU, 1), 4),
+                "VO": [f.VO, b.VO], "thickness_violations": [f.n_thickness_violations,
+                                                          b.n_thickness_violations],
+                "layers": [f.n_layers, b.n_layers]}  # fmt: skip
+
+    _emit({"bench": "kitten", "model": model, "tets": mesh.n_tets, "workers": workers,
+           "pop": pop, "gens": gens, "layer_budget": layer_budget, "rerank": rerank,
+           "full_evals": ch.n_full, "screened": ch.screened,
+           "t_ga_s": round(run.seconds_optimize, 1),
+           "t_rerank_s": round(ch.rerank.seconds, 1) if ch.rerank is not None else None,
+           "t_full_stage_s": round(run.seconds_refine, 1), "t_total_s": round(total, 1),
            "target_s": 900, "within_target": total <= 900, "fallback": ch.fallback,
-           "VE_ratio": f.VE / b.VE, "VU_ratio": f.VU / b.VU, "VO": [f.VO, b.VO],
-           "thickness_violations": [f.n_thickness_violations, b.n_thickness_violations],
-           "load_before": load0, "load_after": os.getloadavg()[0]})  # fmt: skip
+           "chosen": ratios(ch.scores), "rerank_alone": ratios(r), "moved": run.moved,
+           "load_before": load0, "load_after": os.getloadavg()})  # fmt: skip
 
 
 def main(argv=None) -> int:
@@ -269,6 +285,8 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default="kitten", help="rank: kitten, genus2 or genus3")
     ap.add_argument("-n", type=int, default=20)
     ap.add_argument("--out", default=None, help="rank: write all rows as JSON here")
+    ap.add_argument("--full-evals", type=int, default=100, help="kitten: full-metric budget")
+    ap.add_argument("--layer-budget", default=None, help="kitten: geodesic, geodesic+10 or free")
     args = ap.parse_args(argv)
     if args.mode == "eval":
         bench_eval(args.n)
@@ -277,7 +295,8 @@ def main(argv=None) -> int:
     elif args.mode == "resume":
         bench_resume()
     elif args.mode == "kitten":
-        bench_kitten()
+        budget = None if args.layer_budget in (None, "free") else args.layer_budget
+        bench_kitten(full_evals=args.full_evals, layer_budget=budget)
     else:
         d = rank_study(args.model, args.n, out=args.out)
         d.pop("rows")

@@ -317,7 +317,7 @@ def test_cli_optimize_writes_a_run_and_resumes(tmp_path, part):
     out = tmp_path / "run"
     argv = [
         "optimize", str(model), "--nb", "2-3", "--pop", "6", "--gens", "2", "--rerank", "1",
-        "--layer-height", "0.8", "--out", str(out),
+        "--layer-height", "0.8", "--out", str(out), "--full-evals", "3",
     ]  # fmt: skip
     assert main(argv) == 0
     for name in ("design.json", "field.vtu", "layers.vtp", "metrics.csv", "pareto.csv",
@@ -330,11 +330,18 @@ def test_cli_optimize_writes_a_run_and_resumes(tmp_path, part):
     assert s["method"] == ("geodesic" if fallback else "rbf")
     assert s["optimize"]["generations"] == 2
     assert set(s["metrics_full"]) == {"rbf", "geodesic"}
-    assert (out / "fullmetric.csv").read_text().count("\n") == 2  # header + the one re-scored
+    # header, the one re-scored, and what the full-metric stage scored: 3 in all at most, the
+    # geodesic field not counted (the re-rank's one design may be it)
+    n_rows = (out / "fullmetric.csv").read_text().count("\n") - 1
+    assert 1 <= n_rows <= 4 and s["optimize"]["full_evals"] <= 3
+    stage = (out / "fullstage.csv").read_text().splitlines()
+    assert stage[0].startswith("gen,full_evals,sliced_evals") and len(stage) >= 2
+    assert s["optimize"]["rerank_alone"]["message"] and "moved_by_full_stage" in s["optimize"]
     hist = (out / "history.csv").read_text().splitlines()
     assert hist[0].split(",")[-4:] == ["rej_V_O", "rej_thickness", "rej_layers", "rej_failed"]
     # resume a finished run with more generations: it continues from generation 2
-    again = [a if a != "2" else "3" for a in argv[:8]] + argv[10:] + ["--rerank", "0", "--resume"]
+    more = ["--rerank", "0", "--resume", "--full-evals", "0"]
+    again = [a if a != "2" else "3" for a in argv[:8]] + argv[10:14] + more
     assert again[7] == "3" and "--layer-height" in again
     assert main(again) == 0
     s = json.loads((out / "summary.json").read_text())
@@ -534,3 +541,178 @@ def test_surrogate_check_reports_rank_agreement():
     assert d["n"] == 3 and d["acceptable"] == 2
     assert d["spearman_VE"] == pytest.approx(1.0) and d["spearman_VU"] == pytest.approx(-1.0)
     assert d["median_full_over_est_VE"] == pytest.approx(2.0)
+
+
+# -- the full-metric stage ---------------------------------------------------------------------
+
+
+def test_design_key_is_equal_exactly_for_equal_fields(ev):
+    rng = np.random.default_rng(5)
+    x = rng.uniform(ev.xl, ev.xu)
+    x[ev.value_genes] = rng.uniform(-0.3, 0.3, len(ev.value_genes))
+    np.testing.assert_array_equal(ev.weight(x), ev.weight(x.copy()))
+    assert ev.design_key(x) == ev.design_key(x.copy())
+    # two geodesic vectors with different centres: both the geodesic field
+    g1, g2 = ev.geodesic_x(rng), ev.geodesic_x(rng)
+    assert not np.array_equal(g1, g2) and ev.design_key(g1) == ev.design_key(g2) == b"geodesic"
+    # a centre gene moved less than the distance to another centroid: same tet, same field
+    y = x.copy()
+    off = 1 if ev._has_nb_gene else 0
+    y[off] += 1e-9
+    assert ev.design_key(y) == ev.design_key(x)
+    np.testing.assert_array_equal(ev.weight(y), ev.weight(x))
+    z = x.copy()
+    z[ev.value_genes[0]] += 0.01
+    assert ev.design_key(z) != ev.design_key(x)
+
+
+class _Analytic:
+    """An executor whose "full" and "sliced" objectives are a known quadratic of the log centre
+    values: VE = 100 (1 + mean((v - a)^2) - mean(a^2)), V_U = 10 VE, minimum at v = a (VE 91),
+    the geodesic field (v = 0) at VE 100. ``bad`` makes every non-geodesic design VE 200."""
+
+    def __init__(self, ev, a=0.3, bad=False):
+        self.ev, self.a, self.bad, self.calls = ev, a, bad, []
+
+    def __call__(self):
+        return self
+
+    def score(self, x, objective):
+        _, vals, _ = self.ev.decode_slots(x)
+        v = np.log(vals)
+        ve = 100.0 * (1 + np.mean((v - self.a) ** 2) - self.a**2)
+        ve = 200.0 if self.bad and np.any(v != 0) else ve
+        return Scores(VE=ve, VU=10 * ve, VO=0.0, SE=0.0, n_layers=10, thickness_violation=0.0,
+                      source=objective, n_thickness_violations=0.0)  # fmt: skip
+
+    def scores(self, X, objective):
+        self.calls.append((objective, len(X)))
+        return [self.score(x, objective) for x in X]
+
+
+def _analytic_cache(ev, exe):
+    from curvelab.optimize import FineCache
+
+    g = ev.xl.copy()
+    g[ev.value_genes] = 0.0
+    base = [(g, exe.score(g, "full")), (g, exe.score(g, "sliced"))]
+    return FineCache(ev, exe, entries=base)
+
+
+def test_full_stage_closes_most_of_the_gap_on_a_known_quadratic(part):
+    """(mu + lambda) on the full metric: from one seed near the geodesic field, 60 evaluations
+    bring VE from 100 towards the optimum 91 (measured: 91.26, 97 % of the gap closed)."""
+    from curvelab.optimize import RefineParams, refine_by_full_metric
+
+    e = Evaluator(part, OptimizeParams(nb=(4, 4), pop_size=8, n_gen=1, layer_budget=None))
+    exe = _Analytic(e)
+    cache = _analytic_cache(e, exe)
+    rng = np.random.default_rng(0)
+    seed = e.geodesic_x(rng)
+    seed[e.value_genes] = 0.05
+    rp = RefineParams(full_evals=60, children=6)
+    X, F, hist = refine_by_full_metric(e, cache, [seed], rp)
+    assert cache.n_requested("full") == 60 and len(X) == 59  # the seed counts as one
+    best = min(f.VE for f in F)
+    assert best < 100 - 0.75 * 9  # three quarters of the gap at least
+    assert [r["gen"] for r in hist] == list(range(1, len(hist) + 1))
+    assert all(a["best_total"] >= b["best_total"] for a, b in zip(hist, hist[1:], strict=False))
+    # every design scored once: the executor saw each distinct design a single time
+    assert sum(n for o, n in exe.calls if o == "full") == 60
+
+
+def test_full_stage_returns_the_geodesic_field_when_nothing_beats_it(part):
+    from curvelab.optimize import (
+        RefineParams,
+        _candidate_row,
+        _choose_among,
+        full_acceptable,
+        refine_by_full_metric,
+    )
+
+    e = Evaluator(part, OptimizeParams(nb=(4, 4), pop_size=8, n_gen=1, layer_budget=None))
+    exe = _Analytic(e, bad=True)
+    cache = _analytic_cache(e, exe)
+    seed = e.geodesic_x(np.random.default_rng(0))
+    seed[e.value_genes] = 0.05
+    # the screen (sliced VE within 2 % of the geodesic field's) stops every child: none is sent
+    X, F, hist = refine_by_full_metric(e, cache, [seed], RefineParams(full_evals=20, children=4))
+    assert X == [] and cache.n_requested("full") == 1
+    base = cache.baseline("full")
+    rows = [
+        _candidate_row(0, f, f, full_acceptable(f, base, e.params))
+        for f in [exe.score(seed, "full")]
+    ]
+    res = optimize(e, progress=False)
+    ch = _choose_among(e, res, [seed], [exe.score(seed, "full")], rows, base, workers=1,
+                       measure=False, t0=0.0)  # fmt: skip
+    assert ch.fallback and ch.x is None and ch.scores == base
+    assert "the geodesic field is returned" in ch.message
+
+
+def test_fine_cache_scores_each_distinct_design_once(part):
+    e = Evaluator(part, OptimizeParams(nb=(4, 4), pop_size=8, n_gen=1, layer_budget=None))
+    exe = _Analytic(e)
+    cache = _analytic_cache(e, exe)
+    rng = np.random.default_rng(2)
+    x = rng.uniform(e.xl, e.xu)
+    y = x.copy()
+    y[0] += 1e-9  # the same centre tets: the same design
+    g = e.geodesic_x(rng)
+    out = cache.scores([x, y, g, x], "full")
+    assert exe.calls == [("full", 1)] and out[0] == out[1] == out[3]
+    assert out[2] == cache.baseline("full")  # all values 1: answered by the baseline
+    cache.scores([y], "full")
+    assert exe.calls == [("full", 1)] and cache.n_requested("full") == 1
+    cache.scores([x], "sliced")
+    assert exe.calls == [("full", 1), ("sliced", 1)]
+
+
+def test_killed_full_stage_resumes_to_the_same_choice(part, tmp_path):
+    """A checkpoint keeps every sliced / full evaluation after each batch: cut its fine archive
+    to what a kill mid-stage leaves, resume, and the run ends with the uninterrupted choice,
+    scoring only what was lost."""
+    from dataclasses import replace as dc_replace
+
+    from curvelab.checkpoint import save_checkpoint
+    from curvelab.metrics import MetricParams
+    from curvelab.optimize import RefineParams, optimize_model
+
+    params = OptimizeParams(**{**SMALL, "rbf": RBFParams(layer_height=0.8), "layer_budget": None})
+    mp = MetricParams(remesh=False)
+    rp = RefineParams(full_evals=8, children=3)
+    ck = tmp_path / "c.npz"
+    run = optimize_model(part, params, metric_params=mp, rerank=3, refine=rp, checkpoint=ck,
+                         progress=False)  # fmt: skip
+    st = load_checkpoint(ck)
+    n_full = sum(s.source == "full" for _, s in st.fine)
+    assert run.choice.n_full == 8 and n_full == 9  # and the geodesic field
+    assert len(run.choice.refine_history) >= 1 and len(st.fine_history) >= 1
+    cut = tmp_path / "cut.npz"
+    half = len(st.fine) // 2
+    save_checkpoint(cut, dc_replace(st, fine=st.fine[:half], fine_history=[]))
+    again = optimize_model(part, params, metric_params=mp, rerank=3, refine=rp,
+                           checkpoint=tmp_path / "d.npz", resume=cut, progress=False)  # fmt: skip
+    assert again.choice.scores == run.choice.scores
+    assert again.choice.message == run.choice.message
+    assert [r["VE_full"] for r in again.choice.candidates] == [
+        r["VE_full"] for r in run.choice.candidates
+    ]
+    assert len(load_checkpoint(tmp_path / "d.npz").fine) == len(st.fine)
+    # other metric parameters: its full scores do not count for this run
+    with pytest.raises(InputError, match="other metric parameters"):
+        optimize_model(part, params, metric_params=MetricParams(remesh=False, h_max=0.95),
+                       rerank=3, refine=rp, resume=ck, progress=False)  # fmt: skip
+
+
+def test_refine_params_are_checked():
+    from curvelab.optimize import RefineParams, optimize_model
+
+    with pytest.raises(InputError, match="full_evals: expected an integer >= 0"):
+        RefineParams(full_evals=-1)
+    with pytest.raises(InputError, match="children"):
+        RefineParams(children=0)
+    with pytest.raises(InputError, match="sigma: must be > 0"):
+        RefineParams(sigma=0.0)
+    with pytest.raises(InputError, match="refine: expected RefineParams"):
+        optimize_model(sheared_box(0.0), refine="many")

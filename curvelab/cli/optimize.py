@@ -76,6 +76,13 @@ def register(sub) -> None:
         help="re-score this many designs with the full metric and choose among them (default "
         "24; in parallel with --workers); the geodesic field when none is at least as good",
     )
+    p.add_argument(
+        "--full-evals",
+        type=int,
+        default=100,
+        help="designs scored by the full metric in all (default 100): the re-rank's, then a "
+        "(mu+lambda) search on the full metric seeded with them; 0: the re-rank alone",
+    )
     p.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
     p.add_argument("--out", required=True, help="output folder (written atomically)")
     p.add_argument(
@@ -218,9 +225,11 @@ def cmd_optimize(args) -> int:
     mesh = load_model_from_args(args)
     if source is None:
         ckpt.unlink(missing_ok=True)  # a stale checkpoint of an earlier, killed run
+    if args.full_evals < 0:
+        raise InputError(f"--full-evals: expected an integer >= 0, got {args.full_evals}")
     run = optimize_model(
-        mesh, params, metric_params=mp, rerank=args.rerank, workers=args.workers,
-        dask=args.dask, checkpoint=ckpt, resume=source or False,
+        mesh, params, metric_params=mp, rerank=args.rerank, refine=args.full_evals,
+        workers=args.workers, dask=args.dask, checkpoint=ckpt, resume=source or False,
     )  # fmt: skip
     with atomic_dir(out, **where) as tmp:
         write_optimize_folder(tmp, run, model_path=args.model, workers=args.workers, dask=args.dask)
@@ -235,6 +244,8 @@ def cmd_optimize(args) -> int:
     )
     print(f"  geodesic  V_O {int(b.VO):6d}  V_U {int(b.VU):7d}  VE {b.VE:10.1f} mm^3")
     print(f"  rbf       V_O {t['V_O']:6d}  V_U {t['V_U']:7d}  VE {t['VE_mm3']:10.1f} mm^3")
+    if run.choice.rerank is not None:
+        print(f"  re-rank alone: {run.choice.rerank.message}")
     print(f"  {run.choice.message}")
     return 0
 

@@ -4,10 +4,12 @@ record.
 
 Layout (format 1): everything of a run folder, and ``design.json`` (the chosen RBF design),
 ``pareto.csv`` (the final front), ``evaluations.csv`` (every evaluated design),
-``fullmetric.csv`` (the designs re-scored by the full metric: estimate beside full metric, which
-were acceptable and which was chosen), ``history.csv`` (per generation, with the rejection rate
-of each constraint), ``checkpoint.npz`` (data only, for ``--resume``); ``summary.json`` has
-``"kind": "run"`` with the optimiser's parameters, timings and the choice under ``optimize``.
+``fullmetric.csv`` (the designs scored by the full metric, the re-rank's and the full-metric
+stage's: estimate beside full metric, which were acceptable and which was chosen),
+``fullstage.csv`` (per generation of the full-metric stage), ``history.csv`` (per generation,
+with the rejection rate of each constraint), ``checkpoint.npz`` (data only, for ``--resume``);
+``summary.json`` has ``"kind": "run"`` with the optimiser's parameters, timings and the choice
+under ``optimize``.
 """
 
 from __future__ import annotations
@@ -64,6 +66,14 @@ def _evaluation_rows(result) -> list[dict]:
     ]  # fmt: skip
 
 
+def _rerank_alone(run) -> dict | None:
+    """The re-rank's own choice (before the full-metric stage): its message and full scores."""
+    r = run.choice.rerank
+    if r is None:
+        return None
+    return {"message": r.message, "fallback_to_geodesic": r.fallback, "full": r.scores.as_dict()}
+
+
 def _summary_extra(run, *, workers: int, dask) -> dict:
     from curvelab.optimize import surrogate_check
 
@@ -85,6 +95,11 @@ def _summary_extra(run, *, workers: int, dask) -> dict:
             "message": run.choice.message,
             "seconds_rerank": round(run.choice.seconds, 2),
             "screened_by_slicing": run.choice.screened,
+            "full_evals": run.choice.n_full,
+            "seconds_full_stage": round(run.seconds_refine, 2),
+            "full_stage": asdict(run.refine) if run.refine is not None else None,
+            "rerank_alone": _rerank_alone(run),
+            "moved_by_full_stage": run.moved,
             "surrogate": surrogate_check(run.choice.candidates),
             "N_B": run.design.n_centres,
         },
@@ -130,6 +145,7 @@ def write_optimize_folder(folder, run, *, model_path, workers: int = 1, dask=Non
     atomic_write(folder / "evaluations.csv", _csv(_evaluation_rows(run.result)))
     atomic_write(folder / "history.csv", _csv(run.result.history))
     atomic_write(folder / "fullmetric.csv", _csv(run.choice.candidates))
+    atomic_write(folder / "fullstage.csv", _csv(list(run.choice.refine_history)))
     atomic_write(folder / "pareto.json", json.dumps(front, indent=1))
 
 
