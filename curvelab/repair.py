@@ -24,13 +24,26 @@ points that turn too fast against each other (nearest the mean direction of thei
 in the run, which is tried first). This repeats until no point changes or ``max_iter``
 rounds.
 
-"Infeasible" means: none of the sampled admissible directions is free. The cap is sampled,
-not searched continuously, so a free direction narrower than ``step_deg`` can be missed.
+A colliding point whose cap holds no free admissible direction is searched over the whole
+admissible set (:func:`_prove`): the sphere of directions in cells, each tested at one
+admissible direction; a blocked test direction blocks every direction within a margin of it
+(the angle the axis can turn while a bead point stays inside the nozzle, or the nozzle stays
+below the platform), and a cell inside that margin is proved blocked; other cells are split,
+down to ``proof_levels`` levels. "Infeasible" means proved: every admissible direction meets
+the part or the platform. A point the proof search neither frees nor proves blocked (a free
+window narrower than its finest cells, or none and margins too thin to show it) is reported
+as unresolved, not infeasible.
+
+The overhang rule is a quality rule and collision a safety rule: a boundary point whose Eq. 12
+direction breaks the rule already (``overhang_fallback``) may take a free direction that breaks
+it as well, the one that breaks it least, where none keeps it; the count of violations does not
+grow.
 """
 
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -39,6 +52,8 @@ import numpy as np
 
 from curvelab.collision import Nozzle, PrintedPart, _lowest, checked_points
 from curvelab.errors import InputError
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "RepairResult",
@@ -54,11 +69,13 @@ __all__ = [
     "MAX_TURN_DEG_PER_MM",
 ]
 
-CAP_DEG = 60.0  # search cap half-angle around the local layer normal, deg (not from the paper)
+CAP_DEG = 60.0  # first search cap around the local layer normal, deg (not from the paper; the
+# proof search covers the rest of the admissible set)
 STEP_DEG = 5.0  # angular spacing of the sampled directions, deg
 OVERHANG_DEG = 135.0  # θ_B bound against the outward normal at the layer boundary (paper §3.1)
 TILT_LIMIT_DEG = 120.0  # largest angle from the build direction (table-table B travel), deg
 MAX_TURN_DEG_PER_MM = 10.0  # largest change of direction per mm of path, deg/mm
+PROOF_LEVELS = 10  # cell refinements of the proof search: ~11 deg cells down to ~0.02 deg
 CONFLICT_ROUNDS = 8  # searches of a run of repaired points that turn too fast against each other
 
 
@@ -71,9 +88,12 @@ class RepairResult:
     toolpath : Toolpath with the new directions (travel lifts follow their anchor points)
     directions : (n,3) float64 unit nozzle vectors
     repaired : (r,) int64 points that collided before and are free now
-    infeasible : (m,) int64 points with no free direction in their admissible cap
+    infeasible : (m,) int64 points proved to have no free direction in their admissible set
+        (within the tilt limit and, unless waived, the overhang rule; see :func:`_prove`)
     unresolved : (u,) int64 points that still collide though not proved infeasible (the
-        rounds ran out, or smoothing pushed them back); empty when ``converged``
+        proof search left cells it could neither free nor prove blocked, the rounds ran
+        out, or smoothing pushed them back)
+    unproved : (p,) int64 those of ``unresolved`` the proof search left
     infeasible_layer : (m,) int64 their layers
     infeasible_points : (m,3) float64 their positions, mm
     changed : (c,) int64 points whose direction changed
@@ -103,6 +123,7 @@ class RepairResult:
     repaired: np.ndarray
     infeasible: np.ndarray
     unresolved: np.ndarray
+    unproved: np.ndarray
     infeasible_layer: np.ndarray
     infeasible_points: np.ndarray
     changed: np.ndarray
@@ -170,6 +191,7 @@ class RepairResult:
             "repaired": len(self.repaired),
             "infeasible": len(self.infeasible),
             "unresolved": len(self.unresolved),
+            "unproved": len(self.unproved),
             "changed": len(self.changed),
             "max_turn_deg_per_mm": self.max_turn_deg_per_mm,
             "moves_over_bound": self.moves_over_bound,
@@ -315,14 +337,34 @@ def _smooth_path(D0, D_fixed, fixed, L, rate, passes: int = 2):
     return D
 
 
-def _admissible(dirs, up, outward, tilt_rad, over_rad):
-    """(k, m) admissibility of candidate directions ``dirs (k,m,3)``."""
+def _admissible(dirs, up, outward, tilt_rad, over_rad, waive=None):
+    """(k, m) admissibility of candidate directions ``dirs (k,m,3)``: within the tilt limit
+    and, at a boundary point whose rule is not waived (``waive (k,)``), the overhang rule."""
     ok = _angle(dirs, up[None, None, :]) <= tilt_rad + 1e-12
     has = np.isfinite(outward[:, 0])
+    if waive is not None:
+        has &= ~np.asarray(waive, bool)
     if has.any():
         ang = _angle(dirs[has], outward[has][:, None, :])
         ok[has] &= ang < over_rad
     return ok
+
+
+def _rank(dirs, target, outward, over_rad):
+    """(k, m) search order of candidates: those that keep the overhang rule by their angle to
+    ``target``, then those that break it (admissible only where the rule is waived) by how far
+    they break it (their angle to the outward normal over the bound) plus their angle to
+    ``target`` (of two that break it alike, the one that turns less)."""
+    cost = _angle(dirs, target[:, None, :])
+    has = np.isfinite(outward[:, 0])
+    if has.any():
+        ang = _angle(dirs[has], outward[has][:, None, :])
+        cost[has] = np.where(ang < over_rad, cost[has], 2 * math.pi + ang - over_rad + cost[has])
+    return cost
+
+
+_CHUNK = 4096  # queries per block in _margin (bounds the memory)
+_EPS = 1e-6  # mm, the margin of the certain-containment test over ``tolerance``
 
 
 def _free(part, nozzle, tips, axes, when, lower, tol):
@@ -335,26 +377,137 @@ def _free(part, nozzle, tips, axes, when, lower, tol):
     return ok, wit
 
 
-def _contains(nozzle, tips, axes, W, lower, tol):
-    """Whether any of the points ``W (k,w,3)`` (NaN: none) lies inside the nozzle at each query
-    deeper than ``tol`` (plus 1e-6 mm) and higher than ``lower`` over its tip plane: then the
-    query certainly meets the bead that point lies on."""
-    eps = 1e-6
+def _inside(nozzle, tips, axes, W, lower, tol):
+    """Per point of ``W (k,w,3)`` (NaN: none): whether it lies inside the nozzle at each query
+    deeper than ``tol`` (plus 1e-6 mm) and higher than ``lower`` over its tip plane, ``(k,w)``
+    bool; and its axial height and distance from the axis, ``(k,w)`` each, mm."""
     X = W - tips[:, None, :]
     a = np.einsum("kwj,kj->kw", X, axes)
     r2 = np.einsum("kwj,kwj->kw", X, X) - a * a
     with np.errstate(invalid="ignore"):
-        rho = nozzle.radius(a) - tol - eps
+        rho = nozzle.radius(a) - tol - _EPS
         inside = (
-            (a > np.maximum(lower, tol)[:, None] + eps)
-            & (a < nozzle.height - tol - eps)
+            (a > np.maximum(lower, tol)[:, None] + _EPS)
+            & (a < nozzle.height - tol - _EPS)
             & (rho > 0)
             & (r2 < rho * rho)
         )
-    return np.where(np.isnan(a), False, inside).any(axis=1)
+    inside = np.where(np.isnan(a), False, inside)
+    return inside, a, np.sqrt(np.maximum(r2, 0.0))
 
 
-def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, lower):
+def _contains(nozzle, tips, axes, W, lower, tol):
+    """Whether any of the points ``W (k,w,3)`` (NaN: none) is :func:`_inside` the nozzle at
+    each query: then the query certainly meets the bead that point lies on."""
+    return _inside(nozzle, tips, axes, W, lower, tol)[0].any(axis=1)
+
+
+def _outline(nozzle, tol):
+    """The nozzle's profile, radii less ``tol``, as segments ``(s,2,2)`` of ``(a, r)`` points:
+    each part's side, and the step between consecutive parts."""
+    parts = nozzle.parts()
+    seg = []
+    for j, (_, a0, a1, r0, r1) in enumerate(parts):
+        seg.append(((a0, r0 - tol), (a1, r1 - tol)))
+        if j + 1 < len(parts):
+            seg.append(((a1, r1 - tol), (a1, parts[j + 1][3] - tol)))
+    return np.array(seg, float)
+
+
+def _margin(nozzle, tips, axes, W, lower, tol):
+    """The largest of :func:`_margins` per query, ``(k,)``."""
+    return _margins(nozzle, tips, axes, W, lower, tol).max(axis=1, initial=0.0)
+
+
+def _margins(nozzle, tips, axes, W, lower, tol):
+    """Per query and point of ``W (k,w,3)``, ``(k,w)``: an angle (radians) by which the
+    query's axis can turn about the tip while the point stays :func:`_inside` the nozzle; 0
+    where it is not inside.
+
+    A point at distance rho from the tip moves by at most rho * phi when the axis turns by
+    phi, and so do its axial height and its distance from the axis; it stays inside while
+    that is less than its distance ``delta`` from the boundary of the region
+    :func:`_inside` tests (the profile shrunk by ``tol``, above ``lower``, below the top): the
+    margin is ``delta / rho`` (0 outside).
+    """
+    k = len(tips)
+    if k > _CHUNK:  # bounded memory
+        return np.concatenate([
+            _margins(nozzle, tips[c : c + _CHUNK], axes[c : c + _CHUNK], W[c : c + _CHUNK],
+                    lower[c : c + _CHUNK], tol)
+            for c in range(0, k, _CHUNK)
+        ])  # fmt: skip
+    inside, a, r = _inside(nozzle, tips, axes, W, lower, tol)
+    if not inside.any():
+        return np.zeros(inside.shape)
+    lo = np.maximum(lower, tol)[:, None] + _EPS
+    delta = np.minimum(a - lo, nozzle.height - tol - _EPS - a)
+    seg = _outline(nozzle, tol)
+    p0, e = seg[:, 0], seg[:, 1] - seg[:, 0]
+    Q = np.stack([a, r], axis=-1)[..., None, :] - p0  # (k,w,s,2)
+    ee = np.einsum("sj,sj->s", e, e)
+    t = np.clip(np.einsum("kwsj,sj->kws", Q, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+    d = np.linalg.norm(Q - t[..., None] * e, axis=-1).min(axis=-1)
+    delta = np.minimum(delta, d) - _EPS
+    rho = np.linalg.norm(W - tips[:, None, :], axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(inside & (delta > 0), delta / rho, 0.0)
+
+
+class _Beads:
+    """Points along the bead pieces of a :class:`PrintedPart` near given points (a witness
+    the part reports lies on a part's face, where its margin is nil; the bead it lies on
+    runs on, deeper inside)."""
+
+    def __init__(self, part, near: int = 4, samples: int = 7):
+        from scipy.spatial import cKDTree
+
+        self.ok = all(hasattr(part, a) for a in ("start", "end", "laid")) and len(part.laid) > 0
+        if self.ok:
+            self.start, self.end = np.asarray(part.start, float), np.asarray(part.end, float)
+            self.laid = np.asarray(part.laid, np.int64)
+            self.tree = cKDTree(0.5 * (self.start + self.end))
+        self.near, self.t = near, np.linspace(0.0, 1.0, samples)
+
+    def around(self, W, when):
+        """``(h, near*samples, 3)`` points on the pieces nearest ``W (h,3)`` laid into points
+        ``<= when (h,)`` (NaN rows for the others)."""
+        h = len(W)
+        if not self.ok or h == 0:
+            return np.full((h, 0, 3), np.nan)
+        _, j = self.tree.query(W, k=self.near)
+        j = j.reshape(h, -1)
+        A, B = self.start[j], self.end[j]  # (h, near, 3)
+        X = A[:, :, None, :] + self.t[None, None, :, None] * (B - A)[:, :, None, :]
+        X[self.laid[j] > np.asarray(when)[:, None]] = np.nan
+        return X.reshape(h, -1, 3)
+
+
+def _reach(nozzle) -> float:
+    """Farthest point of the nozzle from its tip, mm (a point of it moves at most this times
+    the angle when the axis turns about the tip)."""
+    ends = [(a0, r0) for _, a0, _, r0, _ in nozzle.parts()]
+    ends += [(a1, r1) for _, _, a1, _, r1 in nozzle.parts()]
+    return max(math.hypot(a, r) for a, r in ends)
+
+
+def _remember(wit, n_seen, j, w):
+    """Keep the last ``wit.shape[1]`` bead points inside the nozzle per query point, round
+    robin: ``j (h,)`` query points, ``w (h,3)`` their new points (in place)."""
+    if len(j) == 0:
+        return
+    k, n_wit = wit.shape[:2]
+    o = np.argsort(j, kind="stable")
+    j, w = j[o], w[o]
+    rank = np.arange(len(j)) - np.searchsorted(j, j, side="left")
+    cnt = np.bincount(j, minlength=k)
+    keep = rank >= cnt[j] - n_wit
+    slot = (n_seen[j] + rank) % n_wit
+    wit[j[keep], slot[keep]] = w[keep]
+    n_seen += cnt
+
+
+def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, lower, waive=None):
     """First free admissible direction per point, nearest ``target`` (``target`` itself, then
     the sampled cap around ``centre``); NaN rows where none.
 
@@ -372,13 +525,13 @@ def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, low
     # the target itself first, where it lies in the cap
     dirs = np.concatenate([target[:, None, :], dirs], axis=1)
     k, m = dirs.shape[:2]
-    ok = _admissible(dirs, up, outward, params["tilt"], params["over"])
+    ok = _admissible(dirs, up, outward, params["tilt"], params["over"], waive)
     ok[:, 0] &= _angle(target, centre) <= math.radians(params["cap"]) + 1e-12
     tips_all = np.asarray(tp.points, float)[pts]
     if part.platform:
         low = _lowest(nozzle, np.repeat(tips_all, m, 0), dirs.reshape(-1, 3), part.up)
         ok &= (low - part.floor >= -tol).reshape(k, m)
-    cost = np.where(ok, _angle(dirs, target[:, None, :]), np.inf)
+    cost = np.where(ok, _rank(dirs, target, outward, params["over"]), np.inf)
     order = np.argsort(cost, axis=1, kind="stable")
     n_ok = ok.sum(axis=1)
     out = np.full((k, 3), np.nan)
@@ -401,15 +554,7 @@ def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, low
             f, w = _free(part, nozzle, tips_all[pi[q]], cand[q], i, lower[pi[q]], tol)
             free[q] = f
             hit = np.flatnonzero(~f & np.isfinite(w[:, 0]))
-            # remember a few bead points inside per point (round robin)
-            j = pi[q[hit]]
-            o = np.argsort(j, kind="stable")
-            j, wh = j[o], w[hit][o]
-            rank = np.arange(len(j)) - np.searchsorted(j, j, side="left")
-            keep = rank >= np.bincount(j, minlength=k)[j] - n_wit  # the last n_wit per point
-            slot = (n_seen[j] + rank) % n_wit
-            wit[j[keep], slot[keep]] = wh[keep]
-            n_seen += np.bincount(j, minlength=k)
+            _remember(wit, n_seen, pi[q[hit]], w[hit])
         first = np.full(len(open_), -1)
         # the first free column per point (columns are in rank order)
         fi = np.flatnonzero(free)
@@ -426,7 +571,129 @@ def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, low
     return out
 
 
-def _pedestal_need(part, nozzle, tp, pts, centre, up, outward, params, tol, lower):
+def _cube_dirs(face, u, v):
+    """Unit directions through the points ``(u, v)`` in [-1, 1]^2 of cube faces ``face``
+    (0..5: +x, -x, +y, -y, +z, -z)."""
+    ax = face // 2
+    X = np.zeros((len(face), 3))
+    r = np.arange(len(face))
+    X[r, ax] = np.where(face % 2 == 0, 1.0, -1.0)
+    X[r, (ax + 1) % 3] = u
+    X[r, (ax + 2) % 3] = v
+    return _unit(X)
+
+
+def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive, levels):
+    """Search the whole admissible set of each point for a free direction, or prove there is
+    none: ``(found (k,3), proved (k,))``; ``found`` NaN where no free direction was found,
+    ``proved`` True where none exists.
+
+    The sphere of directions is cut into the cells of a cube map (8 per face edge, each
+    split in four per level, ``levels`` levels). Cells wholly outside the admissible set go;
+    each other cell is tested at an admissible direction ``c`` near its centre. A free one is
+    a free admissible direction (the one nearest ``target`` is taken at the level where one
+    is first found). A blocked one blocks every direction within a margin of ``c``: the
+    angle by which the axis can turn while a bead point stays inside the nozzle
+    (:func:`_margin`), or while the nozzle stays below the platform (its depth over
+    :func:`_reach`). A cell the margin covers is proved blocked; the rest are split. A point
+    is proved infeasible when no cell is left; cells left at the last level (the margins
+    shrink to nothing at the edge of a free window narrower than a cell) leave it unproved.
+    """
+    k = len(pts)
+    found = np.full((k, 3), np.nan)
+    proved = np.zeros(k, bool)
+    if k == 0:
+        return found, proved
+    tips_all = np.asarray(tp.points, float)[pts]
+    tilt, over = params["tilt"], params["over"]
+    rule = np.isfinite(outward[:, 0]) & ~np.asarray(waive, bool)
+    out0 = np.nan_to_num(outward)
+    reach = _reach(nozzle)
+    beads = _Beads(part)
+    n0 = 8
+    f, i, j = np.meshgrid(np.arange(6), np.arange(n0), np.arange(n0), indexing="ij")
+    base = np.stack([f.ravel(), i.ravel(), j.ravel()], axis=1)
+    cell_pt = np.repeat(np.arange(k), len(base))
+    face = np.tile(base[:, 0], k)
+    u0 = np.tile(-1.0 + 2.0 * base[:, 1] / n0, k)
+    v0 = np.tile(-1.0 + 2.0 * base[:, 2] / n0, k)
+    h = 2.0 / n0
+    wit = np.full((k, 16, 3), np.nan)
+    n_seen = np.zeros(k, np.int64)
+    open_ = np.ones(k, bool)  # no free direction found yet
+    left = np.zeros(k, bool)  # cells left unproved at the last level
+    for level in range(levels):
+        c = _cube_dirs(face, u0 + h / 2, v0 + h / 2)
+        R = np.zeros(len(face))
+        for du, dv in ((0, 0), (h, 0), (0, h), (h, h)):
+            R = np.maximum(R, _angle(c, _cube_dirs(face, u0 + du, v0 + dv)))
+        q = cell_pt
+        o = out0[q]
+        # cells wholly outside the admissible set
+        cu = _angle(c, up[None, :])
+        co = _angle(c, o)
+        gone = (cu - R > tilt) | (rule[q] & (co - R >= over))
+        keep = ~gone
+        c, R, q, o = c[keep], R[keep], q[keep], o[keep]
+        face, u0, v0 = face[keep], u0[keep], v0[keep]
+        # the admissible direction tested: the centre brought into the tilt cone and, where
+        # the rule holds, out of the cone the rule forbids
+        t = _clamp(c, np.broadcast_to(up, c.shape), np.full(len(c), tilt))
+        r_q = rule[q]
+        if r_q.any():
+            t[r_q] = _clamp(t[r_q], o[r_q], np.full(int(r_q.sum()), over - 1e-9))
+        adm = _admissible(t[:, None, :], up, np.where(r_q[:, None], o, np.nan), tilt, over)[:, 0]
+        reach_c = R + _angle(c, t)  # every direction of the cell lies this near t
+        margin = np.zeros(len(t))
+        if part.platform:
+            low = _lowest(nozzle, tips_all[q], t, part.up) - part.floor
+            margin = np.where(low < -tol, (-tol - low) / reach, 0.0)
+        margin = np.maximum(margin, _margin(nozzle, tips_all[q], t, wit[q], lower[q], tol))
+        # the part is asked where what is known does not cover the cell: it may be free, or
+        # hold a bead point deeper inside
+        ask = np.flatnonzero((margin < reach_c * (1 + 1e-9)) & adm)
+        free = np.zeros(len(t), bool)
+        if len(ask):
+            p, w = part.hits(nozzle, tips_all[q[ask]], t[ask], pts[q[ask]], lower[q[ask]],
+                             tolerance=tol)  # fmt: skip
+            hit = ask[p >= 0]
+            qh = q[hit]
+            X = np.concatenate([w[p >= 0][:, None, :], beads.around(w[p >= 0], pts[qh])], axis=1)
+            mx = _margins(nozzle, tips_all[qh], t[hit], X, lower[qh], tol)
+            best = mx.argmax(axis=1)
+            margin[hit] = np.maximum(margin[hit], mx[np.arange(len(hit)), best])
+            _remember(wit, n_seen, qh, X[np.arange(len(hit)), best])  # the deepest kept
+            # free of beads; and of the platform where no margin came from it
+            free[ask[(p < 0) & (margin[ask] <= 0)]] = True
+        # free admissible: the one nearest the target per point
+        fi = np.flatnonzero(free)
+        if len(fi):
+            cost = _rank(t[fi][:, None, :], target[q[fi]], outward[q[fi]], over)[:, 0]
+            best = np.full(k, np.inf)
+            np.minimum.at(best, q[fi], cost)
+            win = fi[cost <= best[q[fi]]]
+            found[q[win]] = t[win]
+            open_[q[fi]] = False
+        rest = open_[q] & ~(margin >= reach_c * (1 + 1e-9))
+        log.debug("proof level %d: %d cells, %d asked, %d free, %d left", level, len(t), len(ask),
+                  len(fi), int(rest.sum()))  # fmt: skip
+        if level == levels - 1:
+            left[q[rest]] = True
+            break
+        # split the rest in four
+        q, face, u0, v0 = q[rest], face[rest], u0[rest], v0[rest]
+        h /= 2
+        cell_pt = np.repeat(q, 4)
+        face = np.repeat(face, 4)
+        u0 = np.repeat(u0, 4) + np.tile([0.0, h, 0.0, h], len(q))
+        v0 = np.repeat(v0, 4) + np.tile([0.0, 0.0, h, h], len(q))
+        if not len(q):
+            break
+    proved = open_ & ~left
+    return found, proved
+
+
+def _pedestal_need(part, nozzle, tp, pts, centre, up, outward, params, tol, lower, waive=None):
     """Per point, the least depth (mm) the nozzle reaches below the platform over the sampled
     admissible directions that meet no printed bead; NaN where all of them meet one.
 
@@ -438,7 +705,7 @@ def _pedestal_need(part, nozzle, tp, pts, centre, up, outward, params, tol, lowe
     off = copy.copy(part)
     off.platform = False
     target = np.broadcast_to(up, (len(pts), 3)).copy()
-    found = _search(off, nozzle, tp, pts, centre, target, up, outward, params, tol, lower)
+    found = _search(off, nozzle, tp, pts, centre, target, up, outward, params, tol, lower, waive)
     ok = np.isfinite(found[:, 0])
     depth = np.full(len(pts), np.nan)
     if ok.any():
@@ -561,6 +828,8 @@ def repair_orientation(
     max_iter: int = 50,
     platform: bool = True,
     smooth: str = "path",
+    overhang_fallback: bool = True,
+    proof_levels: int = PROOF_LEVELS,
 ) -> RepairResult:
     """Give every colliding point the free admissible direction nearest its Eq. 12 direction,
     bend the path towards it within a turn-rate bound, and repeat (see the module docstring).
@@ -588,6 +857,13 @@ def repair_orientation(
         directions included (they may turn fast themselves); "repaired": only the points near
         repaired ones are bent, each into the cones its nearest repaired (or infeasible)
         neighbours allow
+    overhang_fallback : bool, a boundary point whose Eq. 12 direction already breaks the
+        overhang rule (counted among the Eq. 12 violations) may take a free direction that
+        breaks it too, the one that breaks it least, where no free direction keeps it (the
+        count of violations does not grow)
+    proof_levels : int, refinements of the search over the whole admissible set for points
+        the cap leaves without a free direction (cells of ~11 deg halved per level;
+        :data:`PROOF_LEVELS` ends at ~0.02 deg)
 
     Returns
     -------
@@ -606,6 +882,7 @@ def repair_orientation(
         ("overhang_deg", overhang_deg, 0.0, 180.0),
         ("tilt_limit_deg", tilt_limit_deg, 0.0, 180.0),
         ("max_turn_deg_per_mm", max_turn_deg_per_mm, 1e-6, math.inf),
+        ("proof_levels", proof_levels, 1, 12),
     ):
         if not (isinstance(val, int | float) and lo <= val <= hi):
             raise InputError(f"{name}: must be in [{lo}, {hi}], got {val!r}")
@@ -639,6 +916,11 @@ def repair_orientation(
     lower_all = np.asarray(tp.thickness, float)
     S = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(tp.points, axis=0), axis=1))]
 
+    # boundary points whose Eq. 12 direction breaks the overhang rule already
+    waive = np.zeros(n, bool)
+    if overhang_fallback:
+        waive[has_out] = _angle(D0[has_out], OUT[has_out]) >= params["over"]
+
     def inadmissible(idx, D):
         ok = _admissible(D[idx][:, None, :], up, OUT[idx], params["tilt"], params["over"])[:, 0]
         was = _admissible(D0[idx][:, None, :], up, OUT[idx], params["tilt"], params["over"])[:, 0]
@@ -647,6 +929,7 @@ def repair_orientation(
     D = D0.copy()
     fixed = np.zeros(n, bool)
     infeasible = np.zeros(n, bool)
+    unproved = np.zeros(n, bool)  # no free direction found, none proved absent
     bad = np.flatnonzero(before.hit & tested)
     targets = D0[bad]
     again = np.zeros(0, np.int64)  # repaired points searched again (they had a free direction)
@@ -657,20 +940,33 @@ def repair_orientation(
         if len(bad):
             found = _search(
                 part, nozzle, tp, bad, N[bad], targets, up, OUT[bad], params, tolerance,
-                lower_all[bad],
+                lower_all[bad], waive[bad],
             )  # fmt: skip
             none = np.isnan(found[:, 0])
             keep = none & np.isin(bad, again)  # no better one: the free one it had stays
             fixed[bad[keep]] = True
-            infeasible[bad[none & ~keep]] = True
+            # none in the cap: the whole admissible set is searched, or proved blocked
+            hard = np.flatnonzero(none & ~keep)
+            if len(hard):
+                h = bad[hard]
+                wide, proof = _prove(
+                    part, nozzle, tp, h, targets[hard], up, OUT[h], params, tolerance,
+                    lower_all[h], waive[h], proof_levels,
+                )  # fmt: skip
+                ok = np.isfinite(wide[:, 0])
+                found[hard[ok]] = wide[ok]
+                none[hard[ok]] = False
+                infeasible[h[proof]] = True
+                unproved[h[~ok & ~proof]] = True
             got = bad[~none]
             D[got] = found[~none]
             fixed[got] = True
         # infeasible points keep their direction and hold their neighbours like repaired ones
+        held = fixed | infeasible | unproved
         if smooth == "path":
-            D_new = _smooth_path(D0, D, fixed | infeasible, np.diff(S), rate)
+            D_new = _smooth_path(D0, D, held, np.diff(S), rate)
         else:
-            D_new = _smooth(D0, D, fixed | infeasible, S, rate)
+            D_new = _smooth(D0, D, held, S, rate)
         moved = np.flatnonzero(_angle(D_new, D) > 1e-9)
         D = D_new
         # what moved is checked again: points that now collide or break a rule come next
@@ -721,13 +1017,16 @@ def repair_orientation(
     repaired = np.flatnonzero(hit_before & ~after.hit)
     inf = np.flatnonzero(infeasible & after.hit)
     # what blocks the infeasible points: the platform, the overhang rule or the part
+    # (sampled over the whole sphere within the tilt limit, as the proof searched it)
+    diag = {**params, "cap": 180.0}
     pedestal = np.full(len(inf), np.nan)
     if part.platform:
         pedestal = _pedestal_need(
-            part, nozzle, tp, inf, N[inf], up, OUT[inf], params, tolerance, lower_all[inf]
-        )
+            part, nozzle, tp, inf, N[inf], up, OUT[inf], diag, tolerance, lower_all[inf],
+            waive[inf],
+        )  # fmt: skip
     rest = np.flatnonzero(~np.isfinite(pedestal))
-    no_rule = {**params, "over": math.pi + 1e-9}
+    no_rule = {**diag, "over": math.pi + 1e-9}
     free_no_rule = _search(
         part, nozzle, tp, inf[rest], N[inf[rest]], D0[inf[rest]], up, OUT[inf[rest]], no_rule,
         tolerance, lower_all[inf[rest]],
@@ -736,6 +1035,7 @@ def repair_orientation(
     overhang_bound[rest] = np.isfinite(free_no_rule[:, 0])
     t2 = time.perf_counter()
     unresolved = np.flatnonzero(after.hit & ~infeasible)
+    unproved_pts = np.flatnonzero(after.hit & unproved & ~infeasible)
     changed = np.flatnonzero(_angle(D_final, D0) > 1e-9)
     near = np.zeros(max(n - 1, 0), bool)
     if len(changed):
@@ -759,6 +1059,7 @@ def repair_orientation(
         repaired=repaired,
         infeasible=inf,
         unresolved=unresolved,
+        unproved=unproved_pts,
         infeasible_layer=np.asarray(tp.layer)[inf],
         infeasible_points=np.asarray(tp.points)[inf],
         changed=changed,

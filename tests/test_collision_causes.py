@@ -9,7 +9,7 @@ import pytest
 from conftest import make_toolpath
 from curvelab.collision import Nozzle, PrintedPart, check_collisions
 from curvelab.errors import InputError
-from curvelab.repair import repair_orientation
+from curvelab.repair import _angle, repair_orientation
 from curvelab.toolpath import PathGeometry
 from curvelab.toolpath.paths import reorder_print
 
@@ -57,16 +57,52 @@ def test_a_point_only_the_platform_blocks_needs_a_pedestal_that_tall():
 def test_a_point_the_overhang_rule_alone_blocks_is_overhang_bound():
     # the slim nozzle beside the wall must lean away from it; an outward normal towards the
     # wall with a 90 deg rule allows only upright or wall-ward directions, which all collide
+    # (the wall floats: a tilt limit of 90 deg keeps the nozzle from reaching under it)
     tp = wall_and_line(1.5)
     line = np.flatnonzero(tp.layer == 100)
     out = np.full((len(tp), 3), np.nan)
     out[line] = [-1.0, 0.0, 0.0]
-    kw = {"platform": False, "outward": out}
-    res = repair_orientation(tp, SLIM, overhang_deg=90.0, **kw)
+    kw = {"platform": False, "outward": out, "tilt_limit_deg": 90.0}
+    # upright already breaks a 90 deg rule: without the fallback the rule binds
+    res = repair_orientation(tp, SLIM, overhang_deg=90.0, overhang_fallback=False, **kw)
     assert len(res.infeasible) >= len(line) - 2
     assert (res.cause() == "overhang").all() and len(res.part_bound) == 0
     free = repair_orientation(tp, SLIM, overhang_deg=180.0, **kw)
     assert free.hits_after == 0 and len(free.infeasible) == 0
+
+
+def test_the_overhang_fallback_breaks_the_rule_least_and_never_raises_the_count():
+    # as above: every free direction leans away from the wall (+x), against a 90 deg rule
+    # towards it. Half the line has an outward normal that upright breaks (-x: 90 deg), the
+    # other half one that upright keeps (tilted up by 40 deg)
+    tp = wall_and_line(1.5)
+    line = np.flatnonzero(tp.layer == 100)
+    broken, kept = line[: len(line) // 2], line[len(line) // 2 :]
+    out = np.full((len(tp), 3), np.nan)
+    out[broken] = [-1.0, 0.0, 0.0]
+    t = np.radians(40.0)
+    out[kept] = [-np.cos(t), 0.0, np.sin(t)]
+    kw = {"platform": False, "outward": out, "overhang_deg": 90.0, "tilt_limit_deg": 90.0}
+    res = repair_orientation(tp, SLIM, **kw)
+    ang = np.degrees(_angle(res.directions, np.nan_to_num(out)))
+    # the points whose upright direction breaks the rule are repaired, breaking it too
+    assert set(broken.tolist()) <= set(res.repaired.tolist())
+    assert (ang[broken] >= 90).all()
+    # the least: a lean 5 deg smaller (the rule broken less) collides at most points
+    lean = np.degrees(_angle(res.directions[broken], UP)) - 5.0
+    assert (lean > 0).all()
+    a = np.radians(lean)
+    less = np.stack([np.sin(a), np.zeros(len(a)), np.cos(a)], axis=1)
+    part = PrintedPart(tp, platform=False)
+    p, _ = part.hits(SLIM, tp.points[broken], less, broken, tp.thickness[broken])
+    assert (p >= 0).mean() > 0.8
+    # the others keep the rule: repaired within it where a free direction keeps it, never
+    # given one that breaks it
+    assert (ang[kept] < 90).all()
+    assert res.overhang_after <= res.overhang_before == len(broken)
+    off = repair_orientation(tp, SLIM, overhang_fallback=False, **kw)
+    assert set(broken.tolist()) - set(off.repaired.tolist())  # the fallback freed them
+    assert (off.cause() == "overhang").all()
 
 
 def test_a_point_in_a_slot_is_part_bound():
