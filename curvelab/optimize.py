@@ -872,6 +872,10 @@ class RefineParams:
         this factor of the geodesic field's estimate (the VE estimate is within a few per cent
         of the full metric; the V_U estimate is not used: it is what the GA exploited)
     screen_per_full : int >= 1, at most this many sliced screens per full evaluation
+    keep_level : bool, value steps have zero mean over a child's active centres, so a step
+        changes the field's shape, not its level: a uniform change of all weights only trades
+        VE against V_U through the layer count (kitten, free layer budget, 24 children of plain
+        steps: 19 had more layers, lower VE and higher V_U, none better by the sum)
     """
 
     full_evals: int = 100
@@ -883,6 +887,7 @@ class RefineParams:
     sigma_max: float = 0.6
     ve_screen: float = 1.02
     screen_per_full: int = 4
+    keep_level: bool = True
 
     def __post_init__(self):
         for name, least in (("full_evals", 0), ("children", 1), ("parents", 1),
@@ -901,11 +906,12 @@ class RefineParams:
 
 
 def _children(ev: Evaluator, parents: list, n: int, sigma: float, sigma_pos: float,
-              rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+              rng: np.random.Generator, keep_level: bool = False) -> np.ndarray:  # fmt: skip
     """``n`` children of ``parents`` (best first): a parent drawn with weight ``mu - rank``,
     half of the time crossed slot by slot with another one (a centre keeps its location, value
-    and width together), then Gaussian steps on every value / width gene and, with probability
-    1/4 per slot, on the centre's location; clipped to the bounds."""
+    and width together), then Gaussian steps on every value / width gene (``keep_level``: the
+    value steps less their mean over the active centres) and, with probability 1/4 per slot, on
+    the centre's location; clipped to the bounds."""
     mu = len(parents)
     w = np.arange(mu, 0, -1, dtype=float)
     w /= w.sum()
@@ -920,7 +926,11 @@ def _children(ev: Evaluator, parents: list, n: int, sigma: float, sigma_pos: flo
             y = parents[rng.choice(mu, p=w)]
             take = np.repeat(rng.random(n_slots) < 0.5, slot)
             x[off:] = np.where(take, y[off:], x[off:])
-        x[vals] += sigma * rng.standard_normal(len(vals))
+        step = sigma * rng.standard_normal(len(vals))
+        if keep_level:
+            k = ev.n_centres(x)
+            step[:k] -= step[:k].mean()
+        x[vals] += step
         if slot == 5:
             x[vals + 1] += sigma * rng.standard_normal(len(vals))
         move = rng.random(n_slots) < 0.25
@@ -1015,7 +1025,8 @@ def refine_by_full_metric(
             parents = [x for x, _ in sorted(pool, key=key)[: rp.parents]]
             chosen = []
             for _ in range(3):  # up to three screening rounds per generation
-                cand = _children(ev, parents, 2 * want, sigma, sigma * ratio, rng)
+                cand = _children(ev, parents, 2 * want, sigma, sigma * ratio, rng,
+                                 rp.keep_level)  # fmt: skip
                 seen = {ev.design_key(c) for c in chosen}
                 fresh = []
                 for c in cand:

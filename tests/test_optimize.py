@@ -568,11 +568,13 @@ def test_design_key_is_equal_exactly_for_equal_fields(ev):
 
 class _Analytic:
     """An executor whose "full" and "sliced" objectives are a known quadratic of the log centre
-    values: VE = 100 (1 + mean((v - a)^2) - mean(a^2)), V_U = 10 VE, minimum at v = a (VE 91),
-    the geodesic field (v = 0) at VE 100. ``bad`` makes every non-geodesic design VE 200."""
+    values: VE = 100 (1 + mean((v - a)^2) - mean(a^2)), V_U = 10 VE, minimum at v = a (VE 91
+    for a = +-0.3 alternating: a change of shape, zero mean), the geodesic field (v = 0) at
+    VE 100. ``bad`` makes every non-geodesic design VE 200."""
 
-    def __init__(self, ev, a=0.3, bad=False):
-        self.ev, self.a, self.bad, self.calls = ev, a, bad, []
+    def __init__(self, ev, a=None, bad=False):
+        a = np.resize([0.3, -0.3], ev.params.nb[1]) if a is None else a
+        self.ev, self.a, self.bad, self.calls = ev, np.asarray(a, float), bad, []
 
     def __call__(self):
         return self
@@ -580,7 +582,7 @@ class _Analytic:
     def score(self, x, objective):
         _, vals, _ = self.ev.decode_slots(x)
         v = np.log(vals)
-        ve = 100.0 * (1 + np.mean((v - self.a) ** 2) - self.a**2)
+        ve = 100.0 * (1 + np.mean((v - self.a) ** 2) - np.mean(self.a**2))
         ve = 200.0 if self.bad and np.any(v != 0) else ve
         return Scores(VE=ve, VU=10 * ve, VO=0.0, SE=0.0, n_layers=10, thickness_violation=0.0,
                       source=objective, n_thickness_violations=0.0)  # fmt: skip
@@ -601,7 +603,7 @@ def _analytic_cache(ev, exe):
 
 def test_full_stage_closes_most_of_the_gap_on_a_known_quadratic(part):
     """(mu + lambda) on the full metric: from one seed near the geodesic field, 60 evaluations
-    bring VE from 100 towards the optimum 91 (measured: 91.26, 97 % of the gap closed)."""
+    bring VE from 100 towards the optimum 91 (measured: 91.12, 99 % of the gap closed)."""
     from curvelab.optimize import RefineParams, refine_by_full_metric
 
     e = Evaluator(part, OptimizeParams(nb=(4, 4), pop_size=8, n_gen=1, layer_budget=None))
@@ -609,7 +611,7 @@ def test_full_stage_closes_most_of_the_gap_on_a_known_quadratic(part):
     cache = _analytic_cache(e, exe)
     rng = np.random.default_rng(0)
     seed = e.geodesic_x(rng)
-    seed[e.value_genes] = 0.05
+    seed[e.value_genes] = 0.05 * exe.a / 0.3
     rp = RefineParams(full_evals=60, children=6)
     X, F, hist = refine_by_full_metric(e, cache, [seed], rp)
     assert cache.n_requested("full") == 60 and len(X) == 59  # the seed counts as one
@@ -619,6 +621,21 @@ def test_full_stage_closes_most_of_the_gap_on_a_known_quadratic(part):
     assert all(a["best_total"] >= b["best_total"] for a, b in zip(hist, hist[1:], strict=False))
     # every design scored once: the executor saw each distinct design a single time
     assert sum(n for o, n in exe.calls if o == "full") == 60
+
+
+def test_level_keeping_steps_change_the_shape_not_the_mean(part):
+    from curvelab.optimize import _children
+
+    e = Evaluator(part, OptimizeParams(nb=(4, 4), pop_size=8, n_gen=1, layer_budget=None))
+    x = e.geodesic_x(np.random.default_rng(0))
+    x[e.value_genes] = [0.1, -0.2, 0.0, 0.3]
+    rng = np.random.default_rng(1)
+    kept = _children(e, [x], 50, 0.1, 0.0, rng, keep_level=True)
+    plain = _children(e, [x], 50, 0.1, 0.0, rng, keep_level=False)
+    m0 = x[e.value_genes].mean()
+    np.testing.assert_allclose(kept[:, e.value_genes].mean(axis=1), m0, atol=1e-12)
+    assert np.std(plain[:, e.value_genes].mean(axis=1) - m0) > 0.02  # sigma / sqrt(4) = 0.05
+    assert np.std(kept[:, e.value_genes] - x[e.value_genes]) > 0.05  # the shape does move
 
 
 def test_full_stage_returns_the_geodesic_field_when_nothing_beats_it(part):
