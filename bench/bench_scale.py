@@ -16,8 +16,8 @@ that the peak memory is that run's own, this prints:
   ``orient="fixed"``, no collision check, ``contour_mesh="split"``), s;
 * ``rss``: peak RSS, MB.
 
-The pipeline stages are also timed in CPU seconds (``layers_cpu`` ...; their exponents are
-printed too: on a shared machine they move less with the load than wall seconds).
+Every stage is also timed in CPU seconds (``setup_cpu`` ... ``toolpath_cpu``; their exponents
+are printed too: on a shared machine they move less with the load than wall seconds).
 
 ``layers``, ``metrics`` and ``toolpath`` are measured with the first solver only (the geodesic
 field's layers do not depend on it beyond round-off) and are reported as the "pipeline" rows.
@@ -72,13 +72,15 @@ def mesh_file(target: int) -> Path:
     return p
 
 
-def _median_time(fn, repeats=3):
-    times = []
+def _median_time(fn, repeats=3) -> tuple[float, float]:
+    """Median wall and CPU seconds of ``fn()`` over ``repeats`` calls."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        c, t = time.process_time(), time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def run_one(path: str, solver: str, with_layers: bool = True) -> dict:
@@ -94,19 +96,19 @@ def run_one(path: str, solver: str, with_layers: bool = True) -> dict:
     mesh = TetMesh(d["V"], d["T"], up=d["up"])
     base = find_base(mesh)
     out = {"n_tets": int(mesh.n_tets), "solver": solver}
-    t = time.perf_counter()
+    c, t = time.process_time(), time.perf_counter()
     s = FieldSolver(mesh, base, solver=solver)
-    out["setup"] = time.perf_counter() - t
-    t = time.perf_counter()
+    out["setup"], out["setup_cpu"] = time.perf_counter() - t, time.process_time() - c
+    c, t = time.process_time(), time.perf_counter()
     s.heat_direction()
-    out["heat"] = time.perf_counter() - t
+    out["heat"], out["heat_cpu"] = time.perf_counter() - t, time.process_time() - c
     w = np.random.default_rng(0).uniform(0.5, 2.0, mesh.n_tets)
     f = s.field(w)
     repeats = 1 if solver == "amg" else 3  # an AMG-CG solve is as long as a factorisation
-    out["field"] = _median_time(lambda: s.field(w), repeats)
+    out["field"], out["field_cpu"] = _median_time(lambda: s.field(w), repeats)
     b = s.divergence(s.heat_direction() * w[:, None])[s.interior]
     floor = getattr(s._poisson_lu, "v_cycle", s.solve_floor)
-    out["floor"] = _median_time(lambda: floor(b))
+    out["floor"], out["floor_cpu"] = _median_time(lambda: floor(b))
     geo = s.field()
     out["n_layers"] = 0
     for st in PIPELINE_STAGES:
@@ -242,7 +244,8 @@ def main(argv=None):
     results, pipeline = stored_results(None)  # every solver stored, this run's and earlier ones
 
     print("\ngrowth exponents (consecutive sizes; least squares over all | from 300k on):")
-    tables = [(s, rows, SOLVER_STAGES + ("rss",)) for s, rows in results.items()]
+    solver_cpu = tuple(st + "_cpu" for st in SOLVER_STAGES)
+    tables = [(s, rows, SOLVER_STAGES + solver_cpu + ("rss",)) for s, rows in results.items()]
     cpu = tuple(st + "_cpu" for st in PIPELINE_STAGES)  # CPU s: steadier on a shared machine
     tables.append(("pipeline", pipeline, PIPELINE_STAGES + cpu + ("rss",)))
     worse = []
@@ -253,7 +256,7 @@ def main(argv=None):
         print(f"  {name}: sizes " + ", ".join(f"{k / 1e3:.0f}k" for k in m))
         late = beyond(rows, stages)
         for st in stages:
-            if not all(np.isfinite(r[st]) for r in rows):
+            if not all(np.isfinite(r.get(st, float("nan"))) for r in rows):
                 continue
             pair, fit = exponents(m, [r[st] for r in rows])
             tail = f" | {late[st]:.2f}" if st in late else ""
@@ -262,7 +265,7 @@ def main(argv=None):
                 + " ".join(f"{e:.2f}" for e in pair)
                 + f" | {fit:.2f}{tail}"
             )
-            if st != "rss" and st != "floor" and late.get(st, 0.0) > LINEAR_ENOUGH:
+            if st not in ("rss", "floor", "floor_cpu") and late.get(st, 0.0) > LINEAR_ENOUGH:
                 worse.append(f"{name} {st} ({late[st]:.2f})")
     print(
         f"  stages above tets^{LINEAR_ENOUGH} beyond 300k: "
