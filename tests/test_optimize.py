@@ -361,6 +361,9 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     assert "--eps-range: expected LO-HI" in capsys.readouterr().err
     assert main(["optimize", "x.tet", "--eps-range", "9-2", "--out", str(tmp_path / "o")]) == 2
     assert "eps_range: need 0 < lo < hi" in capsys.readouterr().err
+    assert main(["optimize", "x.tet", "--full-evals", "-1", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "--full-evals: expected an integer >= 0, got -1" in err and err.count("\n") == 1
 
 
 def test_layer_budget_keeps_the_geodesic_height_and_the_design_reproduces_it(ev, part):

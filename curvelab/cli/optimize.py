@@ -218,6 +218,8 @@ def cmd_optimize(args) -> int:
     from curvelab.outputs import atomic_dir
 
     out = Path(args.out)
+    if args.full_evals < 0:
+        raise InputError(f"--full-evals: expected an integer >= 0, got {args.full_evals}")
     params, mp = params_from_args(args)
     where = {"kind": "optimize", "inputs": [args.model], "overwrite": args.overwrite}
     check_output(out, **where)
@@ -225,8 +227,6 @@ def cmd_optimize(args) -> int:
     mesh = load_model_from_args(args)
     if source is None:
         ckpt.unlink(missing_ok=True)  # a stale checkpoint of an earlier, killed run
-    if args.full_evals < 0:
-        raise InputError(f"--full-evals: expected an integer >= 0, got {args.full_evals}")
     run = optimize_model(
         mesh, params, metric_params=mp, rerank=args.rerank, refine=args.full_evals,
         workers=args.workers, dask=args.dask, checkpoint=ckpt, resume=source or False,
