@@ -455,9 +455,12 @@ def _margins(nozzle, tips, axes, W, lower, tol):
 
 
 class _Beads:
-    """Points along the bead pieces of a :class:`PrintedPart` near given points (a witness
-    the part reports lies on a part's face, where its margin is nil; the bead it lies on
-    runs on, deeper inside)."""
+    """Points along the bead pieces of a :class:`PrintedPart` near a witness and near the
+    nozzle's axis: the witness the part reports lies on the face of the highest part it
+    meets, where its margin is nil, while the bead runs on inside, and beads near the axis lie
+    deep inside whatever part holds them."""
+
+    AXIS = (1.0, 2.5, 4.0, 7.0, 11.0, 16.0, 24.0, 34.0, 44.0)  # heights on the axis, mm
 
     def __init__(self, part, near: int = 4, samples: int = 7):
         from scipy.spatial import cKDTree
@@ -469,13 +472,17 @@ class _Beads:
             self.tree = cKDTree(0.5 * (self.start + self.end))
         self.near, self.t = near, np.linspace(0.0, 1.0, samples)
 
-    def around(self, W, when):
-        """``(h, near*samples, 3)`` points on the pieces nearest ``W (h,3)`` laid into points
-        ``<= when (h,)`` (NaN rows for the others)."""
+    def around(self, W, when, tips, axes):
+        """Points on the pieces nearest ``W (h,3)`` and nearest the axis ``axes (h,3)`` from
+        ``tips (h,3)`` (at :attr:`AXIS` heights), those laid into points ``<= when (h,)``
+        (NaN rows for the others), ``(h, p, 3)``."""
         h = len(W)
         if not self.ok or h == 0:
             return np.full((h, 0, 3), np.nan)
-        _, j = self.tree.query(W, k=self.near)
+        a = np.asarray(self.AXIS)
+        Q = np.concatenate([W[:, None, :], tips[:, None, :] + a[None, :, None] * axes[:, None, :]],
+                           axis=1)  # fmt: skip
+        _, j = self.tree.query(Q.reshape(-1, 3), k=self.near)
         j = j.reshape(h, -1)
         A, B = self.start[j], self.end[j]  # (h, near, 3)
         X = A[:, :, None, :] + self.t[None, None, :, None] * (B - A)[:, :, None, :]
@@ -658,7 +665,9 @@ def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive
                              tolerance=tol)  # fmt: skip
             hit = ask[p >= 0]
             qh = q[hit]
-            X = np.concatenate([w[p >= 0][:, None, :], beads.around(w[p >= 0], pts[qh])], axis=1)
+            wh = w[p >= 0]
+            near = beads.around(wh, pts[qh], tips_all[qh], t[hit])
+            X = np.concatenate([wh[:, None, :], near], axis=1)
             mx = _margins(nozzle, tips_all[qh], t[hit], X, lower[qh], tol)
             best = mx.argmax(axis=1)
             margin[hit] = np.maximum(margin[hit], mx[np.arange(len(hit)), best])

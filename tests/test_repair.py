@@ -160,9 +160,11 @@ def test_a_point_in_a_narrow_slot_is_infeasible_not_repaired():
     assert res.hits_after == len(res.infeasible) + len(res.unresolved)
     assert np.array_equal(res.infeasible_layer, tp.layer[res.infeasible])
     assert np.allclose(res.infeasible_points, tp.points[res.infeasible])
-    # every admissible sampled direction of an infeasible point collides
+    assert len(res.unresolved) == 0  # all proved
+    # every direction within the tilt limit (120 deg; sampled at 3 deg) of an infeasible
+    # point collides
     i = res.infeasible[len(res.infeasible) // 2]
-    C = cap_directions(60, 5)
+    C = cap_directions(120, 3)
     part = PrintedPart(tp, platform=False)
     p, _ = part.hits(
         Nozzle(),
@@ -286,3 +288,71 @@ def test_the_smoothing_fronts_give_the_sequential_clamp(seed):
     got = _smooth_path(D0, Df, fixed, L, rate)
     assert np.allclose(got, _sequential_smooth(D0, Df, fixed, L, rate), atol=1e-12)
     assert np.allclose(got[fixed], Df[fixed])
+
+
+def test_the_margin_is_the_depth_over_the_distance_and_keeps_the_point_inside():
+    from curvelab.repair import _inside, _margins
+
+    nz = Nozzle()
+    tol = 0.1
+    tip, axis, lower = np.zeros((1, 3)), np.array([[0.0, 0, 1.0]]), np.array([0.5])
+    # on the axis 10 mm up (in the heater block, 5 to 16.5 mm): the nearest edge of the
+    # profile is the hex's top corner (a = 5, r = 4.05 - tol)
+    m = _margins(nz, tip, axis, np.array([[[0.0, 0.0, 10.0]]]), lower, tol)[0, 0]
+    assert m == pytest.approx(math.hypot(5.0, 4.05 - tol) / 10.0, abs=1e-5)
+    # outside: none
+    assert _margins(nz, tip, axis, np.array([[[20.0, 0.0, 10.0]]]), lower, tol)[0, 0] == 0
+    # random points: turning the axis by a little less than the margin keeps every one inside
+    rng = np.random.default_rng(0)
+    W = rng.uniform([-14, -14, 0], [14, 14, 48], (4000, 3))
+    M = _margins(nz, np.zeros((len(W), 3)), np.tile(axis, (len(W), 1)), W[:, None, :],
+                 np.full(len(W), 0.5), tol)[:, 0]  # fmt: skip
+    ins = M > 0
+    assert ins.sum() > 500
+    origin, up = np.zeros((len(W), 3)), np.tile(axis, (len(W), 1))
+    low = np.full(len(W), 0.5)
+    assert np.array_equal(ins, _inside(nz, origin, up, W[:, None, :], low, tol)[0][:, 0])
+    for _ in range(4):
+        turn = rng.normal(size=(ins.sum(), 3))
+        turn -= turn[:, 2:] * [0, 0, 1.0]
+        turn /= np.linalg.norm(turn, axis=1, keepdims=True)
+        phi = 0.999 * M[ins]
+        A = np.cos(phi)[:, None] * [0, 0, 1.0] + np.sin(phi)[:, None] * turn
+        still = _inside(nz, np.zeros((len(A), 3)), A, W[ins][:, None, :],
+                        np.full(len(A), 0.5), tol)[0][:, 0]  # fmt: skip
+        assert still.all()
+
+
+def wall_and_floor_leaning_in(lean_deg: float = 75.0):
+    """A long 20 mm wall at x = 0 (printed sideways), then a floor line at x = 3 whose layer
+    normal (and Eq. 12 direction) leans ``lean_deg`` into the wall."""
+    zs = np.arange(0.5, 20.01, 0.5)
+    lines = [_line([0, -40, z], [0, 40, z], 1.0) for z in zs] + [_line([3, -5, 0.5], [3, 5, 0.5])]
+    a = -math.radians(lean_deg)
+    dirs = [np.array([1.0, 0, 0])] * len(zs) + [np.array([math.sin(a), 0, math.cos(a)])]
+    return _stack(lines, list(range(len(zs))) + [100], dirs)
+
+
+def test_a_point_needing_more_than_the_cap_is_freed_by_the_wider_search():
+    tp = wall_and_floor_leaning_in(75.0)
+    floor = np.flatnonzero(tp.layer == 100)
+    kw = {"platform": False, "tilt_limit_deg": 90.0}
+    # every sampled direction of the 60 deg cap around the normal collides
+    i = floor[len(floor) // 2]
+    C = cap_directions(60, 5)
+    N = tp.directions[i]
+    from curvelab.repair import _frame
+
+    u, v = _frame(N[None])
+    dirs = C[:, :1] * u + C[:, 1:2] * v + C[:, 2:3] * N
+    dirs = dirs[dirs[:, 2] >= 0]  # within the tilt limit
+    part = PrintedPart(tp, platform=False)
+    p, _ = part.hits(SLIM, np.repeat(tp.points[i : i + 1], len(dirs), 0), dirs,
+                     np.full(len(dirs), i), np.full(len(dirs), tp.thickness[i]))  # fmt: skip
+    assert (p >= 0).all()
+    # the search over the whole admissible set frees the floor: upright is 75 deg away
+    res = repair_orientation(tp, SLIM, **kw)
+    assert res.hits_after == 0 and len(res.infeasible) == 0 and len(res.unresolved) == 0
+    assert set(floor.tolist()) <= set(res.repaired.tolist())
+    assert (np.degrees(_angle(res.directions[floor], tp.directions[floor])) > 60).all()
+    assert res.max_turn_deg_per_mm <= 10 * (1 + 1e-6)
