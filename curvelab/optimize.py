@@ -97,6 +97,7 @@ __all__ = [
     "FineCache",
     "RefineParams",
     "refine_by_full_metric",
+    "refine_choice",
     "fine_key",
     "full_rank_key",
     "pareto_front_data",
@@ -611,6 +612,31 @@ class FineCache:
         for x, sc in entries:
             self._put(np.asarray(x, dtype=float), sc)
 
+    @classmethod
+    def on_pool(cls, ev: Evaluator, workers: int = 1, dask=None) -> FineCache:
+        """A cache on a pool of its own (started on first use, closed by :meth:`close`)."""
+        lazy = _LazyExecutor(ev, workers=workers, dask=dask)
+        cache = cls(ev, lazy, workers=workers)
+        cache._own = lazy
+        return cache
+
+    def close(self) -> None:
+        """Close the pool of a cache made by :meth:`on_pool` (a given executor is left open)."""
+        own = getattr(self, "_own", None)
+        if own is not None:
+            own.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def set_baseline(self, full: Scores) -> None:
+        """Record the geodesic field's full scores when known already (not measured again)."""
+        if self.known(self.geodesic_x(), "full") is None and full.finite:
+            self._put(self.geodesic_x(), replace(full, source="full"))
+
     def _put(self, x: np.ndarray, sc: Scores) -> None:
         self._scores[(sc.source, self.ev.design_key(x))] = sc
         self.entries.append((x, sc))
@@ -672,8 +698,8 @@ def _cache_for(ev: Evaluator, cache, workers: int):
     """``(cache, close)``: the given cache, or one on a pool of its own (closed by ``close``)."""
     if cache is not None:
         return cache, (lambda: None)
-    lazy = _LazyExecutor(ev, workers=workers)
-    return FineCache(ev, lazy, workers=workers), lazy.close
+    cache = FineCache.on_pool(ev, workers)
+    return cache, cache.close
 
 
 def full_scores_of(ev: Evaluator, X: list, baseline: Scores | None = None, *, workers: int = 1,
@@ -823,6 +849,8 @@ def choose_by_full_metric(
     t0 = time.perf_counter()
     cache, close = _cache_for(ev, cache, workers)
     try:
+        if baseline is not None:
+            cache.set_baseline(baseline)
         base_full = baseline if baseline is not None else cache.baseline("full")
         screen = 4 * k if screen is None else int(screen)
         sliced = {}
@@ -1071,6 +1099,56 @@ def refine_by_full_metric(
     return X_out, F_out, rows
 
 
+def refine_choice(
+    ev: Evaluator,
+    result: OptimizeResult,
+    first: FullChoice,
+    cache: FineCache | None = None,
+    refine: RefineParams | None = None,
+    *,
+    workers: int = 1,
+    progress: bool | None = None,
+    history: list | None = None,
+    on_generation=None,
+) -> FullChoice:
+    """The full-metric stage after a re-rank (``first``, from :func:`choose_by_full_metric`
+    with the same ``cache``), and the final choice among every design either scored: the best
+    by :func:`full_rank_key` if acceptable, else the geodesic field. ``first`` is kept as the
+    result's ``rerank``; the chosen design's layers and metrics are measured.
+
+    ``cache``: the run's :class:`FineCache` (None: one on a pool of ``workers`` processes made
+    for this call; a re-rank made with another cache is scored again, from that cache's answers
+    only if it is the same). What ``curvelab tables`` needs after its re-rank.
+    """
+    refine = refine or RefineParams()
+    t1 = time.perf_counter()
+    cache, close = _cache_for(ev, cache, workers)
+    try:
+        X0 = list(first.X)
+        cache.set_baseline(first.baseline)
+        Xs, Fs, hist = refine_by_full_metric(ev, cache, X0, refine, progress=progress,
+                                             history=history,
+                                             on_generation=on_generation)  # fmt: skip
+        X_all = X0 + Xs
+        F_all = cache.scores(X_all, "full")
+        base_full = first.baseline
+        p = ev.params
+        rr = [dict(r) for r in first.candidates]
+        for i, (x, f) in enumerate(zip(Xs, Fs, strict=True)):
+            s = cache.known(x, "sliced") or ev.evaluate(x)[2]
+            row = _candidate_row(len(X0) + i, s, f, full_acceptable(f, base_full, p), "full")
+            row["thickness_violations_sliced"] = s.n_thickness_violations
+            rr.append(row)
+        for row in rr:
+            row["chosen"] = False
+        return _choose_among(ev, result, X_all, F_all, rr, base_full, workers=workers,
+                             measure=True, t0=t1, screened=first.screened,
+                             n_full=cache.n_requested("full"), rerank=first,
+                             refine_history=hist)  # fmt: skip
+    finally:
+        close()
+
+
 def _moved(ev: Evaluator, a: FullChoice, b: FullChoice) -> dict:
     """How far choice ``b`` (after the full-metric stage) moved from choice ``a`` (the re-rank
     alone): full-metric ratios, and the RMS over tets of the change of the log weight the
@@ -1253,30 +1331,13 @@ def optimize_model(
                                seconds_optimize=seconds, rerank=k, resumed=bool(resume),
                                refine=refine)  # fmt: skip
         t1 = time.perf_counter()
-        rr = list(first.candidates)
-        X0 = list(first.X)
 
         def on_gen(rows):
             fhist[:] = rows
             save(cache.entries, rows)
 
-        Xs, Fs, hist = refine_by_full_metric(ev, cache, X0, refine, progress=progress,
-                                             history=fhist, on_generation=on_gen)  # fmt: skip
-        X_all = X0 + Xs
-        F_all = cache.scores(X_all, "full")
-        base_full = cache.baseline("full")
-        p = ev.params
-        for i, (x, f) in enumerate(zip(Xs, Fs, strict=True)):
-            s = cache.known(x, "sliced") or ev.evaluate(x)[2]
-            row = _candidate_row(len(X0) + i, s, f, full_acceptable(f, base_full, p), "full")
-            row["thickness_violations_sliced"] = s.n_thickness_violations
-            rr.append(row)
-        for row in rr:
-            row["chosen"] = False
-        choice = _choose_among(ev, result, X_all, F_all, rr, base_full, workers=workers,
-                               measure=True, t0=t1, screened=first.screened,
-                               n_full=cache.n_requested("full"), rerank=first,
-                               refine_history=hist)  # fmt: skip
+        choice = refine_choice(ev, result, first, cache, refine, workers=workers,
+                               progress=progress, history=fhist, on_generation=on_gen)  # fmt: skip
         return OptimizeRun(mesh=mesh, params=ev.params, result=result, choice=choice,
                            seconds_optimize=seconds, rerank=k, resumed=bool(resume),
                            refine=refine, seconds_refine=time.perf_counter() - t1,

@@ -736,3 +736,29 @@ def test_refine_params_are_checked():
         RefineParams(sigma=0.0)
     with pytest.raises(InputError, match="refine: expected RefineParams"):
         optimize_model(sheared_box(0.0), refine="many")
+
+
+def test_rerank_then_stage_on_one_cache_scores_each_design_once(part):
+    """What ``curvelab tables`` does after its GA: the re-rank and the full-metric stage on one
+    :class:`FineCache` (its own pool), the geodesic field's known scores passed in."""
+    from curvelab.design import full_metrics
+    from curvelab.metrics import MetricParams
+    from curvelab.optimize import (
+        FineCache,
+        RefineParams,
+        choose_by_full_metric,
+        full_acceptable,
+        refine_choice,
+    )
+
+    params = OptimizeParams(**{**SMALL, "rbf": RBFParams(layer_height=0.8), "layer_budget": None})
+    e = Evaluator(part, params, metric_params=MetricParams(remesh=False))
+    res = optimize(e, progress=False)
+    base = full_metrics(e, e.geodesic)[0]
+    with FineCache.on_pool(e, 1) as cache:
+        first = choose_by_full_metric(e, res, 3, baseline=base, cache=cache, measure=False)
+        ch = refine_choice(e, res, first, cache, RefineParams(full_evals=6, children=3))
+    assert ch.rerank is first and first.metrics is None and ch.metrics is not None
+    assert ch.baseline == base and cache.computed["full"] == ch.n_full <= 6
+    assert len(ch.candidates) == len(ch.X) >= len(first.X)
+    assert ch.fallback or full_acceptable(ch.scores, base, params)
