@@ -179,7 +179,8 @@ def plot(results: dict, pipeline: list, path: Path):
 
     panels = [(s, rows, SOLVER_STAGES) for s, rows in results.items() if rows]
     if len(pipeline) > 1:
-        panels.append(("pipeline (amg field)", pipeline, PIPELINE_STAGES))
+        cpu = tuple(st + "_cpu" for st in PIPELINE_STAGES)  # steadier than wall when shared
+        panels.append(("pipeline (amg field), CPU s", pipeline, cpu))
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4), squeeze=False)
     for ax, (title, rows, stages) in zip(axes[0], panels, strict=True):
         m = [r["n_tets"] for r in rows]
