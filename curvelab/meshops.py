@@ -228,10 +228,17 @@ def boundary_faces(T: np.ndarray, *, with_tets: bool = False):
     T = np.asarray(T, dtype=np.int64)
     F = T[:, TET_FACES].reshape(-1, 3)
     S = np.sort(F, axis=1)
-    order = np.lexsort((S[:, 2], S[:, 1], S[:, 0]))
-    Ss = S[order]
-    same = np.all(Ss[1:] == Ss[:-1], axis=1)
-    dup = np.zeros(len(Ss), bool)
+    n = int(S.max()) + 1 if len(S) else 1
+    if n < 2_000_000:  # one int64 key per face (n^3 < 2^63): one argsort, 4x a 3-key lexsort
+        key = (S[:, 0] * n + S[:, 1]) * n + S[:, 2]
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        same = ks[1:] == ks[:-1]
+    else:
+        order = np.lexsort((S[:, 2], S[:, 1], S[:, 0]))
+        Ss = S[order]
+        same = np.all(Ss[1:] == Ss[:-1], axis=1)
+    dup = np.zeros(len(S), bool)
     dup[1:] |= same
     dup[:-1] |= same
     one = np.sort(order[~dup])
