@@ -57,6 +57,46 @@ def test_tet_reader_tolerates_trailing_spaces_and_blank_lines(tmp_path):
     assert V.shape == (4, 3) and T.tolist() == [[0, 1, 2, 3]]
 
 
+def _slow_layout(text: str) -> str:
+    """The same .tet with a double space in its first vertex line: read line by line."""
+    lines = text.split("\n")
+    lines[2] = lines[2].replace(" ", "  ", 1)
+    return "\n".join(lines)
+
+
+def test_read_tet_plain_fast_path_gives_the_line_by_line_arrays(tmp_path):
+    rng = np.random.default_rng(1)
+    V, T = box_mesh(3, 3, 2, size=(30.0, 20.0, 20.0), jitter=0.3)
+    V = V * 10.0 ** rng.integers(-8, 8, size=V.shape) + rng.normal(scale=1e-7, size=V.shape)
+    fast = write_tet(tmp_path / "plain.tet", V, T)
+    slow = tmp_path / "spaced.tet"
+    slow.write_text(_slow_layout(fast.read_text()))
+    Vf, Tf = read_tet(fast)
+    Vs, Ts = read_tet(slow)
+    assert np.array_equal(Vf, Vs) and np.array_equal(Tf, Ts)
+    assert np.array_equal(Vf, V) and np.array_equal(Tf, T)
+    assert Vf.flags.c_contiguous and Tf.flags.c_contiguous
+
+
+@pytest.mark.parametrize(
+    "vertex, tet, message",
+    [
+        ("0 0 0", "4 0 1 2 99999999999999999999", "expected an integer vertex index"),
+        ("0 0 1.2.3", "4 0 1 2 3", "expected a number"),
+        ("0 0 1e", "4 0 1 2 3", "expected a number"),
+        ("0 0 --1", "4 0 1 2 3", "expected a number"),
+        ("0 0 0", "5 0 1 2 3", "expected a tet"),
+        ("0 0", "4 0 1 2 3", "expected 3 coordinates"),
+    ],
+)
+def test_read_tet_plain_layout_keeps_the_line_by_line_errors(tmp_path, vertex, tet, message):
+    # plainly written (single spaces), so the bulk path sees them first and must hand them on
+    p = tmp_path / "bad.tet"
+    p.write_text(f"4 vertices\n1 tets\n{vertex}\n1 0 0\n0 1 0\n0 0 1\n{tet}\n")
+    with pytest.raises(InputError, match=message):
+        read_tet(p)
+
+
 def test_read_tet_shared_models_fast():
     for name, nv, nt in [("YogaNew_genus2.tet", 11000, 52446), ("ring_genus1.tet", 8150, 40064)]:
         times = []

@@ -179,8 +179,11 @@ def _tet_body_plain(lines: list[str], n: int, m: int):
         return None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        V = np.fromstring(vt.decode("ascii"), dtype=np.float64, sep=" ")
-        T = np.fromstring(tt.decode("ascii"), dtype=np.int64, sep=" ")
+        try:
+            V = np.fromstring(vt.decode("ascii"), dtype=np.float64, sep=" ")
+            T = np.fromstring(tt.decode("ascii"), dtype=np.int64, sep=" ")
+        except ValueError:  # a malformed number (numpy 2.x raises where 1.x warned)
+            return None
     if V.size != 3 * n or T.size != 5 * m or T.max() == np.iinfo(np.int64).max:
         return None  # a malformed number, or an index past int64 (parsed as its maximum)
     return V.reshape(n, 3), np.ascontiguousarray(T.reshape(m, 5)[:, 1:])
