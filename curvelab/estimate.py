@@ -63,7 +63,7 @@ import scipy.sparse as sp
 
 from curvelab import params as P
 from curvelab.errors import InputError
-from curvelab.meshops import boundary_faces
+from curvelab.meshops import boundary_faces, unique_ids
 
 __all__ = [
     "EstimateParams",
@@ -249,7 +249,7 @@ class EstimateGeometry:
         for i in range(3):
             np.add.at(vn, F[:, i], fn)
         # overhang candidates: surface vertices except the base (as curvelab.metrics.overhang)
-        sv = np.unique(F)
+        sv = unique_ids(F)
         nrm = np.linalg.norm(vn[sv], axis=1)
         is_base = np.zeros(n, bool)
         is_base[base] = True

@@ -29,6 +29,7 @@ __all__ = [
     "vertex_normals",
     "boundary_edges",
     "boundary_vertices",
+    "unique_ids",
     "boundary_loops",
     "face_islands",
     "islands",
@@ -92,10 +93,19 @@ def boundary_edges(F: np.ndarray) -> np.ndarray:
     return _boundary_half_edges(F)[0]
 
 
+def unique_ids(a) -> np.ndarray:
+    """``np.unique(a)`` (sorted distinct values, flattened) by a sort: numpy 2.4's hash-based
+    ``np.unique`` without flags takes 15x as long on a few million ids (0.57 vs 0.04 s)."""
+    s = np.sort(np.asarray(a).ravel())
+    if len(s) == 0:
+        return s
+    return s[np.r_[True, s[1:] != s[:-1]]]
+
+
 def boundary_vertices(F: np.ndarray) -> np.ndarray:
     """Sorted ids of the vertices on a boundary edge, ``(b,)`` int64."""
     B = boundary_edges(F)
-    return np.unique(B) if len(B) else np.zeros(0, np.int64)
+    return unique_ids(B) if len(B) else np.zeros(0, np.int64)
 
 
 def _walk_permutation(B: np.ndarray) -> tuple[np.ndarray, ...]:

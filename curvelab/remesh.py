@@ -32,6 +32,7 @@ from curvelab.meshops import (
     boundary_loops,
     face_islands,
     face_normals,
+    unique_ids,
     vertex_normals,
 )
 
@@ -75,7 +76,7 @@ def boundary_deviation(original: Layer, remeshed: Layer) -> float:
     if len(B1) == 0:
         return float("inf")
     d2, _, _ = igl.point_mesh_squared_distance(
-        np.asarray(remeshed.V, float)[np.unique(B2)], np.asarray(original.V, float), B1
+        np.asarray(remeshed.V, float)[unique_ids(B2)], np.asarray(original.V, float), B1
     )
     return float(np.sqrt(d2.max()))
 
@@ -210,7 +211,7 @@ def _remesh_with_islands(layer, target_edge, iterations, feature_deg, boundary_t
     B2 = boundary_edges(F2)
     B1 = boundary_edges(F)
     if len(B2) and len(B1):
-        Bv = np.unique(B2)
+        Bv = unique_ids(B2)
         d2, _, Q = igl.point_mesh_squared_distance(V2[Bv], V, B1)
         near = d2 <= (0.5 * target_edge) ** 2
         V2[Bv[near]] = Q[near]

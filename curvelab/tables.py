@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from curvelab.errors import InputError
+from curvelab.meshops import unique_ids
 from curvelab.tetmesh import TetMesh
 
 __all__ = [
@@ -181,7 +182,7 @@ def coarsen(mesh: TetMesh, *, scale: float, faces: int, tets: int) -> TetMesh:
     """A coarse copy of ``mesh``: its surface scaled, decimated (quadric edge collapse, genus
     kept) to about ``faces`` triangles and re-tetrahedralised to about ``tets`` tets."""
     F = mesh.boundary_faces
-    used = np.unique(F)
+    used = unique_ids(F)
     remap = np.full(mesh.n_vertices, -1)
     remap[used] = np.arange(len(used))
     return _decimated_tets(
