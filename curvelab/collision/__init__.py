@@ -19,9 +19,11 @@ quadratic over an interval. Beads less than ``ignore`` (default: the local layer
 above the tip plane do not count: that is the layer being laid, which the flat tip face irons,
 and what lies under it.
 
-Candidates come from a bounding-volume hierarchy over the bead pieces *in print order*: a
-complete binary tree whose leaves are runs of consecutive pieces, each node an axis-aligned
-box and the time its first piece was laid. It is walked breadth first for many points at once
+Candidates come from a bounding-volume hierarchy over the bead pieces: a binary tree built top
+down, a node spanning several layers split at the layer boundary nearest its middle (the upper
+nodes are runs of whole layers in print order), a node within one layer at the median along its
+longest axis, down to leaves of at most ``leaf`` pieces; each node keeps an axis-aligned box, a
+slab along its mean laid direction and the time its first piece was laid. It is walked breadth first for many points at once
 (numpy, no Python loop per point); a node is dropped when it was laid after the point, lies
 wholly below the point's ignore plane, beyond the nozzle's height, or farther from its axis
 than the nozzle is wide over the node's height range. The bulk of the part lies below the tip
