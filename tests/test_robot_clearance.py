@@ -212,6 +212,11 @@ def test_the_search_counts_the_laps_of_joint_6():
     assert _wound_search_cost(100.0, 9) >= 1e6
     # turning back and forth never accumulates
     assert _wound_search_cost(0.0, 9) < 1e-9
+    # the keyframes keep joint 6 5 deg inside its limits (the waypoints between may run past
+    # them): from 0 (or -360, 360), 4 steps of 88 deg end at 352 (within 355), 4 of 90 deg
+    # end at 360 or start at -360 (on the limits, not inside)
+    assert _wound_search_cost(88.0, 5) < 1e6
+    assert _wound_search_cost(90.0, 5) >= 1e6
 
 
 def test_check_trajectory_before_a_run_repeats_the_collision_check():

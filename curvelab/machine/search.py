@@ -141,6 +141,7 @@ def _check_dp_size(n_keys: int, cell: Cell) -> None:
 # nozzle axis. The search counts their revolutions ("laps") so that it sees the joint limits.
 _WOUND_JOINTS = (3, 5)
 _WHIP_RAD = np.pi  # a joint travelling half a turn more than the keyframes see is cut
+_LAP_INSET_RAD = np.radians(5.0)  # the keyframes keep joints 4 and 6 this far inside their limits
 _REFINE_PASSES = 4  # keyframe refinements (each cuts a misjudged interval into 8)
 #: a step of the toolpath whose direction turns more than this gets keyframes at both ends:
 #: the arm moves most there (the repaired ring turns up to 100 deg in one 0.7 mm step), and a
@@ -183,8 +184,12 @@ class _DP:
         # away from a singularity the branches never meet: a branch change is a jump of the arm
         self.branch_jump = _INFEASIBLE * (1.0 - np.eye(8))
         self.laps = [_lap_range(cell.q_min[j], cell.q_max[j]) for j in _WOUND_JOINTS]
-        self.lo = cell.q_min[list(_WOUND_JOINTS)]
-        self.hi = cell.q_max[list(_WOUND_JOINTS)]
+        # the keyframes keep the wound joints a little inside their limits: the waypoints
+        # between two keyframes may run a few degrees past both (the repaired ring's joint 6
+        # reached 362 deg between keyframes at 358); none where the range is one turn only
+        lo, hi = cell.q_min[list(_WOUND_JOINTS)], cell.q_max[list(_WOUND_JOINTS)]
+        inset = np.clip((hi - lo - 2 * np.pi) / 4, 0.0, _LAP_INSET_RAD)
+        self.lo, self.hi = lo + inset, hi - inset
 
     @property
     def shape(self) -> tuple:
