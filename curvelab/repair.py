@@ -12,7 +12,9 @@ For a colliding point the candidates are a cap of directions around the local no
 build direction and, at a layer-boundary point, less than ``overhang_deg`` from the outward
 normal (θ_B < 135°, paper §3.1). They are tried nearest the Eq. 12 direction first, in
 growing batches for all colliding points at once, against the same :class:`PrintedPart`
-(the beads do not depend on the directions); the first free one is taken. Then the path is
+(the beads do not depend on the directions); the first free one is taken, then bisected
+towards its target while it stays free (``REFINE_STEPS``: the samples are a step apart, and
+neighbours that take different samples turn fast against each other). Then the path is
 smoothed so that the direction turns by at most ``max_turn_deg_per_mm`` per mm of path, the
 repaired (and infeasible) points held: by default along the whole path, the Eq. 12
 directions included (a forward and a backward clamp of each direction into the cone its
@@ -76,6 +78,7 @@ OVERHANG_DEG = 135.0  # θ_B bound against the outward normal at the layer bound
 TILT_LIMIT_DEG = 120.0  # largest angle from the build direction (table-table B travel), deg
 MAX_TURN_DEG_PER_MM = 10.0  # largest change of direction per mm of path, deg/mm
 PROOF_LEVELS = 10  # cell refinements of the proof search: ~11 deg cells down to ~0.02 deg
+REFINE_STEPS = 5  # bisections of a found direction towards its target (5 deg / 32)
 CONFLICT_ROUNDS = 8  # searches of a run of repaired points that turn too fast against each other
 
 
@@ -578,6 +581,35 @@ def _search(part, nozzle, tp, pts, centre, target, up, outward, params, tol, low
     return out
 
 
+def _refine(part, nozzle, tp, pts, found, target, up, outward, params, tol, lower, steps):
+    """The free directions ``found (k,3)`` moved towards ``target (k,3)`` by bisection along
+    the great circle between them: ``steps`` halvings, each kept where it is free and keeps
+    the rules (the sampled search gives the nearest free direction only to within a step;
+    neighbouring points that take different samples turn fast against each other)."""
+    lo = found.copy()
+    hi = target.copy()
+    gap = _angle(lo, hi)
+    ok = (
+        (gap > math.radians(0.05))
+        & (gap < math.radians(170))
+        & _admissible(lo[:, None, :], up, outward, params["tilt"], params["over"])[:, 0]
+    )  # where the found one breaks a waived rule, it stays as it is
+    idx = np.flatnonzero(ok)
+    tips = np.asarray(tp.points, float)[pts]
+    for _ in range(steps):
+        if not len(idx):
+            break
+        mid = _unit(lo[idx] + hi[idx])
+        adm = _admissible(mid[:, None, :], up, outward[idx], params["tilt"], params["over"])[:, 0]
+        free = np.zeros(len(idx), bool)
+        a = np.flatnonzero(adm)
+        if len(a):
+            free[a], _ = _free(part, nozzle, tips[idx[a]], mid[a], pts[idx[a]], lower[idx[a]], tol)
+        lo[idx[free]] = mid[free]
+        hi[idx[~free]] = mid[~free]
+    return lo
+
+
 def _cube_dirs(face, u, v):
     """Unit directions through the points ``(u, v)`` in [-1, 1]^2 of cube faces ``face``
     (0..5: +x, -x, +y, -y, +z, -z)."""
@@ -968,6 +1000,10 @@ def repair_orientation(
                 infeasible[h[proof]] = True
                 unproved[h[~ok & ~proof]] = True
             got = bad[~none]
+            found[~none] = _refine(
+                part, nozzle, tp, got, found[~none], targets[~none], up, OUT[got], params,
+                tolerance, lower_all[got], REFINE_STEPS,
+            )  # fmt: skip
             D[got] = found[~none]
             fixed[got] = True
         # infeasible points keep their direction and hold their neighbours like repaired ones
