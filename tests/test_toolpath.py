@@ -383,3 +383,70 @@ def test_boundary_split_only_when_a_contour_lies_beyond_the_straight_band():
     assert len(P[None]) > 50
     d = distance_to_edges(P[None], P[0.5][:-1], P[0.5][1:], k=32)  # to the other's segments
     assert d.max() < 1e-9
+
+
+def _c_shape(h=0.5):
+    """A flat C: a ring of radii 4 and 10 mm with a 0.6 mm wide slit, so that points on the two
+    sides of the slit are 0.6 mm apart in the plane and ~40 mm apart on the surface."""
+    L = disk(R=10.0, h=h, hole=4.0)
+    c = L.V[L.F].mean(axis=1)
+    F = L.F[~((np.abs(c[:, 1]) < 0.3) & (c[:, 0] > 0))]
+    used, F = np.unique(F, return_inverse=True)
+    return _layer(L.V[used], F.reshape(-1, 3))
+
+
+@pytest.mark.parametrize("shape", ["disk", "cap", "c"])
+@pytest.mark.parametrize("reach", [0.5, 2.25])
+def test_boundary_distance_within_reach_gives_the_same_contours(shape, reach):
+    from curvelab.meshops import boundary_vertices
+    from curvelab.toolpath import boundary_distance
+
+    L = {"disk": lambda: disk(R=12.0, h=0.4, hole=3.0), "cap": cap, "c": _c_shape}[shape]()
+    V, F = L.V, np.asarray(L.F, np.int64)
+    src = boundary_vertices(F)
+    full = boundary_distance(V, F, src, band=1.25)
+    part = boundary_distance(V, F, src, band=1.25, reach=reach)
+    assert np.isfinite(part).all()
+    # same values wherever a level up to reach can cut a face, larger than reach elsewhere
+    longest = np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2).max()
+    near = full <= reach + longest
+    assert near.sum() > 20 and (~near).sum() > 20
+    assert np.array_equal(part[near], full[near])
+    assert (part[~near] > reach).all()
+    for level in np.arange(0.25, reach + 1e-9, 0.5):
+        a = iso_contours(V, F, full, level)
+        b = iso_contours(V, F, part, level)
+        assert len(a) == len(b) > 0
+        for ca, cb in zip(a, b, strict=True):
+            assert np.array_equal(ca.points, cb.points)
+
+
+@pytest.mark.parametrize("gap", [0.6, 1.2, 3.0])
+def test_boundary_distance_within_reach_on_a_folded_strip(gap):
+    """A hairpin strip (two sheets ``gap`` apart, joined at x = 20) with the sources on one
+    end: the far end of the other sheet is ``gap`` from them in space, ~40 mm on the surface.
+    The faces near the sources then hold a piece cut off from them (the exact method answers 0
+    there): that piece must not pass for near."""
+    from curvelab.toolpath import boundary_distance
+
+    h = 0.25
+    s = np.arange(0.0, 40.0 + 1e-9, h)
+    t = np.arange(0.0, 4.0 + 1e-9, h)
+    S, T = np.meshgrid(s, t, indexing="ij")
+    a = np.clip((S - 20.0) / 1.0, 0.0, 1.0) * np.pi  # the bend: a half turn over 1 mm of s
+    X = np.where(S <= 20.0, S, np.where(S >= 21.0, 41.0 - S, 20.0 + 0.5 * gap * np.sin(a) / 2))
+    Z = 0.5 * gap * (1 - np.cos(a))
+    V = np.c_[X.ravel(), T.ravel(), Z.ravel()]
+    n = len(t)
+    i, j = np.meshgrid(np.arange(len(s) - 1), np.arange(n - 1), indexing="ij")
+    q = (i * n + j).ravel()
+    F = np.r_[np.c_[q, q + n, q + n + 1], np.c_[q, q + n + 1, q + 1]].astype(np.int64)
+    src = np.flatnonzero(S.ravel() == 0.0)
+    full = boundary_distance(V, F, src)
+    part = boundary_distance(V, F, src, reach=0.5)
+    assert full.max() > 35.0
+    near = full <= 0.5 + 2 * h
+    assert np.array_equal(part[near], full[near])
+    assert (part[~near] > 0.5).all()
+    a_, b_ = iso_contours(V, F, full, 0.5), iso_contours(V, F, part, 0.5)
+    assert len(a_) == len(b_) == 1 and np.array_equal(a_[0].points, b_[0].points)

@@ -28,7 +28,12 @@ def distance_to_edges(X, A, B, k: int = 8, tree=None):
 
 
 def boundary_distance(
-    V: np.ndarray, F: np.ndarray, sources: np.ndarray | None = None, *, band: float = 0.0
+    V: np.ndarray,
+    F: np.ndarray,
+    sources: np.ndarray | None = None,
+    *,
+    band: float = 0.0,
+    reach: float | None = None,
 ) -> np.ndarray:
     """Surface geodesic distance from the boundary (or ``sources``) to every vertex, mm.
 
@@ -42,10 +47,15 @@ def boundary_distance(
         layer is flat to within a micrometre over the distance (chord and arc differ by
         ``d^3 k^2 / 24``), the straight distance to the boundary edges replaces it wherever the
         two agree to ``s/2``; over the next ``band/2`` the two are blended. 0: no correction.
+    reach : float, mm, optional. The distance is needed only up to ``reach`` (the outermost
+        contour level): the exact method then runs on the faces near the sources only (see
+        ``_boundary_distance_within``). D is the same on every face a level <= ``reach``
+        crosses, so are the contours; elsewhere it is larger than ``reach``. None: everywhere.
 
     Returns
     -------
-    D : (k,) float64, 0 on the sources; ``inf`` where no source is reachable.
+    D : (k,) float64, 0 on the sources; ``inf`` where no source is reachable (with ``reach``:
+        a finite value larger than ``reach``).
 
     Uses ``igl.exact_geodesic`` (libigl 2.6 signature ``(V, F, VS, FS, VT, FT)``,
     Mitchell–Mount–Papadimitriou). Non-finite answers (degenerate triangles can upset the exact
@@ -60,6 +70,8 @@ def boundary_distance(
     sources = np.ascontiguousarray(sources, dtype=np.int64)
     if len(sources) == 0:
         return np.full(len(V), np.inf)
+    if reach is not None:
+        return _boundary_distance_within(V, F, sources, band, float(reach))
     none = np.zeros(0, dtype=np.int64)
     D = igl.exact_geodesic(V, F, sources, none, np.arange(len(V), dtype=np.int64), none)
     D = np.asarray(D, dtype=float)
@@ -67,17 +79,65 @@ def boundary_distance(
     if bad.any():
         D[bad] = _edge_distance(V, F, sources)[bad]
     if band > 0:
-        E = np.sort(boundary_edges(F), axis=1)
-        if len(E):
-            A, B = V[E[:, 0]], V[E[:, 1]]
-            half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
-            near = np.flatnonzero(D < 1.5 * band + half)
-            if len(near):
-                dE = distance_to_edges(V[near], A, B)
-                ok = (dE <= D[near] + 1e-12) & (D[near] - dE <= half + 1e-9)
-                lam = np.clip((dE - band) / (0.5 * band), 0.0, 1.0)  # 0 inside band, 1 beyond
-                corr = (1 - lam) * dE + lam * D[near]
-                D[near] = np.where(ok, np.minimum(corr, D[near]), D[near])
+        D = _straight_band(V, F, D, band)
+    return D
+
+
+def _straight_band(V, F, D, band, exact_to=np.inf):
+    """``D`` with the straight distance to the boundary edges blended in within ``band`` (at
+    the vertices where ``D <= exact_to``: beyond, D is only a bound)."""
+    E = np.sort(boundary_edges(F), axis=1)
+    if len(E):
+        A, B = V[E[:, 0]], V[E[:, 1]]
+        half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
+        near = np.flatnonzero((D < 1.5 * band + half) & (D <= exact_to))
+        if len(near):
+            dE = distance_to_edges(V[near], A, B)
+            ok = (dE <= D[near] + 1e-12) & (D[near] - dE <= half + 1e-9)
+            lam = np.clip((dE - band) / (0.5 * band), 0.0, 1.0)  # 0 inside band, 1 beyond
+            corr = (1 - lam) * dE + lam * D[near]
+            D[near] = np.where(ok, np.minimum(corr, D[near]), D[near])
+    return D
+
+
+def _boundary_distance_within(V, F, sources, band, reach):
+    """:func:`boundary_distance` with ``reach``: the exact method on the faces near the sources.
+
+    Why the contours are the same: D is at least the straight distance ``e`` to the nearest
+    source and changes by at most an edge's length along it. A face that a level <= ``reach``
+    crosses has a vertex with ``e <= reach``, so its vertices have ``D <= R = reach + s``
+    (s the longest edge of those faces). The shortest path to a vertex with ``D <= R`` only
+    crosses faces holding a point with ``e <= R``, so with a vertex of ``e <= R`` plus their
+    own longest edge: on those faces the exact distance is the full mesh's wherever it is
+    <= R, and larger than R elsewhere (a smaller mesh only lengthens paths). The straight band
+    changes the value of a vertex only from its own, so it is applied where D <= R; beyond R
+    the full mesh's band never brings a value down to ``reach`` either (it needs
+    ``D - half <= d_E``, and the longest boundary edge ``2 half`` is one of the edges in s).
+    Pays where a layer is large against ``reach``: the exact method grows faster than its
+    face count (about as faces^2.5 on 50k-60k vertex layers)."""
+    from scipy.spatial import cKDTree
+
+    e, _ = cKDTree(V[sources]).query(V)
+    longest = np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2).max(axis=1)
+    e_face = e[F].min(axis=1)
+    crossed = e_face <= reach
+    R = reach + (float(longest[crossed].max()) if crossed.any() else 0.0)
+    keep = np.flatnonzero(e_face <= R + longest)
+    if len(keep) == len(F):
+        return boundary_distance(V, F, sources, band=band)
+    vid, Fs = np.unique(F[keep], return_inverse=True)
+    local = np.full(len(V), -1, np.int64)
+    local[vid] = np.arange(len(vid))
+    Ds = boundary_distance(V[vid], Fs.reshape(-1, 3), local[sources], band=0.0)
+    # the exact method answers 0 on a piece cut off from the sources; D >= e always
+    wrong = Ds < e[vid] - 1e-9
+    if (e[vid][wrong] <= R).any():
+        return boundary_distance(V, F, sources, band=band)
+    Ds[wrong] = np.inf
+    D = e.copy()  # beyond the faces kept: the straight distance, a lower bound (> R)
+    D[vid] = np.where(np.isfinite(Ds), Ds, np.maximum(e[vid], R) + 1.0)
+    if band > 0:
+        D = _straight_band(V, F, D, band, exact_to=R)
     return D
 
 

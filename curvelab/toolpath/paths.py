@@ -248,7 +248,9 @@ def layer_paths(layer, params: ToolpathParams, *, seam_index: int | None = None)
             {"normals": layer.normals[vid], "thickness": layer.thickness[vid]},
             params.step,
         )
-        D = boundary_distance(Vi, Fl, np.flatnonzero(bnd), band=params.band)
+        # the outermost level bounds where the distance is needed (all of it to fill)
+        reach = None if params.fill else params.line_width * (params.contours - 0.5)
+        D = boundary_distance(Vi, Fl, np.flatnonzero(bnd), band=params.band, reach=reach)
         values = contour_values(D, params.line_width, None if params.fill else params.contours)
         cs = []
         for lvl, val in enumerate(values):
