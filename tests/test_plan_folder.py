@@ -251,10 +251,14 @@ def test_check_trajectory_passes_a_valid_plan_and_names_each_failure(plan):
     import dataclasses
 
     assert check_trajectory(plan) == []
-    k = len(plan.q) // 2
-    # one step of 0.9 * (speed limit x period) is fine for speed, far over for acceleration
+    # at the sample where joint 6 moves slowest, a step of half its speed limit x period is
+    # fine for speed and far over for acceleration
+    rate = plan.cell.servo_rate
+    speed = np.abs(np.diff(plan.q[:, 5])) * rate
+    k = int(np.argmin(speed[:-1] + speed[1:])) + 1
+    assert speed[k - 1] < 0.4 * plan.cell.qd_max[5]
     q = plan.q.copy()
-    q[k:, 5] += 0.9 * plan.cell.qd_max[5] / plan.cell.servo_rate
+    q[k:, 5] += 0.5 * plan.cell.qd_max[5] / rate
     out = check_trajectory(dataclasses.replace(plan, q=q))
     assert not any("speed" in p for p in out)
     assert any(
