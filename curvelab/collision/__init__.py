@@ -23,10 +23,11 @@ Candidates come from a bounding-volume hierarchy over the bead pieces: a binary 
 down, a node spanning several layers split at the layer boundary nearest its middle (the upper
 nodes are runs of whole layers in print order), a node within one layer at the median along its
 longest axis, down to leaves of at most ``leaf`` pieces; each node keeps an axis-aligned box, a
-slab along its mean laid direction and the time its first piece was laid. It is walked breadth first for many points at once
-(numpy, no Python loop per point); a node is dropped when it was laid after the point, lies
-wholly below the point's ignore plane, beyond the nozzle's height, or farther from its axis
-than the nozzle is wide over the node's height range. The bulk of the part lies below the tip
+slab along its mean laid direction and the time its first piece was laid. It is walked
+breadth first for many points at once (numpy, no Python loop per point); a node is dropped
+when it was laid after the point, lies wholly below the point's ignore plane, beyond the
+nozzle's height, or farther from its axis than the nozzle is wide over the node's height
+range. The bulk of the part lies below the tip
 plane, so most nodes go at once. Results do not depend on the search settings (leaf size,
 batch); ``method="brute"`` tests every piece laid before each point, for checking.
 
