@@ -190,3 +190,23 @@ def test_the_figure_option_goes_with_repair(tmp_path, capsys):
     args = ["toolpath", str(tmp_path), "--alpha", "0.3", "--figure", "--out", str(tmp_path / "o")]
     assert main(args) == 2
     assert "--figure: goes with --repair" in capsys.readouterr().err
+
+
+def test_the_toolpath_command_prints_the_repair_line(capsys):
+    from types import SimpleNamespace
+
+    from curvelab.cli.toolpath import _print_result
+
+    tp = wall_and_line(1.5)
+    res = repair_orientation(tp, SLIM, floor=0.0)
+    result = SimpleNamespace(
+        toolpath=res.toolpath, collision=res.report_after, layers=[0, 1], alpha=0.0, beta=1.0,
+        print_time={"total_s": 60.0}, overhang=SimpleNamespace(violations=3), repair=res,
+    )  # fmt: skip
+    _print_result(result, "wall", "out", None, None)
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and "3 overhang violations" in out[0]
+    s = res.summary()
+    assert out[1].startswith(f"repair: {s['hits_before']} -> {s['hits_after']} collision points")
+    assert f"{s['infeasible']} proved infeasible" in out[1] and "unproved" in out[1]
+    assert "largest turn" in out[1]

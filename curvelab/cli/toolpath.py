@@ -269,6 +269,18 @@ def _print_result(result, source, out, gsum, gpath) -> None:
         f"{result.print_time['total_s'] / 3600:.2f} h, "
         f"{result.overhang.violations} overhang violations{c} -> {out}"
     )
+    rep = result.repair
+    if rep is not None:
+        s = rep.summary()
+        print(
+            f"repair: {s['hits_before']} -> {s['hits_after']} collision points "
+            f"({s['infeasible']} proved infeasible: {s['platform_bound']} platform, "
+            f"{s['overhang_bound']} overhang rule, {s['part_bound']} part; "
+            f"{s['unproved']} unproved), overhang at the rim points {s['overhang_before']} -> "
+            f"{s['overhang_after']} (the count above is the layers' Eq. 12 directions), largest "
+            f"turn {s['max_turn_deg_per_mm']:.3g} deg/mm, {s['moves_over_bound']} moves over "
+            "the bound"
+        )
     if gsum is not None:
         print(
             f"G-code: {gsum.get('lines')} lines, worst tip deviation "
