@@ -61,7 +61,7 @@ READS = (3, 4)
 # fraction of that generation's candidates each constraint rejected (and that failed to score)
 HISTORY_KEYS = ("gen", "evals", "best_VE", "best_VU", "feasible", "s",
                 "rej_V_O", "rej_thickness", "rej_layers", "rej_failed")  # fmt: skip
-# per generation of the full-metric stage (curvelab.optimize.refine_by_full_metric)
+# per generation of the full-metric stage (curvelab.choice.refine_by_full_metric)
 FINE_HISTORY_KEYS = ("gen", "full_evals", "sliced_evals", "best_total", "best_VE", "best_VU",
                      "sigma", "s")  # fmt: skip
 _SCORE_FIELDS = ("VE", "VU", "VO", "SE", "n_layers", "thickness_violation")

@@ -38,7 +38,7 @@ W1/W2 weigh relative gains); with ``weights=(W1, W2)`` one objective ``W1 * VE +
   :func:`curvelab.estimate.thickness_violation`) leaves the absolute range ``[h_min, h_max]``
   at most ``thickness_tol`` (or the geodesic field's own fraction, if larger). The printed
   layers' thickness (points of the sliced layers outside the range) is checked by the full
-  metric when the design is chosen (:func:`curvelab.optimize.choose_by_full_metric`);
+  metric when the design is chosen (:func:`curvelab.choice.choose_by_full_metric`);
 * ``layers``: with ``layer_budget="geodesic+10"`` at most 10 % more layers than the geodesic
   field (always satisfied otherwise).
 

@@ -20,7 +20,7 @@ Modes:
   exercises the whole path quickly; its numbers are not results.
 * ``full`` (the real run): the models as stored (3holes at ~60k tets), remeshed layers,
   NSGA-II 40 x 25 per N_B range, 96 designs sliced and 24 re-scored by the full metric
-  (:func:`curvelab.optimize.choose_by_full_metric`; the geodesic field when none is at least
+  (:func:`curvelab.choice.choose_by_full_metric`; the geodesic field when none is at least
   as good, so an RBF row is never worse than the geodesic one on VE and thickness).
 
 Table 2 runs the N_B ranges in increasing order and seeds each larger range with the best design
@@ -271,10 +271,11 @@ def _row(model: str, method: str, s, extra: dict | None = None, lm=None) -> dict
 def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None, data=None) -> dict:
     """Table 1 and Table 2 rows of one model (full-metric numbers); ``data`` as for
     :func:`data_root`."""
+    from curvelab.choice import choose_by_full_metric
     from curvelab.design import Evaluator, OptimizeParams, full_metrics
     from curvelab.estimate import EstimateParams
     from curvelab.field import planar_field
-    from curvelab.optimize import choose_by_full_metric, optimize
+    from curvelab.optimize import optimize
     from curvelab.rbf import RBFParams
 
     t0 = time.perf_counter()

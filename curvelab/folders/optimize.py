@@ -75,7 +75,7 @@ def _rerank_alone(run) -> dict | None:
 
 
 def _summary_extra(run, *, workers: int, dask) -> dict:
-    from curvelab.optimize import surrogate_check
+    from curvelab.choice import surrogate_check
 
     params, res = run.params, run.result
     p = asdict(params)
