@@ -1,0 +1,278 @@
+"""The proof that a point has no free admissible direction (:func:`_prove`): margins by which
+a blocked nozzle axis can turn and stay blocked, bead points near the axis, cube-map cells."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from curvelab.collision import _lowest
+from curvelab.repair.directions import _admissible, _angle, _clamp, _rank, _unit
+
+log = logging.getLogger("curvelab.repair")
+
+_CHUNK = 4096  # queries per block in _margin (bounds the memory)
+_EPS = 1e-6  # mm, the margin of the certain-containment test over ``tolerance``
+
+
+def _inside(nozzle, tips, axes, W, lower, tol):
+    """Per point of ``W (k,w,3)`` (NaN: none): whether it lies inside the nozzle at each query
+    deeper than ``tol`` (plus 1e-6 mm) and higher than ``lower`` over its tip plane, ``(k,w)``
+    bool; and its axial height and distance from the axis, ``(k,w)`` each, mm."""
+    X = W - tips[:, None, :]
+    a = np.einsum("kwj,kj->kw", X, axes)
+    r2 = np.einsum("kwj,kwj->kw", X, X) - a * a
+    with np.errstate(invalid="ignore"):
+        rho = nozzle.radius(a) - tol - _EPS
+        inside = (
+            (a > np.maximum(lower, tol)[:, None] + _EPS)
+            & (a < nozzle.height - tol - _EPS)
+            & (rho > 0)
+            & (r2 < rho * rho)
+        )
+    inside = np.where(np.isnan(a), False, inside)
+    return inside, a, np.sqrt(np.maximum(r2, 0.0))
+
+
+def _contains(nozzle, tips, axes, W, lower, tol):
+    """Whether any of the points ``W (k,w,3)`` (NaN: none) is :func:`_inside` the nozzle at
+    each query: then the query certainly meets the bead that point lies on."""
+    return _inside(nozzle, tips, axes, W, lower, tol)[0].any(axis=1)
+
+
+def _outline(nozzle, tol):
+    """The nozzle's profile, radii less ``tol``, as segments ``(s,2,2)`` of ``(a, r)`` points:
+    each part's side, and the step between consecutive parts."""
+    parts = nozzle.parts()
+    seg = []
+    for j, (_, a0, a1, r0, r1) in enumerate(parts):
+        seg.append(((a0, r0 - tol), (a1, r1 - tol)))
+        if j + 1 < len(parts):
+            seg.append(((a1, r1 - tol), (a1, parts[j + 1][3] - tol)))
+    return np.array(seg, float)
+
+
+def _margin(nozzle, tips, axes, W, lower, tol):
+    """The largest of :func:`_margins` per query, ``(k,)``."""
+    return _margins(nozzle, tips, axes, W, lower, tol).max(axis=1, initial=0.0)
+
+
+def _margins(nozzle, tips, axes, W, lower, tol):
+    """Per query and point of ``W (k,w,3)``, ``(k,w)``: an angle (radians) by which the
+    query's axis can turn about the tip while the point stays :func:`_inside` the nozzle; 0
+    where it is not inside.
+
+    A point at distance rho from the tip moves by at most rho * phi when the axis turns by
+    phi, and so do its axial height and its distance from the axis; it stays inside while
+    that is less than its distance ``delta`` from the boundary of the region
+    :func:`_inside` tests (the profile shrunk by ``tol``, above ``lower``, below the top): the
+    margin is ``delta / rho`` (0 outside).
+    """
+    k = len(tips)
+    if k > _CHUNK:  # bounded memory
+        return np.concatenate([
+            _margins(nozzle, tips[c : c + _CHUNK], axes[c : c + _CHUNK], W[c : c + _CHUNK],
+                    lower[c : c + _CHUNK], tol)
+            for c in range(0, k, _CHUNK)
+        ])  # fmt: skip
+    inside, a, r = _inside(nozzle, tips, axes, W, lower, tol)
+    if not inside.any():
+        return np.zeros(inside.shape)
+    lo = np.maximum(lower, tol)[:, None] + _EPS
+    delta = np.minimum(a - lo, nozzle.height - tol - _EPS - a)
+    seg = _outline(nozzle, tol)
+    p0, e = seg[:, 0], seg[:, 1] - seg[:, 0]
+    Q = np.stack([a, r], axis=-1)[..., None, :] - p0  # (k,w,s,2)
+    ee = np.einsum("sj,sj->s", e, e)
+    t = np.clip(np.einsum("kwsj,sj->kws", Q, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+    d = np.linalg.norm(Q - t[..., None] * e, axis=-1).min(axis=-1)
+    delta = np.minimum(delta, d) - _EPS
+    rho = np.linalg.norm(W - tips[:, None, :], axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(inside & (delta > 0), delta / rho, 0.0)
+
+
+class _Beads:
+    """Points along the bead pieces of a :class:`PrintedPart` near a witness and near the
+    nozzle's axis: the witness the part reports lies on the face of the highest part it
+    meets, where its margin is nil, while the bead runs on inside, and beads near the axis lie
+    deep inside whatever part holds them."""
+
+    AXIS = (1.0, 2.5, 4.0, 7.0, 11.0, 16.0, 24.0, 34.0, 44.0)  # heights on the axis, mm
+
+    def __init__(self, part, near: int = 4, samples: int = 7):
+        from scipy.spatial import cKDTree
+
+        self.ok = all(hasattr(part, a) for a in ("start", "end", "laid")) and len(part.laid) > 0
+        if self.ok:
+            self.start, self.end = np.asarray(part.start, float), np.asarray(part.end, float)
+            self.laid = np.asarray(part.laid, np.int64)
+            self.tree = cKDTree(0.5 * (self.start + self.end))
+        self.near, self.t = near, np.linspace(0.0, 1.0, samples)
+
+    def around(self, W, when, tips, axes):
+        """Points on the pieces nearest ``W (h,3)`` and nearest the axis ``axes (h,3)`` from
+        ``tips (h,3)`` (at :attr:`AXIS` heights), those laid into points ``<= when (h,)``
+        (NaN rows for the others), ``(h, p, 3)``."""
+        h = len(W)
+        if not self.ok or h == 0:
+            return np.full((h, 0, 3), np.nan)
+        a = np.asarray(self.AXIS)
+        Q = np.concatenate([W[:, None, :], tips[:, None, :] + a[None, :, None] * axes[:, None, :]],
+                           axis=1)  # fmt: skip
+        _, j = self.tree.query(Q.reshape(-1, 3), k=self.near)
+        j = j.reshape(h, -1)
+        A, B = self.start[j], self.end[j]  # (h, near, 3)
+        X = A[:, :, None, :] + self.t[None, None, :, None] * (B - A)[:, :, None, :]
+        X[self.laid[j] > np.asarray(when)[:, None]] = np.nan
+        return X.reshape(h, -1, 3)
+
+
+def _reach(nozzle) -> float:
+    """Farthest point of the nozzle from its tip, mm (a point of it moves at most this times
+    the angle when the axis turns about the tip)."""
+    ends = [(a0, r0) for _, a0, _, r0, _ in nozzle.parts()]
+    ends += [(a1, r1) for _, _, a1, _, r1 in nozzle.parts()]
+    return max(math.hypot(a, r) for a, r in ends)
+
+
+def _remember(wit, n_seen, j, w):
+    """Keep the last ``wit.shape[1]`` bead points inside the nozzle per query point, round
+    robin: ``j (h,)`` query points, ``w (h,3)`` their new points (in place)."""
+    if len(j) == 0:
+        return
+    k, n_wit = wit.shape[:2]
+    o = np.argsort(j, kind="stable")
+    j, w = j[o], w[o]
+    rank = np.arange(len(j)) - np.searchsorted(j, j, side="left")
+    cnt = np.bincount(j, minlength=k)
+    keep = rank >= cnt[j] - n_wit
+    slot = (n_seen[j] + rank) % n_wit
+    wit[j[keep], slot[keep]] = w[keep]
+    n_seen += cnt
+
+
+def _cube_dirs(face, u, v):
+    """Unit directions through the points ``(u, v)`` in [-1, 1]^2 of cube faces ``face``
+    (0..5: +x, -x, +y, -y, +z, -z)."""
+    ax = face // 2
+    X = np.zeros((len(face), 3))
+    r = np.arange(len(face))
+    X[r, ax] = np.where(face % 2 == 0, 1.0, -1.0)
+    X[r, (ax + 1) % 3] = u
+    X[r, (ax + 2) % 3] = v
+    return _unit(X)
+
+
+def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive, levels):
+    """Search the whole admissible set of each point for a free direction, or prove there is
+    none: ``(found (k,3), proved (k,))``; ``found`` NaN where no free direction was found,
+    ``proved`` True where none exists.
+
+    The sphere of directions is cut into the cells of a cube map (8 per face edge, each
+    split in four per level, ``levels`` levels). Cells wholly outside the admissible set go;
+    each other cell is tested at an admissible direction ``c`` near its centre. A free one is
+    a free admissible direction (the one nearest ``target`` is taken at the level where one
+    is first found). A blocked one blocks every direction within a margin of ``c``: the
+    angle by which the axis can turn while a bead point stays inside the nozzle
+    (:func:`_margin`), or while the nozzle stays below the platform (its depth over
+    :func:`_reach`). A cell the margin covers is proved blocked; the rest are split. A point
+    is proved infeasible when no cell is left; cells left at the last level (the margins
+    shrink to nothing at the edge of a free window narrower than a cell) leave it unproved.
+    """
+    k = len(pts)
+    found = np.full((k, 3), np.nan)
+    proved = np.zeros(k, bool)
+    if k == 0:
+        return found, proved
+    tips_all = np.asarray(tp.points, float)[pts]
+    tilt, over = params["tilt"], params["over"]
+    rule = np.isfinite(outward[:, 0]) & ~np.asarray(waive, bool)
+    out0 = np.nan_to_num(outward)
+    reach = _reach(nozzle)
+    beads = _Beads(part)
+    n0 = 8
+    f, i, j = np.meshgrid(np.arange(6), np.arange(n0), np.arange(n0), indexing="ij")
+    base = np.stack([f.ravel(), i.ravel(), j.ravel()], axis=1)
+    cell_pt = np.repeat(np.arange(k), len(base))
+    face = np.tile(base[:, 0], k)
+    u0 = np.tile(-1.0 + 2.0 * base[:, 1] / n0, k)
+    v0 = np.tile(-1.0 + 2.0 * base[:, 2] / n0, k)
+    h = 2.0 / n0
+    wit = np.full((k, 16, 3), np.nan)
+    n_seen = np.zeros(k, np.int64)
+    open_ = np.ones(k, bool)  # no free direction found yet
+    left = np.zeros(k, bool)  # cells left unproved at the last level
+    for level in range(levels):
+        c = _cube_dirs(face, u0 + h / 2, v0 + h / 2)
+        R = np.zeros(len(face))
+        for du, dv in ((0, 0), (h, 0), (0, h), (h, h)):
+            R = np.maximum(R, _angle(c, _cube_dirs(face, u0 + du, v0 + dv)))
+        q = cell_pt
+        o = out0[q]
+        # cells wholly outside the admissible set
+        cu = _angle(c, up[None, :])
+        co = _angle(c, o)
+        gone = (cu - R > tilt) | (rule[q] & (co - R >= over))
+        keep = ~gone
+        c, R, q, o = c[keep], R[keep], q[keep], o[keep]
+        face, u0, v0 = face[keep], u0[keep], v0[keep]
+        # the admissible direction tested: the centre brought into the tilt cone and, where
+        # the rule holds, out of the cone the rule forbids
+        t = _clamp(c, np.broadcast_to(up, c.shape), np.full(len(c), tilt))
+        r_q = rule[q]
+        if r_q.any():
+            t[r_q] = _clamp(t[r_q], o[r_q], np.full(int(r_q.sum()), over - 1e-9))
+        adm = _admissible(t[:, None, :], up, np.where(r_q[:, None], o, np.nan), tilt, over)[:, 0]
+        reach_c = R + _angle(c, t)  # every direction of the cell lies this near t
+        margin = np.zeros(len(t))
+        if part.platform:
+            low = _lowest(nozzle, tips_all[q], t, part.up) - part.floor
+            margin = np.where(low < -tol, (-tol - low) / reach, 0.0)
+        margin = np.maximum(margin, _margin(nozzle, tips_all[q], t, wit[q], lower[q], tol))
+        # the part is asked where what is known does not cover the cell: it may be free, or
+        # hold a bead point deeper inside
+        ask = np.flatnonzero((margin < reach_c * (1 + 1e-9)) & adm)
+        free = np.zeros(len(t), bool)
+        if len(ask):
+            p, w = part.hits(nozzle, tips_all[q[ask]], t[ask], pts[q[ask]], lower[q[ask]],
+                             tolerance=tol)  # fmt: skip
+            hit = ask[p >= 0]
+            qh = q[hit]
+            wh = w[p >= 0]
+            near = beads.around(wh, pts[qh], tips_all[qh], t[hit])
+            X = np.concatenate([wh[:, None, :], near], axis=1)
+            mx = _margins(nozzle, tips_all[qh], t[hit], X, lower[qh], tol)
+            best = mx.argmax(axis=1)
+            margin[hit] = np.maximum(margin[hit], mx[np.arange(len(hit)), best])
+            _remember(wit, n_seen, qh, X[np.arange(len(hit)), best])  # the deepest kept
+            # free of beads; and of the platform where no margin came from it
+            free[ask[(p < 0) & (margin[ask] <= 0)]] = True
+        # free admissible: the one nearest the target per point
+        fi = np.flatnonzero(free)
+        if len(fi):
+            cost = _rank(t[fi][:, None, :], target[q[fi]], outward[q[fi]], over)[:, 0]
+            best = np.full(k, np.inf)
+            np.minimum.at(best, q[fi], cost)
+            win = fi[cost <= best[q[fi]]]
+            found[q[win]] = t[win]
+            open_[q[fi]] = False
+        rest = open_[q] & ~(margin >= reach_c * (1 + 1e-9))
+        log.debug("proof level %d: %d cells, %d asked, %d free, %d left", level, len(t), len(ask),
+                  len(fi), int(rest.sum()))  # fmt: skip
+        if level == levels - 1:
+            left[q[rest]] = True
+            break
+        # split the rest in four
+        q, face, u0, v0 = q[rest], face[rest], u0[rest], v0[rest]
+        h /= 2
+        cell_pt = np.repeat(q, 4)
+        face = np.repeat(face, 4)
+        u0 = np.repeat(u0, 4) + np.tile([0.0, h, 0.0, h], len(q))
+        v0 = np.repeat(v0, 4) + np.tile([0.0, 0.0, h, h], len(q))
+        if not len(q):
+            break
+    proved = open_ & ~left
+    return found, proved
