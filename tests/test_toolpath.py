@@ -400,25 +400,40 @@ def _c_shape(h=0.5):
 def test_boundary_distance_within_reach_gives_the_same_contours(shape, reach):
     from curvelab.meshops import boundary_vertices
     from curvelab.toolpath import boundary_distance
+    from curvelab.toolpath.distance import _straight_within
 
     L = {"disk": lambda: disk(R=12.0, h=0.4, hole=3.0), "cap": cap, "c": _c_shape}[shape]()
     V, F = L.V, np.asarray(L.F, np.int64)
     src = boundary_vertices(F)
     full = boundary_distance(V, F, src, band=1.25)
-    part = boundary_distance(V, F, src, band=1.25, reach=reach)
-    assert np.isfinite(part).all()
-    # same values wherever a level up to reach can cut a face, larger than reach elsewhere
+    part = boundary_distance(V, F, src, band=1.25, reach=reach, straight_first=False)
+    fast = boundary_distance(V, F, src, band=1.25, reach=reach)
+    assert np.isfinite(part).all() and np.isfinite(fast).all()
+    # the exact method on the faces within reach: same values wherever a level up to reach can
+    # cut a face, larger than reach elsewhere
     longest = np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2).max()
     near = full <= reach + longest
     assert near.sum() > 20 and (~near).sum() > 20
     assert np.array_equal(part[near], full[near])
     assert (part[~near] > reach).all()
+    # decided by the straight band inside it (reach 0.5 < band 1.25), not beyond (2.25)
+    decided = _straight_within(V, F, src, 1.25, reach) is not None
+    assert decided == (reach < 1.25)
+    # the same values on every face with a vertex below reach, larger than reach elsewhere
+    low = np.zeros(len(V), bool)
+    low[F[(full[F] < reach).any(axis=1)].ravel()] = True
+    assert low.sum() > 20 and (~low).sum() > 20
+    assert np.abs(fast[low] - full[low]).max() <= 1e-12
+    assert (fast[~low] > reach).all()
     for level in np.arange(0.25, reach + 1e-9, 0.5):
         a = iso_contours(V, F, full, level)
         b = iso_contours(V, F, part, level)
-        assert len(a) == len(b) > 0
-        for ca, cb in zip(a, b, strict=True):
+        c = iso_contours(V, F, fast, level)
+        assert len(a) == len(b) == len(c) > 0
+        for ca, cb, cc in zip(a, b, c, strict=True):
             assert np.array_equal(ca.points, cb.points)
+            assert np.array_equal(ca.face, cc.face)
+            assert np.abs(ca.points - cc.points).max() <= 1e-12
 
 
 @pytest.mark.parametrize("gap", [0.6, 1.2, 3.0])

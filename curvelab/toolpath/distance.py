@@ -34,6 +34,7 @@ def boundary_distance(
     *,
     band: float = 0.0,
     reach: float | None = None,
+    straight_first: bool = True,
 ) -> np.ndarray:
     """Surface geodesic distance from the boundary (or ``sources``) to every vertex, mm.
 
@@ -51,6 +52,11 @@ def boundary_distance(
         contour level): the exact method then runs on the faces near the sources only (see
         ``_boundary_distance_within``). D is the same on every face a level <= ``reach``
         crosses, so are the contours; elsewhere it is larger than ``reach``. None: everywhere.
+    straight_first : bool. With ``reach`` and ``band``: first try to show, without the exact
+        method, that the straight band sets D on every face a level <= ``reach`` can cross
+        (``_straight_within``: shortest edge paths bound the exact distance from above); the
+        exact method runs only where that fails. Same D on those faces (to round-off: the band
+        takes the smaller of the straight and the exact value, equal there up to ~1e-15 mm).
 
     Returns
     -------
@@ -71,6 +77,10 @@ def boundary_distance(
     if len(sources) == 0:
         return np.full(len(V), np.inf)
     if reach is not None:
+        if straight_first and band > 0:
+            D = _straight_within(V, F, sources, band, float(reach))
+            if D is not None:
+                return D
         return _boundary_distance_within(V, F, sources, band, float(reach))
     none = np.zeros(0, dtype=np.int64)
     D = igl.exact_geodesic(V, F, sources, none, np.arange(len(V), dtype=np.int64), none)
@@ -138,6 +148,65 @@ def _boundary_distance_within(V, F, sources, band, reach):
     D[vid] = np.where(np.isfinite(Ds), Ds, np.maximum(e[vid], R) + 1.0)
     if band > 0:
         D = _straight_band(V, F, D, band, exact_to=R)
+    return D
+
+
+def _straight_within(V, F, sources, band, reach):
+    """:func:`boundary_distance` with ``reach`` and ``band`` where the straight band decides it
+    without the exact method; None where it cannot tell (the caller then runs the exact one).
+
+    The band gives a vertex ``min(dE, D)`` (dE the straight distance to the boundary edges, D
+    the exact geodesic from the sources) wherever ``dE <= band``, D is near (below
+    ``1.5 band + half``, and below R on the faces kept by ``_boundary_distance_within``) and
+    ``D - dE <= half`` (half: half the longest boundary edge). D lies between the straight
+    distance e to the nearest source and the shortest path U along the edges of the faces
+    that the exact method would see, so ``dE <= e`` and U meeting those bounds decide a vertex:
+    its value is dE (0 on a source). Only the vertices of faces with a vertex at ``dE < reach``
+    matter: a level <= reach crosses no other face, because every value is at least dE (to
+    round-off). The others get ``max(e, reach + m)`` (> every level, as ``contour_values``
+    needs); None as soon as one vertex that matters is not decided."""
+    from scipy.spatial import cKDTree
+
+    E = np.sort(boundary_edges(F), axis=1)
+    if len(E) == 0:
+        return None
+    A, B = V[E[:, 0]], V[E[:, 1]]
+    half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
+    m = 1e-6 * max(reach, 1e-3)
+    mids = cKDTree(0.5 * (A + B))
+    # dE >= (distance to the nearest boundary vertex) - half: only those within reach + half
+    ends = cKDTree(V[np.unique(E)])
+    r = reach + m + half
+    cand = np.flatnonzero(ends.query(V, distance_upper_bound=r)[0] <= r)
+    dE = np.full(len(V), np.inf)
+    if len(cand):
+        dE[cand] = distance_to_edges(V[cand], A, B, tree=mids)
+    core = dE < reach + m
+    src = np.zeros(len(V), bool)
+    src[sources] = True
+    S = np.zeros(len(V), bool)
+    S[F[core[F].any(axis=1)].ravel()] = True
+    miss = np.flatnonzero(S & ~np.isfinite(dE))
+    if len(miss):
+        dE[miss] = distance_to_edges(V[miss], A, B, tree=mids)
+    # the faces the exact method would run on, and R (as in _boundary_distance_within)
+    e, _ = cKDTree(V[sources]).query(V)
+    longest = np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2).max(axis=1)
+    e_face = e[F].min(axis=1)
+    crossed = e_face <= reach
+    R = reach + (float(longest[crossed].max()) if crossed.any() else 0.0)
+    keep = e_face <= R + longest
+    exact_to = np.inf if keep.all() else R
+    U = _edge_distance(V, F[keep], sources)
+    s = np.flatnonzero(S & ~src)
+    tol = 1e-9 * max(1.0, reach + band)
+    ok = (dE[s] <= band) & (dE[s] <= e[s]) & (U[s] - dE[s] <= half - tol)
+    ok &= (U[s] < 1.5 * band + half - tol) & (U[s] <= exact_to - tol)
+    if not ok.all():
+        return None
+    D = np.maximum(e, reach + m)
+    D[s] = dE[s]
+    D[sources] = 0.0
     return D
 
 
