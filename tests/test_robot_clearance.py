@@ -12,6 +12,7 @@ from curvelab.errors import InputError
 from curvelab.machine.cell import default_cell
 from curvelab.machine.clearance import (
     LINK_NAMES,
+    check_clearance,
     hot_end,
     hot_end_capsules,
     link_capsules,
@@ -172,9 +173,13 @@ def test_hot_end_under_the_plate_is_reported_as_the_toolpaths_platform_collision
     deepest = -(5 * np.cos(np.radians(50)) - 12.8 * np.sin(np.radians(50)) + 0.3)
     assert plat["samples"] > 0 and plat["deepest_mm"] == pytest.approx(deepest, abs=0.05)
     assert not any("plate meets the hot end" in p for p in plan.problems)
-    # (the extruder body's rim, 45 cos 50 - 35 sin 50 = 2.1 mm over the plate's top there, is
-    # within the clearance: that is the plan's own hit)
-    assert plan.report["clearance"]["first_hit"]["plate"]["obstacle"] == "extruder body"
+    # the extruder body's rim, 45 cos 50 - 35 sin 50 + 0.3 = 2.4 mm over the plate's top
+    # there: above it, so no hit (the body against the plate is the toolpath's platform test,
+    # at contact tolerance, measured at every sample)
+    body = 45 * np.cos(np.radians(50)) - 35 * np.sin(np.radians(50)) + 0.3
+    clear = plan.report["clearance"]
+    assert clear["hits"]["plate"] == 0 and "plate" not in clear["first_hit"]
+    assert clear["min_clearance_mm"]["plate"] == pytest.approx(body, abs=0.05)
     # with the pedestal, none
     plan = plan_robot(dome_spiral(turns=1), default_cell())
     assert plan.report["clearance"]["platform"]["samples"] == 0
@@ -335,42 +340,69 @@ def test_sharp_turns_get_keyframes_at_both_ends():
     assert len(keys) == 10 + 2 + 1  # every 100th, the last, the turn's two ends
 
 
-def test_plate_against_the_body_against_analytic_truth_and_dense_sampling():
-    from curvelab.machine.clearance import _plate_vs_body
+def test_the_nozzles_lowest_points_over_the_plate_against_dense_sampling():
+    from curvelab.machine.clearance import BODY, _plate_vs_nozzle, body_of
 
     c = default_cell()
     nz = hot_end(c)
-    h0, R = nz.height, c.body_radius
-    # upright over the plate's middle, 10 mm over its top: the body's bottom face is h0 + 10
-    p, n = np.array([[0.0, 0.0, 10.0]]), np.array([[0.0, 0.0, 1.0]])
-    assert _plate_vs_body(p, n, c, nz, 0.0, need=np.inf)[0] == pytest.approx(h0 + 10.0, abs=3)
-    # tilted 100 deg at the rim of a ring's top (the repaired ring's layer 142): the body
-    # reaches under the plate's top; its bounding box says -22, the surface ~-3
+    h0, h1, R = body_of(nz)
+    assert (h0, h1, R) == (45.0, 165.0, 35.0)  # on the V6's heat sink, the cell's 35 x 120 mm
+    # upright, 10 mm over the plate's top: the tip is lowest, the body's bottom face h0 + 10
+    hot, body = _plate_vs_nozzle(np.array([[0.0, 0.0, 10.0]]), np.array([[0.0, 0, 1]]), nz, 0.0)
+    assert hot[0] == pytest.approx(10.0) and body[0] == pytest.approx(h0 + 10.0)
+    # tilted 60..110 deg over a tall part's rim: the lowest point of each solid's surface
     rng = np.random.default_rng(5)
     th = np.radians(rng.uniform(60, 110, 40))
     az = rng.uniform(0, 2 * np.pi, 40)
     n = np.stack([np.sin(th) * np.cos(az), np.sin(th) * np.sin(az), np.cos(th)], axis=1)
     p = np.column_stack([rng.uniform(-40, 40, (40, 2)), rng.uniform(20, 70, 40)])
-    got = _plate_vs_body(p, n, c, nz, 0.0, need=np.inf)
-    sx, sy = np.asarray(c.plate_size) / 2
-    lo, hi = np.array([-sx, -sy, -c.plate_thickness]), np.array([sx, sy, 0.0])
-    t = np.linspace(h0, h0 + c.body_height, 241)
-    f = np.linspace(0, 2 * np.pi, 361)
-    r = np.linspace(0, R, 71)
+    hot, body = _plate_vs_nozzle(p, n, nz, -0.5)
+    f = np.linspace(0, 2 * np.pi, 3601)
     for k in range(40):
         u = np.cross(n[k], [1.0, 0, 0] if abs(n[k, 0]) < 0.9 else [0, 1.0, 0])
         u /= np.linalg.norm(u)
         v = np.cross(n[k], u)
-        side = [(tt, R * np.cos(ff), R * np.sin(ff)) for tt in t for ff in f[::4]]
-        disc = [
-            (h, rr * np.cos(ff), rr * np.sin(ff)) for h in t[[0, -1]] for rr in r for ff in f[::4]
-        ]
-        loc = np.array(side + disc)
-        P = p[k] + loc[:, :1] * n[k] + loc[:, 1:2] * u + loc[:, 2:] * v
-        out = np.maximum(lo - P, P - hi)
-        inside = np.all(out <= 0, axis=1)
-        d = np.where(inside, out.max(axis=1), np.linalg.norm(np.maximum(out, 0), axis=1))
-        dense = float(d.min())
-        # a lower bound (the dense samples are near the truth), and within 3 mm of it
-        assert got[k] <= dense + 0.1, (k, got[k], dense)
-        assert got[k] >= dense - 3.0 or dense > 50, (k, got[k], dense)
+        lows = {}
+        for name, a0, a1, r0, r1 in nz.parts():  # the rims of every part's end faces
+            z = [
+                p[k, 2] + a * n[k, 2] + r * (np.cos(f) * u[2] + np.sin(f) * v[2])
+                for a, r in ((a0, r0), (a1, r1))
+            ]
+            lows[name] = float(np.min(z)) + 0.5
+        want_body = lows.pop(BODY)
+        assert body[k] <= want_body + 1e-9 and body[k] == pytest.approx(want_body, abs=1e-3)
+        assert hot[k] == pytest.approx(min(lows.values()), abs=1e-3)
+
+
+def test_a_body_under_the_plates_top_is_a_hit_at_contact_tolerance():
+    from curvelab.machine.clearance import PLATFORM_TOL_MM
+
+    # a straight line along x at height z, the nozzle tilted 70 deg about y: the body's lowest
+    # rim point is z + 45 cos 70 - 35 sin 70 = z - 17.5 over the plate's top
+    cell = default_cell()
+    k = 50
+    drop = 45 * np.cos(np.radians(70)) - 35 * np.sin(np.radians(70))
+    n = np.tile([np.sin(np.radians(70)), 0.0, np.cos(np.radians(70))], (k, 1))
+    q = np.zeros((k, 6))
+    up = np.eye(4)
+    up[2, 3] = 1000.0  # the plate far over the table
+
+    def pose(idx):
+        return np.tile(up, (len(idx), 1, 1))
+
+    for z, hit in ((-drop + 2 * PLATFORM_TOL_MM, False), (-drop - 2 * PLATFORM_TOL_MM, True)):
+        p = np.column_stack([np.linspace(-5, 5, k), np.zeros(k), np.full(k, z)])
+        rep = check_clearance(
+            q,
+            p,
+            n,
+            pose,
+            cell,
+            part_points=np.zeros((0, 3)),
+            part_layer=np.zeros(0, int),
+            printed_upto=np.zeros(k, int),
+        )
+        assert (rep.hits["plate"] == k) is hit and (rep.hits["plate"] == 0) is not hit
+        if hit:
+            assert rep.first_hit["plate"] == {"sample": 0, "obstacle": "extruder body"}
+        assert rep.platform["samples"] == 0  # the hot end itself stays over the plate

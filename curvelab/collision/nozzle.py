@@ -26,6 +26,14 @@ V6_BODY = (
     ("heat sink", 22.3, 26.0),
 )
 
+# The extruder body above the heat sink, as one cylinder on the nozzle axis (name, diameter mm,
+# height mm): a direct-drive extruder (NEMA 17 motor, 42.3 mm square, 30 mm from its axis to a
+# corner) with its mount, bounded by a 35 mm radius, 120 mm tall. These are the robot cell's
+# ``[obstacles] body_radius = 35`` and ``body_height = 120`` (``default_cell.toml``);
+# :func:`curvelab.machine.clearance.hot_end` builds the same stage from a cell file, so the
+# toolpath check, the repair and the robot plan see one nozzle.
+EXTRUDER_BODY = ("extruder body", 70.0, 120.0)
+
 
 def _positive(name: str, v, *, zero: bool = False) -> None:
     ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
@@ -47,8 +55,10 @@ class Nozzle:
     Defaults: an E3D V6 with a 1.0 mm nozzle (the paper's 1 mm line width), approximate
     dimensions read off E3D's V6 drawings: a flat tip face of 1.5 mm around the bore, a 45 deg
     cone 2 mm tall, the 7 mm hex (8.1 mm across corners) 3 mm tall, then :data:`V6_BODY`
-    (heater block, heat break, heat sink; 42 mm above the hex). ``body=()`` gives the plain
-    cone-and-holder nozzle of earlier versions.
+    (heater block, heat break, heat sink; 40 mm above the hex, its top 45 mm above the tip),
+    then the extruder body :data:`EXTRUDER_BODY` (70 mm across, 120 mm tall: the default robot
+    cell's body, so the part and the platform are tested against it too). ``body=V6_BODY``
+    is the hot end alone; ``body=()`` the plain cone-and-holder nozzle of earlier versions.
 
     The lowest half of the cone is reported as the *tip*, the rest as the *cone* (both
     gouging, kind 1); the hex and the body as the *holder* (collision, kind 2).
@@ -59,7 +69,7 @@ class Nozzle:
     cone_height: float = 2.0  # tip face to the hex, mm
     holder_diameter: float = 8.1  # the 7 mm hex across its corners, mm
     holder_height: float = 3.0  # hex height (below the heater block), mm
-    body: tuple = V6_BODY  # (name, diameter mm, height mm) stages above the hex
+    body: tuple = V6_BODY + (EXTRUDER_BODY,)  # (name, diameter mm, height mm) above the hex
 
     def __post_init__(self):
         for name in ("tip_diameter", "cone_height", "holder_diameter"):

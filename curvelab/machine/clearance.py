@@ -12,28 +12,34 @@ Geometry (robot base frame B unless said):
   :func:`~curvelab.machine.kinematics.fk_frames` and the lateral offsets of the real arm (the
   upper arm and forearm tubes sit ``upper_arm_offset`` and ``forearm_offset`` along the shoulder
   axis from the DH line); radii ``cell.link_radius`` (see ``default_cell.toml``);
-- **hot end**: the :class:`~curvelab.collision.Nozzle` (``cell.hot_end``: "v6" or "cone") on the
-  nozzle axis at ``p_N``: one capsule per part of its profile (its radius; the capsule reaches
-  one radius past the part's ends: conservative);
-- **extruder body**: a cylinder on the nozzle axis from the top of the hot end,
-  ``body_radius`` x ``body_height`` (extruder, motor and mount, as one bound);
+- **the nozzle**: one :class:`~curvelab.collision.Nozzle` (:func:`hot_end`): the hot end
+  (``cell.hot_end``: "v6" or "cone") with the **extruder body** on top as its last stage, a
+  cylinder ``body_radius`` x ``body_height`` (extruder, motor and mount, as one bound), on the
+  nozzle axis at ``p_N``; the toolpath's collision check and repair use the same object
+  (``Nozzle()`` is the default cell's), so they see the body too. Against the links: one
+  capsule per part of its profile (its radius; the capsule reaches one radius past the part's
+  ends: conservative);
 - **table**: the plane ``z = table_z`` the robot stands on;
 - **plate**: a box in W, ``plate_size`` x ``plate_thickness`` under its top face, which is the
   platform of the toolpath (the lowest point less its layer thickness);
 - **part**: the toolpath points, the ones printed so far against the extruder body, all of them
   (through their convex hull: the same lowest point) against the table. The part against the
-  hot end is the toolpath's own collision check (:mod:`curvelab.collision`, exact bead tree);
-  it is not repeated here.
+  nozzle is the toolpath's own collision check (:mod:`curvelab.collision`, exact bead tree,
+  the body included); only the body, with the clearance, is measured again here.
 
 Pairs: every link against the hot end and the body (capsule distances, exact for capsules)
-and, except the base, the table; the plate against the body (bounds first: the body's
-bounding box against the plate box, its lowest point over the plate's top; where they come
-within the clearance, sample points of the body's surface against the box, less their
-spacing) and the table (its corners); the part against the body (covering spheres of the
-cylinder against the printed points) and the table. The hot end against the
-plate and the part is the toolpath's collision check (its platform and bead tests); the plan
-measures the hot end's lowest point under the plate's top face at every sample and reports it
-(``platform``) without counting it again. The arm against itself and the plate is not checked.
+and, except the base, the table; the plate against the table (its corners); the part against
+the body (covering spheres of the cylinder against the printed points) and the table. The
+nozzle against the plate is the toolpath's platform test, now with the body in it: the
+nozzle's lowest point against the plate's top face (a plane: the plate lies under it, so this
+is never looser than the plate's box), at the toolpath's contact tolerance
+(:data:`PLATFORM_TOL_MM`), measured exactly at *every* servo sample. The hot end (tip to heat
+sink) dipping under it is the toolpath's platform collision, reported (``platform``) and not
+counted again; the extruder body under it is a hit of the plate (a crash, never allowed). Why
+no clearance there: the tip itself prints on that face, the body is bolted to the same
+carriage as the tip (no error between them that the tip does not have), and its dimensions are
+already a bound (35 mm against the motor's 30 mm corner); the repair admits what this test
+admits. The arm against itself and the plate is not checked.
 
 Sampling: between two servo samples no point of the moving geometry travels further than
 ``sum_j lever_j |dq_j|`` (``lever_j`` bounds the distance of anything carried by joint j from
@@ -50,7 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 
-from curvelab.collision.nozzle import Nozzle
+from curvelab.collision.nozzle import EXTRUDER_BODY, V6_BODY, Nozzle
 from curvelab.errors import InputError
 from curvelab.machine.cell import Cell
 from curvelab.machine.kinematics import dh_table, fk, fk_frames
@@ -153,28 +159,43 @@ def link_capsules(q, cell: Cell):
     return np.stack([np.stack(e, axis=-2) for e in ends], axis=-3), r
 
 
+BODY = EXTRUDER_BODY[0]  # the name of the nozzle's extruder body stage
+
+
 def hot_end(cell: Cell) -> Nozzle:
-    """The hot end of the cell: ``cell.hot_end`` "v6" (:class:`Nozzle` defaults) or "cone"."""
-    return Nozzle() if cell.hot_end == "v6" else Nozzle(body=())
+    """The cell's nozzle: the hot end (``cell.hot_end`` "v6": E3D V6-class, or "cone": tip,
+    cone and hex) with the extruder body (``2 body_radius`` across, ``body_height`` tall, mm)
+    as its top stage. The default cell gives ``Nozzle()``."""
+    hot = V6_BODY if cell.hot_end == "v6" else ()
+    return Nozzle(body=hot + ((BODY, 2 * cell.body_radius, cell.body_height),))
+
+
+def body_of(nozzle: Nozzle) -> tuple[float, float, float]:
+    """``(h0, h1, R)`` mm: heights along the axis and radius of the nozzle's extruder body stage
+    (the top one named :data:`BODY`); InputError when it has none."""
+    for name, a0, a1, r0, r1 in reversed(nozzle.parts()):
+        if name == BODY:
+            return a0, a1, max(r0, r1)
+    raise InputError(
+        f"nozzle: no {BODY!r} stage; the robot check takes its nozzle from the cell "
+        "(curvelab.machine.clearance.hot_end)"
+    )
 
 
 def hot_end_capsules(cell: Cell, nozzle: Nozzle | None = None):
-    """The fixed hot end and extruder body as capsules on the nozzle axis, base frame.
+    """The fixed nozzle (hot end and extruder body) as capsules on its axis, base frame.
 
-    Returns ``(names, ends (m, 2, 3) mm, radii (m,) mm)``: one per part of the nozzle profile,
-    then the extruder body (conservative bounds of cylinders; see the module docstring).
+    Returns ``(names, ends (m, 2, 3) mm, radii (m,) mm)``: one per part of the nozzle profile
+    (conservative bounds of cylinders; see the module docstring), the body last.
     """
     nozzle = hot_end(cell) if nozzle is None else nozzle
+    body_of(nozzle)
     p, u = cell.p_N, cell.u_N
     names, ends, radii = [], [], []
     for name, a0, a1, r0, r1 in nozzle.parts():
-        names.append(f"hot end {name}")
+        names.append(name if name == BODY else f"hot end {name}")
         ends.append((p + a0 * u, p + a1 * u))
         radii.append(max(r0, r1))
-    h0 = nozzle.height
-    names.append("extruder body")
-    ends.append((p + h0 * u, p + (h0 + cell.body_height) * u))
-    radii.append(cell.body_radius)
     return tuple(names), np.array(ends, dtype=float), np.array(radii)
 
 
@@ -361,88 +382,20 @@ def _plate_corners(cell: Cell, top: float) -> np.ndarray:
     return np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in zs])
 
 
-def _plate_vs_hot_end(p, n, nozzle: Nozzle, top: float) -> np.ndarray:
-    """(k,) mm: height of the hot end's lowest point over the plate's top face (W frame)."""
+def _plate_vs_nozzle(p, n, nozzle: Nozzle, top: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(hot end (k,), body (k,))`` mm: heights of the lowest point of the hot end (the parts
+    below the extruder body) and of the body over the plate's top face (W frame; exact for
+    frustums: the lowest point of each is on the rim of one of its end faces)."""
     c = np.clip(n[:, 2], -1.0, 1.0)
     s = np.sqrt(np.maximum(0.0, 1.0 - c * c))
-    low = np.full(len(p), np.inf)
-    for _, a0, a1, r0, r1 in nozzle.parts():
-        for a, r in ((a0, r0), (a1, r1)):
-            low = np.minimum(low, p[:, 2] + a * c - r * s)
-    return low - top
-
-
-def _plate_vs_body(p, n, cell: Cell, nozzle: Nozzle, top: float, need=np.inf) -> np.ndarray:
-    """(k,) mm: a lower bound on the separation of the body cylinder from the plate box (W
-    frame; negative: they overlap), within ~3 mm of the truth (the sampling error of
-    :func:`_body_surface`) wherever it is under ``need`` (k,) or scalar.
-
-    The larger of two bounds first: the cylinder's bounding box against the plate box, and the
-    cylinder's lowest point over the plate's top face (the box lies under it). Where that is
-    under ``need``, the distance of sample points of the cylinder's surface (its side and end
-    discs) from the box, less the largest distance of a surface point from its nearest sample:
-    the box and the cylinder are convex, so while they are apart their nearest points lie on
-    the surface; where they overlap the surface crosses the box."""
-    h0 = nozzle.height
-    a, b = p + h0 * n, p + (h0 + cell.body_height) * n
-    ext = cell.body_radius * np.sqrt(np.maximum(0.0, 1.0 - n * n))
-    lo, hi = np.minimum(a, b) - ext, np.maximum(a, b) + ext
-    sx, sy = np.asarray(cell.plate_size) / 2
-    box_lo = np.array([-sx, -sy, top - cell.plate_thickness])
-    box_hi = np.array([sx, sy, top])
-    sep = np.maximum(box_lo - hi, lo - box_hi)  # (k, 3) per-axis gaps
-    out = np.maximum(np.max(sep, axis=1), lo[:, 2] - top)
-    near = np.flatnonzero(out < np.broadcast_to(need, out.shape))
-    if len(near):
-        local, err = _body_surface(cell, nozzle)  # (s, 3): axis, then two radial coordinates
-        u, v = _perpendiculars(n[near])
-        for c in range(0, len(near), 256):
-            i = near[c : c + 256]
-            P = (
-                p[i, None, :]
-                + local[None, :, 0, None] * n[i, None, :]
-                + local[None, :, 1, None] * u[c : c + 256, None, :]
-                + local[None, :, 2, None] * v[c : c + 256, None, :]
-            )
-            d = _box_distance(P, box_lo, box_hi).min(axis=1) - err
-            out[i] = np.maximum(out[i], d)
-    return out
-
-
-_BODY_STEP_MM = 4.0  # sample spacing of the body's surface along its axis and its radius
-_BODY_STEP_RAD = np.radians(6.0)  # and around it
-
-
-def _body_surface(cell: Cell, nozzle: Nozzle):
-    """Sample points ``(s, 3)`` of the body cylinder's side and end discs, as (axis coordinate
-    from the tip, two radial coordinates) mm, and the furthest a point of that surface lies
-    from its nearest sample, mm (half a step along the axis or the radius with the chord of
-    half an angle step at the rim)."""
-    R, h0, h1 = cell.body_radius, nozzle.height, nozzle.height + cell.body_height
-    phi = np.arange(0.0, 2 * np.pi, _BODY_STEP_RAD)
-    t = np.linspace(h0, h1, int(np.ceil((h1 - h0) / _BODY_STEP_MM)) + 1)
-    r = np.linspace(0.0, R, int(np.ceil(R / _BODY_STEP_MM)) + 1)
-    side = [(tt, R * np.cos(f), R * np.sin(f)) for tt in t for f in phi]
-    discs = [(h, rr * np.cos(f), rr * np.sin(f)) for h in (h0, h1) for rr in r[:-1] for f in phi]
-    half = max(t[1] - t[0] if len(t) > 1 else 0.0, r[1] - r[0]) / 2
-    err = float(np.hypot(half, 2 * R * np.sin(_BODY_STEP_RAD / 4)))
-    return np.array(side + discs), err
-
-
-def _perpendiculars(n):
-    """Two unit vectors (k, 3) each, perpendicular to the unit ``n (k, 3)`` and each other."""
-    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    u = np.cross(n, helper)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    return u, np.cross(n, u)
-
-
-def _box_distance(P, lo, hi) -> np.ndarray:
-    """Distance (...,) of points ``P (..., 3)`` from the box [lo, hi]; negative inside (the
-    depth to its nearest face)."""
-    out = np.maximum(lo - P, P - hi)
-    inside = np.all(out <= 0, axis=-1)
-    return np.where(inside, np.max(out, axis=-1), np.linalg.norm(np.maximum(out, 0.0), axis=-1))
+    hot, body = np.full(len(p), np.inf), np.full(len(p), np.inf)
+    for name, a0, a1, r0, r1 in nozzle.parts():
+        low = np.minimum(p[:, 2] + a0 * c - r0 * s, p[:, 2] + a1 * c - r1 * s)
+        if name == BODY:
+            body = np.minimum(body, low)
+        else:
+            hot = np.minimum(hot, low)
+    return hot - top, body - top
 
 
 def _body_spheres(p, n, cell: Cell, nozzle: Nozzle):
@@ -450,7 +403,7 @@ def _body_spheres(p, n, cell: Cell, nozzle: Nozzle):
 
     Centres every R/2 along the axis; a sphere of radius sqrt(R^2 + (R/4)^2) covers the slice
     of the cylinder around its centre (the union bulges past the cylinder: conservative)."""
-    R, h0, h1 = cell.body_radius, nozzle.height, nozzle.height + cell.body_height
+    h0, h1, R = body_of(nozzle)
     m = max(1, int(np.ceil((h1 - h0) / (R / 2))))
     a = h0 + (np.arange(m) + 0.5) * (h1 - h0) / m
     rho = float(np.hypot(R, 0.5 * (h1 - h0) / m))
@@ -505,7 +458,7 @@ def _part_vs_body(
     if not len(part_pts) or not k:
         return out
     centres, rho = _body_spheres(p, n, cell, nozzle)
-    h0, h1, R = nozzle.height, nozzle.height + cell.body_height, cell.body_radius
+    h0, h1, R = body_of(nozzle)
     starts = _blocks(len(part_pts), part_layer)
     ends = np.append(starts[1:], len(part_pts))
     blk = np.searchsorted(starts, upto, side="right") - 1
@@ -598,19 +551,19 @@ def check_clearance(
         gaps["plate"].append((ii, _table_gap(T, corners, cell), hh, cell.clearance, "table"))
         gaps["part"].append((ii, _table_gap(T, hull, cell), hh, cell.clearance, "table"))
     # the plate and the part against the tool, plate frame
-    reach = float(np.hypot(nozzle.height + cell.body_height, cell.body_radius))
+    reach = float(np.hypot(nozzle.height, nozzle.max_radius))
     jdx, whalf = sweep_samples(tool_motion(p, n, reach), cell.sweep_step)
     pj, nj = p[jdx], n[jdx]
-    # the hot end reaches the plate's level where the first layer is printed: every servo
-    # sample, at contact tolerance (the steps move it by tenths of a mm while printing)
-    plate_hot = _plate_vs_hot_end(p, n, nozzle, plate_top)
+    # the nozzle against the plate's top face: the toolpath's platform test (body included),
+    # at every servo sample, at contact tolerance (the steps move it by tenths of a mm while
+    # printing); the hot end under it is the toolpath's platform collision, the body a hit
+    plate_hot, plate_body = _plate_vs_nozzle(p, n, nozzle, plate_top)
     platform = {
         "samples": int(np.sum(plate_hot < -PLATFORM_TOL_MM)),
         "deepest_mm": float(-min(0.0, plate_hot.min(initial=0.0))),
     }
-    need = cell.clearance + np.where(np.isfinite(whalf), whalf, -np.inf) + 1.0
-    body = _plate_vs_body(pj, nj, cell, nozzle, plate_top, need)
-    gaps["plate"].append((jdx, body, whalf, cell.clearance, "extruder body"))
+    every = np.arange(len(p))
+    gaps["plate"].append((every, plate_body, np.zeros(len(p)), -PLATFORM_TOL_MM, BODY))
     upto = np.asarray(printed_upto)[jdx]
     body = _part_vs_body(pj, nj, upto, part_points, part_layer, cell, nozzle, whalf)
     gaps["part"].append((jdx, body, whalf, cell.clearance, "extruder body"))
