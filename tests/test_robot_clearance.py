@@ -406,3 +406,21 @@ def test_a_body_under_the_plates_top_is_a_hit_at_contact_tolerance():
         if hit:
             assert rep.first_hit["plate"] == {"sample": 0, "obstacle": "extruder body"}
         assert rep.platform["samples"] == 0  # the hot end itself stays over the plate
+
+
+def test_one_nozzle_the_toolpath_check_and_the_cell_share_its_body():
+    from curvelab.collision import Nozzle
+    from curvelab.machine.clearance import BODY, body_of
+
+    # the toolpath's default nozzle is the default cell's, the extruder body included
+    assert hot_end(default_cell()) == Nozzle()
+    assert Nozzle().part_names[-1] == BODY and body_of(Nozzle()) == (45.0, 165.0, 35.0)
+    # the cell file's body is the stage: 40 x 90 mm gives that cylinder, on the "cone" hot end
+    # from the hex's top (5 mm up), and the capsules the links are checked against follow it
+    c = dataclasses.replace(default_cell(), hot_end="cone", body_radius=40.0, body_height=90.0)
+    assert body_of(hot_end(c)) == (5.0, 95.0, 40.0)
+    names, ends, radii = hot_end_capsules(c)
+    assert names[-1] == BODY and radii[-1] == 40.0
+    assert np.allclose(ends[-1], [c.p_N + 5.0 * c.u_N, c.p_N + 95.0 * c.u_N])
+    with pytest.raises(InputError, match="no 'extruder body' stage"):
+        body_of(Nozzle(body=()))

@@ -220,4 +220,10 @@ def test_plan_warns_when_the_toolpath_was_checked_with_another_nozzle(tmp_path, 
             str(tmp_path / "q"),
         ]
     )
+    # the bare cone lacks the cell's extruder body: another nozzle for the "cone" cell too
+    assert "another nozzle" in capsys.readouterr().err
+    nozzle["body"] = [["extruder body", 70.0, 120.0]]  # the cone with the cell's body on top
+    (folder / "summary.json").write_text(json.dumps({"nozzle": nozzle}))
+    main(["robot", "plan", str(folder), "--cell", str(tmp_path / "cone.toml")]
+         + ["--out", str(tmp_path / "r")])  # fmt: skip
     assert "another nozzle" not in capsys.readouterr().err

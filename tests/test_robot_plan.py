@@ -286,6 +286,29 @@ def test_slow_joints_slow_the_path_down(dome_plan):
     assert np.abs(qd).max() <= np.radians(15.0) * (1 + 1e-9)
 
 
+def test_limits_the_local_passes_leave_over_are_met_by_retiming_whole_stretches():
+    # joint accelerations capped at 60 deg/s^2 and two local slow-down passes: the dome at its
+    # feed rate is far over and two passes do not bring it under (the loop stops at its
+    # pass limit); the stretch retiming slows the stretch between its stops instead of
+    # returning an invalid plan, and says what it cost
+    base = default_cell()
+    cell = dataclasses.replace(
+        base,
+        joint_accel=tuple(np.radians([60.0] * 6)),
+        planning=dataclasses.replace(base.planning, max_slowdown_passes=2),
+    )
+    plan = plan_robot(dome_spiral(), cell)
+    r = plan.report
+    assert r["slowdown_passes"] == 2  # the local passes ran out with a limit still over
+    assert plan.valid, plan.problems
+    ret = r["retimed"]
+    assert ret["stretches"] >= 1 and 1 <= ret["passes"] <= 5 and ret["added_s"] > 0
+    assert r["max_joint_accel_ratio"] <= 1 + 1e-6 and r["max_joint_speed_ratio"] <= 1 + 1e-6
+    assert "stretches retimed (+" in format_report({**r, "valid": True})
+    # the same motion, slower: the tip stays on the path
+    assert r["max_tip_error_mm"] < 1e-6
+
+
 def test_ur5e_at_500_hz():
     cell = dataclasses.replace(default_cell(), robot="UR5e", servo_rate=500.0)
     plan = plan_robot(dome_spiral(turns=1), cell)

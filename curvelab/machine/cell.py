@@ -163,7 +163,9 @@ class Cell:
     plate_size : (2,) mm (x, y, centred on the plate frame); plate_thickness : mm below the
         plate's top face.
     hot_end : "v6" or "cone" — the :class:`~curvelab.collision.Nozzle` fixed at the tip;
-    body_radius, body_height : mm — the extruder body above the hot end (a cylinder);
+    body_radius, body_height : mm — the extruder body above the hot end (a cylinder), the top
+        stage of the cell's nozzle (:func:`curvelab.machine.clearance.hot_end`; the defaults
+        are ``Nozzle()``'s);
     table_z : mm — the table the robot stands on (base frame);
     clearance : mm — the least distance a moving body keeps from an obstacle;
     sweep_step : mm — motion bound between checked samples (see ``clearance``).

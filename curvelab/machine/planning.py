@@ -85,6 +85,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 MAX_SLOWDOWN = 50.0  # a segment is never slowed below 1/50 of its feed rate (then reported)
+_RETIME_PASSES = 5  # passes slowing whole stretches between stops (after the local passes)
+_RETIME_MARGIN = 1.001  # each stretch slowed by its overrun times this
+_RETIME_EXPO_PASS = 3  # _overrun's pass number from which accelerations count to the power 1
 # peak memory per servo sample of one time-scaling pass (measured with tracemalloc: 1.76 kB)
 SERVO_BYTES_PER_SAMPLE = 1800
 _LIMIT_TOL = 1e-6  # relative slack on speed/acceleration limits (the planner's own test)
@@ -295,7 +298,53 @@ def _time_scale(pts, dirs, psi, E, branch, path: _Path, cell: Cell):
         fac = maximum_filter1d(fac, size=5, mode="nearest")
         slow = np.minimum(slow * fac, MAX_SLOWDOWN)
         passes += 1
-    return tr, {"slowdown_passes": passes, "segments_slowed": int(np.sum(slow > 1))}
+    stats = {"slowdown_passes": passes}
+    tr, slow, stats["retimed"] = _retime_stretches(pts, dirs, psi, E, branch, path, slow, tr, cell)
+    stats["segments_slowed"] = int(np.sum(slow > 1))
+    return tr, stats
+
+
+def _stretch_ids(path: _Path) -> np.ndarray:
+    """(n-1,) the stretch of each segment: runs of segments between two full stops (the
+    extruder's switches, the path's ends)."""
+    return np.concatenate([[0], np.cumsum(path.stop)]).astype(np.int64)
+
+
+def _retime_stretches(pts, dirs, psi, E, branch, path: _Path, slow, tr: _Pass, cell: Cell):
+    """Slow whole stretches between stops where a limit still fails after the local passes.
+
+    The local passes slow single segments and their neighbours, which changes the junctions
+    around them and can leave a limit a fraction of a per cent over. Slowing every segment of
+    a stretch that starts and ends at rest by one factor r divides its speed caps by r and its
+    path acceleration by r^2, so its junction speeds scale by 1/r and the stretch's whole
+    timing is the same motion r times slower: joint speeds / r, joint accelerations / r^2 (or
+    / r where the lookahead window averages a velocity jump). Each pass takes r as the largest
+    overrun in the stretch (speed ratio; acceleration ratio to the power 1/2 on the first pass,
+    to the power 1 after it, which is enough for both) and re-samples; stretches through a hard singularity, out of reach or extruding in place
+    are left to the report. Returns the pass, the slow-downs and ``{"stretches", "passes",
+    "added_s"}`` (the time this stage added).
+    """
+    before = float(tr.cum[-1])
+    sid = _stretch_ids(path)
+    touched = np.zeros(int(sid[-1]) + 1 if len(sid) else 0, bool)
+    passes = 0
+    while passes < _RETIME_PASSES:
+        # the first pass takes accelerations as smooth (overrun^0.5), later ones as jumps (^1)
+        fac = _overrun(tr, path, E, 0 if passes == 0 else _RETIME_EXPO_PASS, cell)
+        bad_t = ~tr.ok | np.any(singularity_margins(tr.q, cell.robot) < hard_margins(cell), 1)
+        bad = path.dwell.copy()
+        bad[tr.seg[bad_t]] = True
+        worst = np.ones(len(touched))
+        np.maximum.at(worst, sid, np.where(bad | ~np.isfinite(fac), 1.0, fac))
+        over = worst > 1.0 + 1e-9
+        if not over.any():
+            break
+        touched |= over
+        slow = np.minimum(slow * np.where(over, worst * _RETIME_MARGIN, 1.0)[sid], MAX_SLOWDOWN)
+        tr = _sample_pass(pts, dirs, psi, E, branch, path, slow, cell)
+        passes += 1
+    added = float(tr.cum[-1]) - before
+    return tr, slow, {"stretches": int(touched.sum()), "passes": passes, "added_s": added}
 
 
 def _fit_limits(q, lo, hi):

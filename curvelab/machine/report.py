@@ -141,6 +141,7 @@ def build_report(kw: dict, measured: dict, problems: list, planning_time_s: floa
         **_joint_report(kw, measured, cell),
         "slowdown_passes": measured["slowdown_passes"],
         "segments_slowed": measured["segments_slowed"],
+        "retimed": dict(measured.get("retimed") or {"stretches": 0, "passes": 0, "added_s": 0.0}),
     }
     for key in (
         "max_tip_error_mm",
@@ -297,6 +298,13 @@ def _clearance_line(c: dict) -> str:
     return line
 
 
+def _retimed_text(ret) -> str:
+    """``", 3 stretches retimed (+1.20 s)"`` when the stretch retiming slowed any (else "")."""
+    if not isinstance(ret, dict) or not ret.get("stretches"):
+        return ""
+    return f", {ret['stretches']} stretches retimed (+{float(ret.get('added_s', 0.0)):.2f} s)"
+
+
 def format_report(report: dict) -> str:
     """A printable dry-run report (the dict from :func:`build_report`, optionally with a
     ``"program"`` entry from :func:`program_info`)."""
@@ -307,7 +315,8 @@ def format_report(report: dict) -> str:
         f"  waypoints        {r['reachable_waypoints']} of {r['waypoints']} reachable, "
         f"{r['path_length_mm']:.1f} mm of path, {r['keyframes']} DP keyframes",
         f"  duration         {r['duration_s']:.2f} s, {r['servo_samples']} servo samples, "
-        f"{r['slowdown_passes']} slow-down passes ({r['segments_slowed']} segments slowed)",
+        f"{r['slowdown_passes']} slow-down passes ({r['segments_slowed']} segments slowed)"
+        + _retimed_text(report.get("retimed")),
         f"  psi              {r['psi_range_deg'][0]:.1f} .. {r['psi_range_deg'][1]:.1f} deg; "
         f"branches {', '.join(report['branches_used'])} ({r['branch_changes']} changes)",
     ]
