@@ -320,8 +320,9 @@ def _retime_stretches(pts, dirs, psi, E, branch, path: _Path, slow, tr: _Pass, c
     timing is the same motion r times slower: joint speeds / r, joint accelerations / r^2 (or
     / r where the lookahead window averages a velocity jump). Each pass takes r as the largest
     overrun in the stretch (speed ratio; acceleration ratio to the power 1/2 on the first pass,
-    to the power 1 after it, which is enough for both) and re-samples; stretches through a hard singularity, out of reach or extruding in place
-    are left to the report. Returns the pass, the slow-downs and ``{"stretches", "passes",
+    to the power 1 after it, which is enough for both) and re-samples; segments through a hard
+    singularity, out of reach or extruding in place do not count (slowing cannot help them;
+    they are reported). Returns the pass, the slow-downs and ``{"stretches", "passes",
     "added_s"}`` (the time this stage added).
     """
     before = float(tr.cum[-1])
