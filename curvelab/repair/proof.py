@@ -78,20 +78,24 @@ def _margins(nozzle, tips, axes, W, lower, tol):
             for c in range(0, k, _CHUNK)
         ])  # fmt: skip
     inside, a, r = _inside(nozzle, tips, axes, W, lower, tol)
-    if not inside.any():
-        return np.zeros(inside.shape)
-    lo = np.maximum(lower, tol)[:, None] + _EPS
+    out = np.zeros(inside.shape)
+    qi, wi = np.nonzero(inside)  # only the points inside have a margin: the rest stay 0
+    if len(qi) == 0:
+        return out
+    a, r = a[qi, wi], r[qi, wi]
+    lo = np.maximum(lower, tol)[qi] + _EPS
     delta = np.minimum(a - lo, nozzle.height - tol - _EPS - a)
     seg = _outline(nozzle, tol)
     p0, e = seg[:, 0], seg[:, 1] - seg[:, 0]
-    Q = np.stack([a, r], axis=-1)[..., None, :] - p0  # (k,w,s,2)
+    Q = np.stack([a, r], axis=-1)[:, None, :] - p0  # (p,s,2)
     ee = np.einsum("sj,sj->s", e, e)
-    t = np.clip(np.einsum("kwsj,sj->kws", Q, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+    t = np.clip(np.einsum("psj,sj->ps", Q, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
     d = np.linalg.norm(Q - t[..., None] * e, axis=-1).min(axis=-1)
     delta = np.minimum(delta, d) - _EPS
-    rho = np.linalg.norm(W - tips[:, None, :], axis=-1)
+    rho = np.linalg.norm(W[qi, wi] - tips[qi], axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(inside & (delta > 0), delta / rho, 0.0)
+        out[qi, wi] = np.where(delta > 0, delta / rho, 0.0)
+    return out
 
 
 class _Beads:
