@@ -2,6 +2,10 @@
 
     python bench/bench_optimize.py eval      # per-evaluation time at ~100k tets
     python bench/bench_optimize.py run       # a small full run, 1 vs 2 workers side by side
+    python bench/bench_optimize.py parallel  # the whole 1000-evaluation kitten GA (40 x 25), each
+                                             # run a fresh process, 1 and 2 workers alternated
+                                             # (A B A B, --reps rounds): medians, ratio, CPU split
+                                             # and the Amdahl prediction for an idle machine
     python bench/bench_optimize.py rank      # estimate vs full metric: Spearman over designs
     python bench/bench_optimize.py resume    # checkpoint size and write time, replay on resume
     python bench/bench_optimize.py kitten    # the whole kitten optimisation (GA, slicing screen,
@@ -15,6 +19,7 @@ pasted into notes. Models are read from ../shared/data (never copied into the re
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -129,6 +134,116 @@ def bench_run(pop: int = 40, gens: int = 6) -> None:
             "gen_*: per generation after the first",
         }
     )
+
+
+def _ga_once(workers: int, pop: int, gens: int, start: str) -> dict:
+    """One whole GA run as ``curvelab optimize`` starts it (load, evaluator, pool, 40 x 25
+    evaluations with a checkpoint per generation, Pareto set), in this process: wall and CPU
+    per part. Works on older trees too (the parts it cannot find are left out)."""
+    import resource
+    import tempfile
+
+    import curvelab.optimize as O
+    from curvelab.design import Evaluator, OptimizeParams
+    from curvelab.io import load_model
+
+    clock = {}
+
+    def timed(name, fn):
+        def run(*a, **k):
+            t, c = time.perf_counter(), time.process_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                w, u = clock.get(name, (0.0, 0.0))
+                clock[name] = (w + time.perf_counter() - t, u + time.process_time() - c)
+        return run
+
+    def wait_timed(fn):  # _submit: time the submit and, separately, the wait in finish()
+        def run(*a, **k):
+            return timed("wait", timed("submit", fn)(*a, **k))
+        return run
+
+    if hasattr(O, "_submit"):
+        O._submit = wait_timed(O._submit)
+    else:  # older trees: dispatch and wait in one call
+        O._evaluate = timed("wait", O._evaluate)
+    for name in ("save_checkpoint", "_tell", "_result", "_history_row"):
+        setattr(O, name, timed(name, getattr(O, name)))
+    t0, c0 = time.perf_counter(), time.process_time()
+    mesh = load_model(SHARED / "kitten_tet.mesh", up="+y")
+    t_load = time.perf_counter() - t0
+    params = OptimizeParams(nb=(8, 8), pop_size=pop, n_gen=gens, seed=0)
+    t = time.perf_counter()
+    ev = Evaluator(mesh, params)
+    t_build = time.perf_counter() - t
+    kw = {} if start == "auto" else {"executor": O._LazyExecutor(ev, workers=workers, start=start)}
+    with tempfile.TemporaryDirectory() as tmp:
+        t, c = time.perf_counter(), time.process_time()
+        r = O.optimize(ev, workers=workers, checkpoint=Path(tmp) / "c.npz", progress=False, **kw)
+        t_ga, c_ga = time.perf_counter() - t, time.process_time() - c
+        if kw:
+            kw["executor"].close()
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    key = hashlib.sha1(np.ascontiguousarray(r.X).tobytes() + np.ascontiguousarray(r.F).tobytes())
+    return {"workers": workers, "start": start, "evals": r.n_evals, "t_load": t_load,
+            "t_build": t_build, "t_ga": t_ga, "t_total": time.perf_counter() - t0,
+            "cpu_parent_ga": c_ga, "cpu_parent_total": time.process_time() - c0,
+            "cpu_workers": ch.ru_utime + ch.ru_stime, "pareto": key.hexdigest()[:12],
+            **{f"t_{k}": v[0] for k, v in clock.items()},
+            **{f"cpu_{k}": v[1] for k, v in clock.items()}}  # fmt: skip
+
+
+def bench_parallel(reps: int = 3, pop: int = 40, gens: int = 25, tree: str | None = None,
+                   start: str = "auto") -> None:  # fmt: skip
+    """1 vs 2 workers on the whole kitten GA, A B A B, each run a fresh process (``tree``: run
+    another checkout's curvelab, e.g. a ``git worktree`` of an older commit). Prints one row
+    per run, then the medians, the wall ratio and the Amdahl prediction from CPU accounting:
+    ``serial`` = the parent's CPU outside waiting for the workers in the 2-worker runs,
+    ``work`` = the 1-worker GA's CPU; predicted speedup ``work / (serial + (work - serial) / 2)``
+    (what an idle 2-core machine should show; the wall ratio here depends on the load)."""
+    import subprocess
+
+    env = dict(os.environ)
+    if tree:
+        env["PYTHONPATH"] = str(Path(tree).resolve())
+    runs = {1: [], 2: []}
+    for rep in range(reps):
+        for w in (1, 2):
+            load = os.getloadavg()[0]
+            out = subprocess.run(
+                [sys.executable, str(Path(__file__).resolve()), "_ga_once", "--workers", str(w),
+                 "--pop", str(pop), "--gens", str(gens), "--start", start],
+                env=env, capture_output=True, text=True, check=True, cwd=ROOT,
+            ).stdout  # fmt: skip
+            row = json.loads(out.strip().splitlines()[-1])
+            row.update(rep=rep, load_before=round(load, 2), load_after=round(os.getloadavg()[0], 2))
+            runs[w].append(row)
+            _emit({"bench": "parallel_run", **{k: round(v, 3) if isinstance(v, float) else v
+                                                for k, v in row.items()}})  # fmt: skip
+
+    def med(w, k):
+        vals = [r[k] for r in runs[w] if k in r]
+        return float(np.median(vals)) if vals else float("nan")
+
+    work = med(1, "cpu_parent_ga")
+    serial, kids = med(2, "cpu_parent_ga"), med(2, "cpu_workers")
+    ratio = [a["t_ga"] / b["t_ga"] for a, b in zip(runs[1], runs[2], strict=True)]
+    ratio_total = [a["t_total"] / b["t_total"] for a, b in zip(runs[1], runs[2], strict=True)]
+    _emit({"bench": "parallel", "model": "kitten_tet.mesh (+y)", "pop": pop, "gens": gens,
+           "reps": reps, "tree": tree or str(ROOT), "start": start,
+           "ga_1_worker_s": round(med(1, "t_ga"), 2), "ga_2_workers_s": round(med(2, "t_ga"), 2),
+           "speedup_ga_median": round(float(np.median(ratio)), 3),
+           "speedup_ga_pairs": [round(x, 3) for x in ratio],
+           "speedup_whole_process_median": round(float(np.median(ratio_total)), 3),
+           "cpu_1_worker_ga_s": round(work, 2),
+           "cpu_2_workers_parent_s": round(med(2, "cpu_parent_ga"), 2),
+           "cpu_2_workers_children_s": round(kids, 2),
+           "serial_fraction": round(serial / work, 4),
+           "predicted_speedup_2_idle": round(work / (serial + kids / 2), 3),
+           "same_pareto_set": len({r["pareto"] for v in runs.values() for r in v}) == 1,
+           "load_1min": [r["load_before"] for v in runs.values() for r in v],
+           "cpus": os.cpu_count()})  # fmt: skip
 
 
 def bench_resume(pop: int = 20, gens: int = 8) -> None:
@@ -280,13 +395,20 @@ def bench_kitten(workers: int = 2, rerank: int = 24, pop: int = 40, gens: int = 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
-        "mode", nargs="?", default="eval", choices=["eval", "run", "rank", "resume", "kitten"]
-    )
+        "mode", nargs="?", default="eval",
+        choices=["eval", "run", "rank", "resume", "kitten", "parallel", "_ga_once"],
+    )  # fmt: skip
     ap.add_argument("--model", default="kitten", help="rank: kitten, genus2 or genus3")
     ap.add_argument("-n", type=int, default=20)
     ap.add_argument("--out", default=None, help="rank: write all rows as JSON here")
     ap.add_argument("--full-evals", type=int, default=100, help="kitten: full-metric budget")
     ap.add_argument("--layer-budget", default=None, help="kitten: geodesic, geodesic+10 or free")
+    ap.add_argument("--reps", type=int, default=3, help="parallel: A B rounds")
+    ap.add_argument("--workers", type=int, default=2, help="_ga_once: workers of the one run")
+    ap.add_argument("--pop", type=int, default=40)
+    ap.add_argument("--gens", type=int, default=25)
+    ap.add_argument("--tree", default=None, help="parallel: another checkout's curvelab to time")
+    ap.add_argument("--start", default="auto", help="parallel: auto, fork or spawn workers")
     args = ap.parse_args(argv)
     if args.mode == "eval":
         bench_eval(args.n)
@@ -294,6 +416,10 @@ def main(argv=None) -> int:
         bench_run()
     elif args.mode == "resume":
         bench_resume()
+    elif args.mode == "parallel":
+        bench_parallel(args.reps, args.pop, args.gens, args.tree, args.start)
+    elif args.mode == "_ga_once":
+        _emit(_ga_once(args.workers, args.pop, args.gens, args.start))
     elif args.mode == "kitten":
         budget = None if args.layer_budget in (None, "free") else args.layer_budget
         bench_kitten(full_evals=args.full_evals, layer_budget=budget)

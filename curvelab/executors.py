@@ -7,16 +7,26 @@ Stage contract: takes an :class:`~curvelab.design.Evaluator` (or the
 where they were computed.
 
 * :class:`SerialExecutor`: in this process, with the caller's evaluator.
-* :class:`ProcessExecutor`: a pool of local processes (started with "spawn") created once per
-  run; each worker builds its own evaluator once, in the pool's initializer (the factorisation
-  cannot be pickled, and rebuilding it per task would cost seconds). Workers die with their
-  parent: on Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, elsewhere (and as a fallback) a thread
-  that exits the worker when its parent process id changes, so ``kill -9`` of the parent leaves
-  no worker behind, and with the workers gone multiprocessing's resource tracker sees its pipe
-  close and exits too.
+* :class:`ProcessExecutor`: a pool of local processes created once per run. Given the
+  parent's evaluator on Linux, the workers are forked from it ("fork"): each starts with the
+  parent's evaluator, factorisation included, shared copy-on-write (nothing pickled, nothing
+  rebuilt; the pool is up in ~0.1 s). Given a spec, or off Linux, they start with "spawn" and
+  each builds its own evaluator once, in the pool's initializer (the factorisation cannot be
+  pickled; importing and building cost ~1-2 s per worker). Workers die with their parent: on
+  Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, elsewhere (and as a fallback) a thread that exits
+  the worker when its parent process id changes, so ``kill -9`` of the parent leaves no worker
+  behind (with "spawn", multiprocessing's resource tracker then sees its pipe close and exits).
 * :class:`DaskExecutor`: an existing Dask scheduler (an address or a ``distributed.Client``);
-  the spec is scattered once, and each worker process builds its evaluator once, keyed by the
-  spec's content hash.
+  the spec is scattered once (the mesh travels once per worker), and every worker process
+  builds its evaluator once, all at the same time, when the executor starts (keyed by the
+  spec's content hash).
+
+Batching: :meth:`~_Executor.submit` hands a generation's rows out in decreasing chunks
+(:func:`guided_chunks`: a share of what is left per task, down to one row), so a generation
+costs about a dozen tasks (~5 ms of dispatch on 40 rows) and the workers finish within about
+one evaluation of each other. It returns at once; the caller does its own serial work (the
+checkpoint of the previous generation) while the workers evaluate, and collects the results
+in row order with ``result()``.
 
 Why not pymoo's own runners (``pymoo.parallelization``: ``StarmapParallelization``,
 ``DaskParallelization``): they map a function object that carries the problem over single
@@ -39,9 +49,12 @@ import numpy as np
 
 from curvelab.errors import InputError
 
-__all__ = ["SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "die_with_parent"]
+__all__ = ["SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "die_with_parent",
+           "guided_chunks", "START_METHODS"]  # fmt: skip
 
 _WORKER: dict = {}  # per worker process: the evaluator(s) it built
+_INHERIT: dict = {}  # in the parent: token -> evaluator, for the workers forked while it lives
+START_METHODS = ("auto", "fork", "spawn")
 PARENT_POLL_S = 0.5  # s, how often the fallback watch thread checks the parent
 
 
@@ -80,13 +93,36 @@ def die_with_parent(parent_pid: int, *, prctl: bool = True, watch: bool = True) 
     threading.Thread(target=poll, name="curvelab-parent-watch", daemon=True).start()
 
 
-def _worker_init(spec, parent_pid: int) -> None:
+def guided_chunks(n: int, workers: int) -> list[tuple[int, int]]:
+    """Row ranges ``[a, b)`` covering ``0..n``, each ``ceil(left / (2 workers))`` rows long:
+    large tasks first (little dispatch), single rows at the end (the workers finish together).
+    40 rows on 2 workers: 10, 8, 6, 4, 3, 3, 2, 1, 1, 1, 1."""
+    out, a, per = [], 0, 2 * max(int(workers), 1)
+    while a < n:
+        b = a + max(1, -(-(n - a) // per))
+        out.append((a, min(b, n)))
+        a = b
+    return out
+
+
+def _worker_init(spec, parent_pid: int, token=None) -> None:
     die_with_parent(parent_pid)
-    _WORKER["ev"] = spec.build()
+    _WORKER["ev"] = _INHERIT[token] if spec is None else spec.build()
+    _INHERIT.clear()  # this worker's copy of the parent's table: only its own evaluator is used
 
 
-def _worker_eval(x: np.ndarray):
-    return _WORKER["ev"].evaluate(x)
+def _worker_eval_rows(X: np.ndarray) -> list:
+    ev = _WORKER["ev"]
+    return [ev.evaluate(x) for x in X]
+
+
+def _worker_decode_rows(X: np.ndarray) -> list:
+    ev = _WORKER["ev"]
+    return [ev.decode(x) for x in X]
+
+
+def _worker_ping() -> int:
+    return os.getpid()
 
 
 def _worker_score(task: tuple):
@@ -94,24 +130,57 @@ def _worker_score(task: tuple):
     return _WORKER["ev"].score_by(objective, x)
 
 
-def _dask_eval_chunk(X: np.ndarray, key: str, spec):
-    """Evaluate rows of ``X`` on a Dask worker, building its evaluator once per process."""
-    lock = _WORKER.setdefault("lock", threading.Lock())
-    with lock:  # threads of one worker share the evaluator (SuperLU solves are not re-entrant)
+_BUILD_LOCK = threading.Lock()
+
+
+def _dask_evaluator(key: str, spec):
+    """This Dask worker process's evaluator for ``key``, built on first use."""
+    with _BUILD_LOCK:
         ev = _WORKER.get(key)
         if ev is None:
             ev = _WORKER[key] = spec.build()
+        return ev
+
+
+def _dask_build(key: str, spec) -> int:
+    """Build this worker process's evaluator now (at executor start, on every worker at once)."""
+    _dask_evaluator(key, spec)
+    return os.getpid()
+
+
+def _dask_eval_chunk(X: np.ndarray, key: str, spec):
+    """Evaluate rows of ``X`` on a Dask worker, building its evaluator once per process."""
+    ev = _dask_evaluator(key, spec)
+    with _WORKER.setdefault(f"lock:{key}", threading.Lock()):
+        # threads of one worker share the evaluator (SuperLU solves are not re-entrant)
         return [ev.evaluate(x) for x in X]
 
 
 def _dask_score_chunk(X: np.ndarray, objective: str, key: str, spec):
     """:meth:`Evaluator.score_by` of rows of ``X`` on a Dask worker (its evaluator built once)."""
-    lock = _WORKER.setdefault("lock", threading.Lock())
-    with lock:
-        ev = _WORKER.get(key)
-        if ev is None:
-            ev = _WORKER[key] = spec.build()
+    ev = _dask_evaluator(key, spec)
+    with _WORKER.setdefault(f"lock:{key}", threading.Lock()):
         return [ev.score_by(objective, x) for x in X]
+
+
+def _dask_decode_chunk(X: np.ndarray, key: str, spec):
+    """:meth:`Evaluator.decode` of rows of ``X`` on a Dask worker."""
+    ev = _dask_evaluator(key, spec)
+    with _WORKER.setdefault(f"lock:{key}", threading.Lock()):
+        return [ev.decode(x) for x in X]
+
+
+class _Pending:
+    """Results of rows handed out by :meth:`_Executor.submit`, in row order, from ``result()``
+    (computed there by ``get``: a serial executor evaluates only when asked)."""
+
+    def __init__(self, get):
+        self._get, self._out = get, None
+
+    def result(self) -> list:
+        if self._out is None:
+            self._out = self._get()
+        return self._out
 
 
 class _Executor:
@@ -120,9 +189,18 @@ class _Executor:
     the same workers and evaluators (no second pool, no second factorisation)."""
 
     def map(self, X) -> list:
+        return self.submit(X).result()
+
+    def submit(self, X) -> _Pending:
+        """Start evaluating the rows of ``X``; ``result()`` gives what :meth:`map` gives."""
         raise NotImplementedError
 
     def scores(self, X, objective: str) -> list:
+        raise NotImplementedError
+
+    def designs(self, X) -> list:
+        """:meth:`~curvelab.design.Evaluator.decode` of each row (with the geodesic layer
+        budget, one Poisson solve each: the final Pareto set's designs, on the workers)."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -141,42 +219,81 @@ class SerialExecutor(_Executor):
     def __init__(self, ev):
         self.ev = ev
 
-    def map(self, X) -> list:
-        return [self.ev.evaluate(x) for x in X]
+    def submit(self, X) -> _Pending:
+        X = np.array(X, dtype=float)
+        return _Pending(lambda: [self.ev.evaluate(x) for x in X])
 
     def scores(self, X, objective: str) -> list:
         return [self.ev.score_by(objective, x) for x in X]
 
+    def designs(self, X) -> list:
+        return [self.ev.decode(x) for x in X]
+
 
 class ProcessExecutor(_Executor):
-    """``workers`` local processes, each with the evaluator that ``spec.build()`` gives.
+    """``workers`` local processes, each with the evaluator ``source`` gives.
 
-    The pool starts here (once per run) and is shut down by :meth:`close`; the workers die with
-    this process (:func:`die_with_parent`).
+    Parameters
+    ----------
+    source : the parent's :class:`~curvelab.design.Evaluator` (forked workers start with it,
+        on Linux) or an :class:`~curvelab.design.EvaluatorSpec` (or anything with ``build()``:
+        spawned workers build their own)
+    workers : int, processes
+    start : "auto" (fork when given an evaluator on Linux, else spawn), "fork" or "spawn"
+
+    The pool starts here, all its workers at once (once per run), and is shut down by
+    :meth:`close`; the workers die with this process (:func:`die_with_parent`).
     """
 
-    def __init__(self, spec, workers: int):
+    def __init__(self, source, workers: int, start: str = "auto"):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
+        if start not in START_METHODS:
+            raise InputError(f"start: expected one of {list(START_METHODS)}, got {start!r}")
         self.workers = int(workers)
+        built = not hasattr(source, "build")
+        if start == "auto":
+            start = "fork" if built and sys.platform.startswith("linux") else "spawn"
+        if start == "fork" and "fork" not in mp.get_all_start_methods():
+            raise InputError("start: 'fork' is not available on this platform")
+        self.start = start
+        self._token = None
+        if start == "fork":
+            self._token = object()
+            _INHERIT[self._token] = source if built else source.build()
+            spec = None
+        else:
+            spec = source.spec() if built else source
         self.pool = ProcessPoolExecutor(
             max_workers=self.workers,
-            mp_context=mp.get_context("spawn"),
+            mp_context=mp.get_context(start),
             initializer=_worker_init,
-            initargs=(spec, os.getpid()),
+            initargs=(spec, os.getpid(), self._token),
         )
+        # start every worker now (fork: from this state; spawn: their builds run side by side)
+        for f in [self.pool.submit(_worker_ping) for _ in range(self.workers)]:
+            f.result()
 
-    def map(self, X) -> list:
-        chunk = max(1, len(X) // (2 * self.workers))
-        return list(self.pool.map(_worker_eval, list(X), chunksize=chunk))
+    def submit(self, X) -> _Pending:
+        X = np.array(X, dtype=float)
+        futs = [self.pool.submit(_worker_eval_rows, X[a:b])
+                for a, b in guided_chunks(len(X), self.workers)]  # fmt: skip
+        return _Pending(lambda: [r for f in futs for r in f.result()])
 
     def scores(self, X, objective: str) -> list:
         # one task per row: the slow objectives take seconds each, so balance beats batching
         return list(self.pool.map(_worker_score, [(objective, x) for x in X]))
 
+    def designs(self, X) -> list:
+        X = np.array(X, dtype=float)
+        futs = [self.pool.submit(_worker_decode_rows, X[a:b])
+                for a, b in guided_chunks(len(X), self.workers)]  # fmt: skip
+        return [d for f in futs for d in f.result()]
+
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
+        _INHERIT.pop(self._token, None)
 
 
 class DaskExecutor(_Executor):
@@ -203,16 +320,18 @@ class DaskExecutor(_Executor):
             self.client = address
         self.key = spec.key
         self.spec = self.client.scatter(spec, broadcast=True)
-        info = self.client.scheduler_info()
-        self.n = max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
+        workers = list(self.client.scheduler_info().get("workers", {}))
+        # every worker builds its evaluator now, all at once (not one by one on first tasks)
+        builds = [self.client.submit(_dask_build, self.key, self.spec, workers=[w], pure=False,
+                                     allow_other_workers=False) for w in workers]  # fmt: skip
+        self.client.gather(builds)
+        self.n = max(1, len(workers))  # worker processes (threads of one share its evaluator)
 
-    def map(self, X) -> list:
-        X = np.asarray(X)
-        chunks = np.array_split(X, min(len(X), 2 * self.n)) if len(X) else []
-        futs = [
-            self.client.submit(_dask_eval_chunk, c, self.key, self.spec, pure=False) for c in chunks
-        ]
-        return [r for part in self.client.gather(futs) for r in part]
+    def submit(self, X) -> _Pending:
+        X = np.array(X, dtype=float)
+        futs = [self.client.submit(_dask_eval_chunk, X[a:b], self.key, self.spec, pure=False)
+                for a, b in guided_chunks(len(X), self.n)]  # fmt: skip
+        return _Pending(lambda: [r for part in self.client.gather(futs) for r in part])
 
     def scores(self, X, objective: str) -> list:
         X = np.asarray(X)
@@ -223,12 +342,19 @@ class DaskExecutor(_Executor):
         ]  # fmt: skip
         return [r for part in self.client.gather(futs) for r in part]
 
+    def designs(self, X) -> list:
+        X = np.array(X, dtype=float)
+        futs = [self.client.submit(_dask_decode_chunk, X[a:b], self.key, self.spec, pure=False)
+                for a, b in guided_chunks(len(X), self.n)]  # fmt: skip
+        return [d for part in self.client.gather(futs) for d in part]
+
     def close(self) -> None:
         if self._own:
             self.client.close()
 
 
-def make_executor(ev, *, workers: int = 1, dask=None, dask_timeout: float = 5.0) -> _Executor:
+def make_executor(ev, *, workers: int = 1, dask=None, dask_timeout: float = 5.0,
+                  start: str = "auto") -> _Executor:  # fmt: skip
     """The executor for ``ev``: Dask when ``dask`` is given, processes when ``workers > 1``,
     else this process.
 
@@ -238,11 +364,12 @@ def make_executor(ev, *, workers: int = 1, dask=None, dask_timeout: float = 5.0)
     workers : int >= 1, local worker processes
     dask : str address of a Dask scheduler or a ``distributed.Client`` (overrides ``workers``)
     dask_timeout : float, s, how long to wait for the scheduler
+    start : how local workers start (:class:`ProcessExecutor`): "auto", "fork" or "spawn"
     """
     if isinstance(workers, bool) or int(workers) != workers or workers < 1:
         raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
     if dask is not None:
         return DaskExecutor(ev.spec(), dask, dask_timeout)
     if workers > 1:
-        return ProcessExecutor(ev.spec(), workers)
+        return ProcessExecutor(ev, workers, start=start)
     return SerialExecutor(ev)

@@ -54,6 +54,7 @@ on evaluating. Results do not depend on the executor. A script that calls :func:
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -144,15 +145,21 @@ def _make_algorithm(ev: Evaluator, X0: np.ndarray, n_gen: int):
     return algo
 
 
-def _evaluate(X: np.ndarray, archive: dict, ev: Evaluator, executor) -> list:
-    """``(F, G, scores)`` per row of ``X``; rows already in ``archive`` are not evaluated again,
-    the others go to ``executor()`` and into ``archive``."""
+def _submit(X: np.ndarray, archive: dict, ev: Evaluator, executor):
+    """Start evaluating the rows of ``X`` not in ``archive`` on ``executor()``; the returned
+    ``finish()`` waits for them, puts them into ``archive`` and gives ``(F, G, scores)`` per row
+    of ``X``. Between the two the caller's serial work overlaps the workers' evaluations."""
     keys = [np.asarray(x, dtype=float).tobytes() for x in X]
     todo = [i for i, k in enumerate(keys) if k not in archive]
-    if todo:
-        for i, r in zip(todo, executor().map(X[todo]), strict=True):
-            archive[keys[i]] = r[2]
-    return [ev.objectives(archive[k]) for k in keys]
+    job = executor().submit(X[todo]) if todo else None
+
+    def finish() -> list:
+        if job is not None:
+            for i, r in zip(todo, job.result(), strict=True):
+                archive[keys[i]] = r[2]
+        return [ev.objectives(archive[k]) for k in keys]
+
+    return finish
 
 
 def _tell(algo, pop, results) -> None:
@@ -232,20 +239,35 @@ def _rejection_rates(results: list) -> dict:
     return rates
 
 
-def _history_row(gen: int, archive: dict, ev: Evaluator, seconds: float, results: list) -> dict:
+class _Best:
+    """Best feasible VE and V_U and the feasible count over an archive that only grows (in
+    insertion order): each entry is looked at once, not once per generation."""
+
+    def __init__(self, ev: Evaluator):
+        self.ev, self.seen = ev, 0
+        self.best = {"VE": math.inf, "VU": math.inf, "feasible": 0}
+
+    def update(self, archive: dict) -> dict:
+        if len(archive) > self.seen:
+            for s in itertools.islice(archive.values(), self.seen, None):
+                if not s.finite:
+                    continue
+                _, G = self.ev.objectives(s)
+                if np.all(G <= 0):
+                    self.best["feasible"] += 1
+                    self.best["VE"] = min(self.best["VE"], s.VE)
+                    self.best["VU"] = min(self.best["VU"], s.VU)
+            self.seen = len(archive)
+        return self.best
+
+
+def _history_row(gen: int, archive: dict, ev: Evaluator, seconds: float, results: list,
+                 best: _Best | None = None) -> dict:  # fmt: skip
     """Generation ``gen``'s row: evaluations so far, best feasible VE / V_U, feasible count,
     and the rejection rates of this generation's candidates (:func:`_rejection_rates`)."""
-    best = {"VE": math.inf, "VU": math.inf, "feasible": 0}
-    for s in archive.values():
-        if not s.finite:
-            continue
-        _, G = ev.objectives(s)
-        if np.all(G <= 0):
-            best["feasible"] += 1
-            best["VE"] = min(best["VE"], s.VE)
-            best["VU"] = min(best["VU"], s.VU)
-    return {"gen": gen, "evals": len(archive), "best_VE": best["VE"], "best_VU": best["VU"],
-            "feasible": best["feasible"], "s": seconds, **_rejection_rates(results)}  # fmt: skip
+    b = (best or _Best(ev)).update(archive)
+    return {"gen": gen, "evals": len(archive), "best_VE": b["VE"], "best_VU": b["VU"],
+            "feasible": b["feasible"], "s": seconds, **_rejection_rates(results)}  # fmt: skip
 
 
 def run_key(ev: Evaluator) -> str:
@@ -381,35 +403,49 @@ def optimize(
     elif not isinstance(executor, _LazyExecutor):
         executor = _LazyExecutor.of(executor)
     bar = progress_bar(total=params.n_gen, desc="optimize", enabled=progress)
+    best = _Best(ev)
+
+    def report(row: dict) -> None:  # generation row["gen"]'s checkpoint, bar and callback
+        if ckpt is not None:
+            save_checkpoint(ckpt, replace(state, archive=archive, history=history))
+        bar.update(1)
+        bar.set_postfix(VE=f"{row['best_VE']:.4g}", VU=f"{row['best_VU']:.4g}",
+                        ok=row["feasible"])  # fmt: skip
+        if callback is not None:
+            callback(row["gen"], row)
+
     try:
         bar.update(min(replay, params.n_gen))
-        gen = 0
+        gen, pending = 0, None
         while algo.has_next():
             pop = algo.ask()
             if pop is None or len(pop) == 0:
                 break
-            results = _evaluate(pop.get("X"), archive, ev, executor)
+            finish = _submit(pop.get("X"), archive, ev, executor)
+            if pending is not None:  # the last generation's report, while this one evaluates
+                report(pending)
+                pending = None
+            results = finish()
             _tell(algo, pop, results)
             gen += 1
             if gen <= replay:
                 continue  # replayed from the checkpoint: its row is already in the history
-            row = _history_row(gen, archive, ev, time.perf_counter() - t0, results)
-            history.append(row)
-            if ckpt is not None:
-                save_checkpoint(ckpt, replace(state, archive=archive, history=history))
-            bar.update(1)
-            bar.set_postfix(VE=f"{row['best_VE']:.4g}", VU=f"{row['best_VU']:.4g}",
-                            ok=row["feasible"])  # fmt: skip
-            if callback is not None:
-                callback(row["gen"], row)
+            pending = _history_row(gen, archive, ev, time.perf_counter() - t0, results, best)
+            history.append(pending)
+        if pending is not None:
+            report(pending)
+        out = _result(ev, algo, archive, history, time.perf_counter() - t0, executor)
     finally:
         bar.close()
         if own:
             executor.close()
-    return replace(_result(ev, algo, archive, history, time.perf_counter() - t0), X0=state.X0)
+    return replace(out, X0=state.X0)
 
 
-def _result(ev: Evaluator, algo, archive: dict, history: list, seconds: float) -> OptimizeResult:
+def _result(ev: Evaluator, algo, archive: dict, history: list, seconds: float,
+            executor=None) -> OptimizeResult:  # fmt: skip
+    """The final Pareto set; its designs are decoded on the run's workers when it has any
+    (with the geodesic layer budget each takes a Poisson solve)."""
     opt = algo.opt if algo.opt is not None and len(algo.opt) else algo.pop
     X = np.asarray(opt.get("X"), dtype=float)
     F = np.asarray(opt.get("F"), dtype=float)
@@ -418,7 +454,8 @@ def _result(ev: Evaluator, algo, archive: dict, history: list, seconds: float) -
     X, F, CV = X[order], F[order], CV[order]
     feasible = CV <= 0
     scores = [archive[x.tobytes()] for x in X]
-    designs = [ev.decode(x) for x in X]
+    started = getattr(executor, "executor", None)
+    designs = started.designs(X) if started is not None else [ev.decode(x) for x in X]
     return OptimizeResult(
         X=X,
         F=F,

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ import pytest
 from conftest import box_mesh
 from curvelab.design import Evaluator, OptimizeParams
 from curvelab.errors import InputError
-from curvelab.executors import ProcessExecutor, SerialExecutor, make_executor
+from curvelab.executors import ProcessExecutor, SerialExecutor, guided_chunks, make_executor
 from curvelab.tetmesh import TetMesh
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,6 +79,50 @@ def test_one_pool_serves_the_ga_and_the_slow_objectives(ev, tmp_path):
         SerialExecutor(ev).scores(X[:1], "nonsense")
 
 
+def _marked_objective(evaluator, fld):
+    """An objective only the parent's own evaluator can have (a closure cannot be pickled)."""
+    from curvelab.design import estimate_objective
+
+    return replace(estimate_objective(evaluator, fld), SE=getattr(evaluator, "marker", 1.0))
+
+
+def test_forked_workers_start_with_the_parents_evaluator(ev):
+    """Forked workers use the parent's evaluator itself (an unpicklable objective and an
+    attribute set after building travel with it) and give what this process gives: GA rows,
+    the slow objectives, the decoded designs."""
+    mine = Evaluator(ev.mesh, ev.params, base=ev.base,
+                     objective=lambda e, f: _marked_objective(e, f))  # fmt: skip
+    mine.marker = 17.0
+    with pytest.raises(InputError, match="custom objective cannot be sent"):
+        mine.spec()
+    rng = np.random.default_rng(4)
+    X = rng.uniform(mine.xl, mine.xu, size=(7, mine.n_var))
+    with make_executor(mine, workers=2) as ex:
+        assert isinstance(ex, ProcessExecutor) and ex.start == "fork"
+        job = ex.submit(X)
+        par, sliced, designs = job.result(), ex.scores(X[:2], "sliced"), ex.designs(X)
+    serial = SerialExecutor(mine)
+    for (Fa, Ga, sa), (Fb, Gb, sb) in zip(serial.map(X), par, strict=True):
+        np.testing.assert_array_equal(Fa, Fb)
+        np.testing.assert_array_equal(Ga, Gb)
+        assert sa == sb and (sb.SE == 17.0 or not sb.finite)
+    assert sliced == serial.scores(X[:2], "sliced")
+    for a, b in zip(serial.designs(X), designs, strict=True):
+        np.testing.assert_array_equal(a.centres, b.centres)
+        np.testing.assert_array_equal(a.values, b.values)
+        assert a.scale == b.scale
+
+
+def test_guided_chunks_shrink_to_single_rows():
+    assert [b - a for a, b in guided_chunks(40, 2)] == [10, 8, 6, 4, 3, 3, 2, 1, 1, 1, 1]
+    assert guided_chunks(0, 2) == []
+    for n, w in ((1, 4), (7, 3), (100, 2), (40, 1)):
+        ch = guided_chunks(n, w)
+        assert [a for a, _ in ch] == [0] + [b for _, b in ch[:-1]] and ch[-1][1] == n
+        sizes = [b - a for a, b in ch]
+        assert sizes == sorted(sizes, reverse=True) and all(k >= 1 for k in sizes)
+
+
 def test_make_executor_checks_workers(ev):
     for bad in (0, -1, 1.5, True):
         with pytest.raises(InputError, match="workers: expected an integer >= 1"):
@@ -124,7 +169,8 @@ needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="ne
 
 
 @needs_proc
-def test_kill_9_of_optimize_leaves_no_worker_and_no_resource_tracker(tmp_path):
+def test_kill_9_of_optimize_leaves_no_worker_behind(tmp_path):
+    """The CLI's workers are forked (no resource tracker then); none outlives ``kill -9``."""
     from curvelab.io import write_tet
 
     V, T = box_mesh(5, 5, 5, size=(10.0, 10.0, 10.0), jitter=0.2)
@@ -138,12 +184,12 @@ def test_kill_9_of_optimize_leaves_no_worker_and_no_resource_tracker(tmp_path):
         kids: set[int] = set()
         deadline = time.monotonic() + 90
         ckpt = tmp_path / ".run.checkpoint.npz"
-        # wait until the pool evaluates (a checkpoint exists) and two workers + tracker run
-        while time.monotonic() < deadline and (len(kids) < 3 or not ckpt.exists()):
+        # wait until the pool evaluates (a checkpoint exists) and both workers run
+        while time.monotonic() < deadline and (len(kids) < 2 or not ckpt.exists()):
             assert proc.poll() is None, proc.stderr.read().decode()
             kids |= _children(proc.pid)
             time.sleep(0.1)
-        assert len(kids) >= 3, f"expected two workers and the resource tracker, saw {kids}"
+        assert len(kids) >= 2, f"expected two workers, saw {kids}"
     finally:
         proc.kill()  # SIGKILL: no handler, no atexit, no finally in the parent
         proc.wait()
