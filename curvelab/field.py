@@ -111,6 +111,16 @@ def _gradient_matrix(g: np.ndarray, T: np.ndarray, n: int) -> sp.csr_matrix:
     return G
 
 
+def _weighted_transpose(G: sp.csr_matrix, w: np.ndarray) -> sp.csr_matrix:
+    """``G^T diag(w)`` in CSR form: G's rows scaled by ``w``, then transposed. The same arrays,
+    bit for bit, as ``G.T.multiply(w[None, :]).tocsr()`` (each entry one product), which takes
+    16x as long on the kitten (0.31 vs 0.019 s CPU at 97k tets: scipy's broadcasting path)."""
+    Gw = sp.csr_matrix(
+        (G.data * np.repeat(w, np.diff(G.indptr)), G.indices, G.indptr), shape=G.shape
+    )
+    return Gw.T.tocsr()
+
+
 def _stiffness(g: np.ndarray, vol: np.ndarray, T: np.ndarray, n: int) -> sp.csc_matrix:
     """Cotangent stiffness ``L = G^T W G (n, n)`` assembled from the 4x4 element matrices."""
     K = np.einsum("mik,mjk->mij", g, g) * vol[:, None, None]  # (m,4,4)
@@ -359,7 +369,7 @@ class FieldSolver:
         g, self.vol = _barycentric_gradients(mesh.V, T)
         self.G = _gradient_matrix(g, T, n)
         self._Wv = np.repeat(self.vol, 3)
-        self.GtW = self.G.T.multiply(self._Wv[None, :]).tocsr()  # div X = GtW @ X.ravel()
+        self.GtW = _weighted_transpose(self.G, self._Wv)  # div X = GtW @ X.ravel()
         self.L = _stiffness(g, self.vol, T, n)
         self.mass = np.bincount(T.ravel(), np.repeat(self.vol / 4.0, 4), minlength=n)
         self.interior = np.setdiff1d(np.arange(n), base)

@@ -121,6 +121,21 @@ def test_stiffness_is_the_product_of_the_operators():
     np.testing.assert_allclose(L.toarray(), L.toarray().T, atol=1e-15 * np.abs(ref).max())
 
 
+def test_divergence_operator_is_the_broadcast_product_bit_for_bit():
+    # FieldSolver.GtW is built by scaling G's rows; it must hold the very arrays of
+    # G^T diag(w) as scipy's broadcasting multiply gives them (the optimiser's fields rely on it)
+    from curvelab.field import _weighted_transpose
+
+    V, T = box_mesh(4, 3, 5, jitter=0.3)
+    G, vol = gradient_operator(V, T)
+    w = np.repeat(vol, 3)
+    ref = G.T.multiply(w[None, :]).tocsr()
+    got = _weighted_transpose(G, w)
+    assert got.shape == ref.shape and got.nnz == ref.nnz > 0
+    for a, b in ((got.indptr, ref.indptr), (got.indices, ref.indices), (got.data, ref.data)):
+        assert np.array_equal(a, b)
+
+
 @pytest.mark.parametrize("solver", available_solvers())
 def test_every_solver_gives_the_superlu_field(solver):
     # SuperLU is today's solver; CHOLMOD agrees to round-off, AMG-CG to its 1e-12 residual
