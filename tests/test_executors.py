@@ -113,6 +113,29 @@ def test_forked_workers_start_with_the_parents_evaluator(ev):
         assert a.scale == b.scale
 
 
+def test_dask_workers_build_at_start_and_match_serial(ev):
+    """Through a cluster address: the evaluator is built when the executor starts (before any
+    row is sent), chunks come back in row order, designs decode as in this process."""
+    from distributed import LocalCluster
+
+    from curvelab.executors import _WORKER, DaskExecutor
+
+    X = np.random.default_rng(5).uniform(ev.xl, ev.xu, size=(9, ev.n_var))
+    spec = ev.spec()
+    _WORKER.pop(spec.key, None)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster:  # fmt: skip
+        with DaskExecutor(spec, cluster.scheduler_address) as ex:
+            assert spec.key in _WORKER and ex.n == 2  # built at start, in this (in-process) worker
+            par, designs = ex.submit(X).result(), ex.designs(X[:3])
+    _WORKER.pop(spec.key, None)
+    serial = SerialExecutor(ev)
+    assert [r[2] for r in par] == [r[2] for r in serial.map(X)]
+    for a, b in zip(serial.designs(X[:3]), designs, strict=True):
+        np.testing.assert_array_equal(a.centres, b.centres)
+        assert a.scale == b.scale
+
+
 def test_guided_chunks_shrink_to_single_rows():
     assert [b - a for a, b in guided_chunks(40, 2)] == [10, 8, 6, 4, 3, 3, 2, 1, 1, 1, 1]
     assert guided_chunks(0, 2) == []

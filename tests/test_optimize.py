@@ -230,11 +230,22 @@ def test_resume_checks_its_checkpoint(ev, part, tmp_path):
         optimize(other, checkpoint=ck, resume=True)
 
 
-def test_two_worker_processes_give_the_serial_result(ev):
-    serial = optimize(ev, progress=False)
-    par = optimize(ev, workers=2, progress=False)
+def test_two_worker_processes_give_the_serial_result(ev, tmp_path):
+    """Same seed, 1 and 2 (forked) workers: the same Pareto set, designs (decoded on the
+    workers), history rows (but their times) and checkpointed archive."""
+    serial = optimize(ev, checkpoint=tmp_path / "a.npz", progress=False)
+    par = optimize(ev, workers=2, checkpoint=tmp_path / "b.npz", progress=False)
     np.testing.assert_array_equal(par.X, serial.X)
     np.testing.assert_array_equal(par.F, serial.F)
+    for a, b in zip(serial.designs, par.designs, strict=True):
+        np.testing.assert_array_equal(a.centres, b.centres)
+        np.testing.assert_array_equal(a.values, b.values)
+        assert a.scale == b.scale
+    assert [{**r, "s": 0} for r in serial.history] == [{**r, "s": 0} for r in par.history]
+    ca, cb = load_checkpoint(tmp_path / "a.npz"), load_checkpoint(tmp_path / "b.npz")
+    assert list(ca.archive) == list(cb.archive) and list(ca.archive.values()) == list(
+        cb.archive.values()
+    )
 
 
 def test_dask_local_cluster_gives_the_serial_result(ev):
