@@ -10,11 +10,13 @@ same layer height and up axis:
   contour, nozzle vectors; no collision check) on the layers split near their boundary
   (``toolpath.layers_for_contours``, as ``curvelab plan`` does; ``bench_toolpath.py
   --mesh-check`` compares the contours with a remesh's). The baseline (``--baseline-root``)
-  runs the code before that: ``plan_toolpath`` remeshing the layers at the line width.
+  runs the same steps with another checkout's code (``--baseline-remesh``: remeshing the
+  layers at the line width instead, the path before the split).
 
 Runs are interleaved A B A B (A B C with ``--baseline-root``); each round prints the wall-time
-and peak-memory (max RSS of the child process: its own ``getrusage(RUSAGE_SELF).ru_maxrss`` at
-exit) ratios
+and peak-memory (max RSS of the child process and of the processes it waited for: the larger of
+its own ``getrusage`` ``RUSAGE_SELF`` and ``RUSAGE_CHILDREN`` ``ru_maxrss`` at exit, so
+curvelab's forked TetGen counts) ratios
 curvelab / compas_slicer, and curvelab's stage split. The field is checked: the fraction of
 vertices whose field value lies more than 1 mm below their height (compas_slicer's
 ``field_below_height_frac`` uses the same 1 mm margin above its base band).
@@ -143,7 +145,10 @@ def curvelab_once(path: str, up: str, scale: float, remesh: bool = False) -> dic
 def _print_own_rss():
     import resource
 
-    print(f"MAXRSS_KB {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}", file=sys.stderr)
+    kb = max(
+        resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+    )
+    print(f"MAXRSS_KB {kb}", file=sys.stderr)
 
 
 # -- driver ------------------------------------------------------------------------------------
@@ -151,8 +156,8 @@ def peer_cmd(py: Path, model: str) -> list[str]:
     surface, _, up, _, peer_scale = MODELS[model]
     code = (
         "import runpy, sys, resource, atexit\n"
-        "atexit.register(lambda: print('MAXRSS_KB', resource.getrusage(resource.RUSAGE_SELF)"
-        ".ru_maxrss, file=sys.stderr))\n"
+        "atexit.register(lambda: print('MAXRSS_KB', max(resource.getrusage(w).ru_maxrss for w in"
+        " (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)), file=sys.stderr))\n"
         f"sys.argv = {[str(PEERS / 'run_compas_slicer.py'), str(SHARED / 'data' / surface)]!r}"
         f" + {peer_scale + ['--up', up, '--layer-height', '1.0', '--quiet', '--out']!r}"
         " + [sys.argv[1]]\n"
@@ -185,6 +190,11 @@ def main(argv=None):
         default=None,
         help="also run this checkout's curvelab in every round (before/after in one run)",
     )
+    ap.add_argument(
+        "--baseline-remesh",
+        action="store_true",
+        help="the baseline remeshes the layers at the line width (the path before the split)",
+    )
     ap.add_argument("--no-peer", action="store_true", help="curvelab only (no ratios)")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)  # child: one curvelab run
     ap.add_argument("--up", default="+z", help=argparse.SUPPRESS)
@@ -211,7 +221,8 @@ def main(argv=None):
         for pair in range(a.pairs):
             bw = bm = bc = pc = nan
             if base is not None:  # order per round: baseline, curvelab, compas_slicer
-                bw, bm, bc, bout = run_child(curvelab_cmd(model, True), env=env_for(base))
+                bcmd = curvelab_cmd(model, a.baseline_remesh)
+                bw, bm, bc, bout = run_child(bcmd, env=env_for(base))
                 bres = result_line(bout)
             cw, cm, cc, cout = run_child(curvelab_cmd(model), env=env_for(root))
             cres = result_line(cout)
