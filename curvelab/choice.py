@@ -164,7 +164,8 @@ class FineCache:
     all-ones design, which is the geodesic field and answered by the baseline). Misses go to
     ``executor`` (:meth:`~curvelab.executors.SerialExecutor.scores`: the run's one pool), and
     ``on_new(entries)`` is called after each batch that scored something (the checkpoint;
-    full-metric batches go in chunks of ``2 * workers``, so a kill loses at most one chunk).
+    a batch's full-metric designs are all handed to the workers at once and kept in order,
+    ``on_new`` after every ``2 * workers`` of them, so a kill loses what was in flight only).
 
     ``entries``: ``(x, Scores)`` in evaluation order (what a checkpoint stores, and what a resumed
     run starts from). ``requested``: per objective, the distinct non-geodesic designs asked for
@@ -245,15 +246,15 @@ class FineCache:
                     new.append((geo[0], full_metrics(self.ev, fld, workers=self.workers)[0]))
             for i, sc in new:
                 self._put(np.asarray(X[i], dtype=float), replace(sc, source=objective))
-            # the slow designs in chunks, each kept (on_new: the checkpoint) when it is done
+            # the slow designs all handed out at once, one task each (no worker waits at a chunk
+            # end); kept in order, on_new (the checkpoint) after every 2 * workers of them
             step = len(rest) if objective != "full" else max(2 * self.workers, 2)
-            for a in range(0, len(rest), max(step, 1)):
-                part = rest[a : a + step]
-                out = self.executor().scores(np.asarray([X[i] for i in part]), objective)
-                self.computed[objective] += len(part)
-                for i, sc in zip(part, out, strict=True):
-                    self._put(np.asarray(X[i], dtype=float), replace(sc, source=objective))
-                if self.on_new is not None:
+            rows = np.asarray([X[i] for i in rest], dtype=float)
+            jobs = self.executor().submit_scores(rows, objective) if rest else []
+            for n, (i, job) in enumerate(zip(rest, jobs, strict=True), 1):
+                self.computed[objective] += 1
+                self._put(np.asarray(X[i], dtype=float), replace(job.result(), source=objective))
+                if self.on_new is not None and (n % step == 0 or n == len(rest)):
                     self.on_new(self.entries)
             if geo and not rest and self.on_new is not None:
                 self.on_new(self.entries)

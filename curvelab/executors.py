@@ -196,6 +196,12 @@ class _Executor:
         raise NotImplementedError
 
     def scores(self, X, objective: str) -> list:
+        return [p.result() for p in self.submit_scores(X, objective)]
+
+    def submit_scores(self, X, objective: str) -> list:
+        """Start scoring every row of ``X`` by ``objective``, one task per row (the slow
+        objectives take seconds: balance beats batching); one :class:`_Pending` per row, so
+        the caller can keep each result (checkpoint) while the others are computed."""
         raise NotImplementedError
 
     def designs(self, X) -> list:
@@ -223,8 +229,9 @@ class SerialExecutor(_Executor):
         X = np.array(X, dtype=float)
         return _Pending(lambda: [self.ev.evaluate(x) for x in X])
 
-    def scores(self, X, objective: str) -> list:
-        return [self.ev.score_by(objective, x) for x in X]
+    def submit_scores(self, X, objective: str) -> list:
+        rows = np.array(X, dtype=float)
+        return [_Pending(lambda x=x: self.ev.score_by(objective, x)) for x in rows]
 
     def designs(self, X) -> list:
         return [self.ev.decode(x) for x in X]
@@ -281,9 +288,9 @@ class ProcessExecutor(_Executor):
                 for a, b in guided_chunks(len(X), self.workers)]  # fmt: skip
         return _Pending(lambda: [r for f in futs for r in f.result()])
 
-    def scores(self, X, objective: str) -> list:
-        # one task per row: the slow objectives take seconds each, so balance beats batching
-        return list(self.pool.map(_worker_score, [(objective, x) for x in X]))
+    def submit_scores(self, X, objective: str) -> list:
+        futs = [self.pool.submit(_worker_score, (objective, np.array(x, dtype=float))) for x in X]
+        return [_Pending(f.result) for f in futs]
 
     def designs(self, X) -> list:
         X = np.array(X, dtype=float)
@@ -333,14 +340,11 @@ class DaskExecutor(_Executor):
                 for a, b in guided_chunks(len(X), self.n)]  # fmt: skip
         return _Pending(lambda: [r for part in self.client.gather(futs) for r in part])
 
-    def scores(self, X, objective: str) -> list:
-        X = np.asarray(X)
-        futs = [
-            self.client.submit(_dask_score_chunk, X[i : i + 1], objective, self.key, self.spec,
-                               pure=False)
-            for i in range(len(X))
-        ]  # fmt: skip
-        return [r for part in self.client.gather(futs) for r in part]
+    def submit_scores(self, X, objective: str) -> list:
+        X = np.array(X, dtype=float)
+        futs = [self.client.submit(_dask_score_chunk, X[i : i + 1], objective, self.key,
+                                   self.spec, pure=False) for i in range(len(X))]  # fmt: skip
+        return [_Pending(lambda f=f: f.result()[0]) for f in futs]
 
     def designs(self, X) -> list:
         X = np.array(X, dtype=float)

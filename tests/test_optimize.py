@@ -605,6 +605,11 @@ class _Analytic:
         self.calls.append((objective, len(X)))
         return [self.score(x, objective) for x in X]
 
+    def submit_scores(self, X, objective):
+        from curvelab.executors import _Pending
+
+        return [_Pending(lambda s=s: s) for s in self.scores(X, objective)]
+
 
 def _analytic_cache(ev, exe):
     from curvelab.optimize import FineCache
