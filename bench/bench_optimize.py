@@ -198,10 +198,13 @@ def bench_parallel(reps: int = 3, pop: int = 40, gens: int = 25, tree: str | Non
                    start: str = "auto") -> None:  # fmt: skip
     """1 vs 2 workers on the whole kitten GA, A B A B, each run a fresh process (``tree``: run
     another checkout's curvelab, e.g. a ``git worktree`` of an older commit). Prints one row
-    per run, then the medians, the wall ratio and the Amdahl prediction from CPU accounting:
-    ``serial`` = the parent's CPU outside waiting for the workers in the 2-worker runs,
-    ``work`` = the 1-worker GA's CPU; predicted speedup ``work / (serial + (work - serial) / 2)``
-    (what an idle 2-core machine should show; the wall ratio here depends on the load)."""
+    per run, then the medians, the wall ratio (it depends on the load) and the prediction from
+    CPU accounting for an idle 2-core machine: ``work`` = the 1-worker GA's CPU; in the
+    2-worker runs ``serial`` = the parent's CPU (it evaluates nothing: GA, dispatch,
+    checkpoints, results) and ``extra`` = the workers' CPU beyond ``work`` (start-up,
+    evaluator builds; CPU seconds under load scatter by several per cent, so it is clipped at
+    0): ``work / (serial + (work + extra) / 2)``, serial fraction ``serial / work``. Idle time
+    at generation ends (the workers' last tasks) is not CPU and not in the prediction."""
     import subprocess
 
     env = dict(os.environ)
@@ -240,7 +243,9 @@ def bench_parallel(reps: int = 3, pop: int = 40, gens: int = 25, tree: str | Non
            "cpu_2_workers_parent_s": round(med(2, "cpu_parent_ga"), 2),
            "cpu_2_workers_children_s": round(kids, 2),
            "serial_fraction": round(serial / work, 4),
-           "predicted_speedup_2_idle": round(work / (serial + kids / 2), 3),
+           "cpu_2_workers_extra_s": round(max(kids - work, 0.0), 2),
+           "predicted_speedup_2_idle": round(work / (serial + (work + max(kids - work, 0)) / 2),
+                                             3),
            "same_pareto_set": len({r["pareto"] for v in runs.values() for r in v}) == 1,
            "load_1min": [r["load_before"] for v in runs.values() for r in v],
            "cpus": os.cpu_count()})  # fmt: skip
