@@ -16,6 +16,8 @@ where they were computed.
   Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)``, elsewhere (and as a fallback) a thread that exits
   the worker when its parent process id changes, so ``kill -9`` of the parent leaves no worker
   behind (with "spawn", multiprocessing's resource tracker then sees its pipe close and exits).
+  Each worker lets OpenBLAS use one thread (:func:`limit_blas_threads`): two workers on two
+  cores, each with two BLAS threads, only contend.
 * :class:`DaskExecutor`: an existing Dask scheduler (an address or a ``distributed.Client``);
   the spec is scattered once (the mesh travels once per worker), and every worker process
   builds its evaluator once, all at the same time, when the executor starts (keyed by the
@@ -50,7 +52,7 @@ import numpy as np
 from curvelab.errors import InputError
 
 __all__ = ["SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "die_with_parent",
-           "guided_chunks", "START_METHODS"]  # fmt: skip
+           "guided_chunks", "START_METHODS", "blas_threads", "limit_blas_threads"]  # fmt: skip
 
 _WORKER: dict = {}  # per worker process: the evaluator(s) it built
 _INHERIT: dict = {}  # in the parent: token -> evaluator, for the workers forked while it lives
@@ -105,8 +107,52 @@ def guided_chunks(n: int, workers: int) -> list[tuple[int, int]]:
     return out
 
 
+_BLAS_SYMBOLS = ("openblas", "scipy_openblas", "scipy_openblas64_", "openblas64_")
+
+
+def _blas_libraries() -> list:
+    """``(path, get, set)`` of every OpenBLAS this process has loaded (numpy and scipy each
+    bundle one), from ``/proc/self/maps`` (Linux; an empty list elsewhere)."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as f:
+            paths = sorted({ln.split()[-1] for ln in f if "openblas" in ln.lower() and ".so" in ln})
+    except OSError:
+        return []
+    out = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for pre in _BLAS_SYMBOLS:  # scipy's wheels prefix the names, 64-bit builds suffix them
+            suffix = "64_" if pre.endswith("64_") else ""
+            base = pre[: -len(suffix)] if suffix else pre
+            get = getattr(lib, f"{base}_get_num_threads{suffix}", None)
+            put = getattr(lib, f"{base}_set_num_threads{suffix}", None)
+            if get is not None and put is not None:
+                out.append((path, get, put))
+                break
+    return out
+
+
+def blas_threads() -> list[int]:
+    """Threads of each OpenBLAS loaded in this process (Linux; empty elsewhere)."""
+    return [int(get()) for _, get, _ in _blas_libraries()]
+
+
+def limit_blas_threads(n: int = 1) -> None:
+    """Let every loaded OpenBLAS use ``n`` threads: a worker is one of ``workers`` processes
+    on as many cores, and OpenBLAS's own threads on top of them only contend (kitten, one
+    process: 70-82 ms CPU per GA evaluation with 2 BLAS threads, 39-41 ms with 1)."""
+    for _, _, put in _blas_libraries():
+        put(int(n))
+
+
 def _worker_init(spec, parent_pid: int, token=None) -> None:
     die_with_parent(parent_pid)
+    limit_blas_threads(1)
     _WORKER["ev"] = _INHERIT[token] if spec is None else spec.build()
     _INHERIT.clear()  # this worker's copy of the parent's table: only its own evaluator is used
 

@@ -18,7 +18,13 @@ import pytest
 from conftest import box_mesh
 from curvelab.design import Evaluator, OptimizeParams
 from curvelab.errors import InputError
-from curvelab.executors import ProcessExecutor, SerialExecutor, guided_chunks, make_executor
+from curvelab.executors import (
+    ProcessExecutor,
+    SerialExecutor,
+    blas_threads,
+    guided_chunks,
+    make_executor,
+)
 from curvelab.tetmesh import TetMesh
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,6 +105,7 @@ def test_forked_workers_start_with_the_parents_evaluator(ev):
     X = rng.uniform(mine.xl, mine.xu, size=(7, mine.n_var))
     with make_executor(mine, workers=2) as ex:
         assert isinstance(ex, ProcessExecutor) and ex.start == "fork"
+        assert set(ex.pool.submit(blas_threads).result()) <= {1}  # one BLAS thread per worker
         job = ex.submit(X)
         par, sliced, designs = job.result(), ex.scores(X[:2], "sliced"), ex.designs(X)
     serial = SerialExecutor(mine)
