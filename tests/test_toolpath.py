@@ -436,15 +436,9 @@ def test_boundary_distance_within_reach_gives_the_same_contours(shape, reach):
             assert np.abs(ca.points - cc.points).max() <= 1e-12
 
 
-@pytest.mark.parametrize("gap", [0.6, 1.2, 3.0])
-def test_boundary_distance_within_reach_on_a_folded_strip(gap):
-    """A hairpin strip (two sheets ``gap`` apart, joined at x = 20) with the sources on one
-    end: the far end of the other sheet is ``gap`` from them in space, ~40 mm on the surface.
-    The faces near the sources then hold a piece cut off from them (the exact method answers 0
-    there): that piece must not pass for near."""
-    from curvelab.toolpath import boundary_distance
-
-    h = 0.25
+def _hairpin(gap: float, h: float = 0.25):
+    """A strip 40 x 4 mm folded back over itself at s = 20 (two sheets ``gap`` apart):
+    ``(V, F, s)`` with each vertex's arc length ``s`` along the strip."""
     s = np.arange(0.0, 40.0 + 1e-9, h)
     t = np.arange(0.0, 4.0 + 1e-9, h)
     S, T = np.meshgrid(s, t, indexing="ij")
@@ -456,7 +450,50 @@ def test_boundary_distance_within_reach_on_a_folded_strip(gap):
     i, j = np.meshgrid(np.arange(len(s) - 1), np.arange(n - 1), indexing="ij")
     q = (i * n + j).ravel()
     F = np.r_[np.c_[q, q + n, q + n + 1], np.c_[q, q + n + 1, q + 1]].astype(np.int64)
-    src = np.flatnonzero(S.ravel() == 0.0)
+    return V, F, S.ravel()
+
+
+@pytest.mark.parametrize("h", [0.5, 0.25])
+def test_straight_band_near_a_sheet_close_in_space_takes_the_exact_distance(h):
+    """On the hairpin 0.3 mm apart, the far end of the upper sheet lies 0.3 mm above the lower
+    sheet near its start: there the straight distance to the boundary edges (0.3 mm, to the
+    upper sheet's end) is far below the surface distance (~1 mm). Those vertices are not
+    decided by the bounds; on a 0.5 mm grid they get the exact method on the faces around
+    them, on a 0.25 mm grid their paths leave the faces within reach and the exact method runs
+    on those. Either way the contours are the exact method's."""
+    from curvelab.meshops import boundary_edges, boundary_vertices
+    from curvelab.toolpath import boundary_distance
+    from curvelab.toolpath.distance import _straight_within, distance_to_edges
+
+    V, F, _ = _hairpin(0.3, h=h)
+    src = boundary_vertices(F)
+    full = boundary_distance(V, F, src, band=1.25)
+    part = boundary_distance(V, F, src, band=1.25, reach=0.5, straight_first=False)
+    fast = boundary_distance(V, F, src, band=1.25, reach=0.5)
+    assert (_straight_within(V, F, src, 1.25, 0.5) is not None) == (h == 0.5)
+    B = boundary_edges(F)
+    dE = distance_to_edges(V, V[B[:, 0]], V[B[:, 1]])
+    fooled = (dE < 0.5) & (full > 0.9)  # close in space to the other sheet's end only
+    assert fooled.sum() >= 5 and not np.isin(np.flatnonzero(fooled), src).any()
+    assert np.abs(fast[fooled] - full[fooled]).max() <= 1e-9
+    a, b, c = (iso_contours(V, F, D, 0.5) for D in (full, part, fast))
+    assert len(a) == len(b) == len(c) > 0
+    for ca, cb, cc in zip(a, b, c, strict=True):
+        assert np.array_equal(ca.points, cb.points) and np.array_equal(ca.face, cc.face)
+        assert np.abs(ca.points - cc.points).max() <= 1e-12
+
+
+@pytest.mark.parametrize("gap", [0.6, 1.2, 3.0])
+def test_boundary_distance_within_reach_on_a_folded_strip(gap):
+    """A hairpin strip (two sheets ``gap`` apart, joined at x = 20) with the sources on one
+    end: the far end of the other sheet is ``gap`` from them in space, ~40 mm on the surface.
+    The faces near the sources then hold a piece cut off from them (the exact method answers 0
+    there): that piece must not pass for near."""
+    from curvelab.toolpath import boundary_distance
+
+    h = 0.25
+    V, F, S = _hairpin(gap, h)
+    src = np.flatnonzero(S == 0.0)
     full = boundary_distance(V, F, src)
     part = boundary_distance(V, F, src, reach=0.5)
     assert full.max() > 35.0

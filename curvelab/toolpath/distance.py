@@ -164,7 +164,8 @@ def _straight_within(V, F, sources, band, reach):
     its value is dE (0 on a source). Only the vertices of faces with a vertex at ``dE < reach``
     matter: a level <= reach crosses no other face, because every value is at least dE (to
     round-off). The others get ``max(e, reach + m)`` (> every level, as ``contour_values``
-    needs); None as soon as one vertex that matters is not decided."""
+    needs). The few vertices that matter and are not decided get the exact method on the faces
+    around them (``_exact_near``) and the band's rule; None where that cannot be done."""
     from scipy.spatial import cKDTree
 
     E = np.sort(boundary_edges(F), axis=1)
@@ -174,10 +175,14 @@ def _straight_within(V, F, sources, band, reach):
     half = 0.5 * float(np.linalg.norm(B - A, axis=1).max())
     m = 1e-6 * max(reach, 1e-3)
     mids = cKDTree(0.5 * (A + B))
+    e, _ = cKDTree(V[sources]).query(V)  # straight distance to the nearest source
     # dE >= (distance to the nearest boundary vertex) - half: only those within reach + half
-    ends = cKDTree(V[np.unique(E)])
     r = reach + m + half
-    cand = np.flatnonzero(ends.query(V, distance_upper_bound=r)[0] <= r)
+    ends = np.unique(E)
+    if np.array_equal(ends, np.unique(sources)):  # the sources are the boundary vertices
+        cand = np.flatnonzero(e <= r)
+    else:
+        cand = np.flatnonzero(cKDTree(V[ends]).query(V, distance_upper_bound=r)[0] <= r)
     dE = np.full(len(V), np.inf)
     if len(cand):
         dE[cand] = distance_to_edges(V[cand], A, B, tree=mids)
@@ -190,34 +195,94 @@ def _straight_within(V, F, sources, band, reach):
     if len(miss):
         dE[miss] = distance_to_edges(V[miss], A, B, tree=mids)
     # the faces the exact method would run on, and R (as in _boundary_distance_within)
-    e, _ = cKDTree(V[sources]).query(V)
-    longest = np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2).max(axis=1)
+    W = V[F] - V[np.roll(F, 1, axis=1)]
+    longest = np.sqrt((W * W).sum(axis=2).max(axis=1))  # = the norm's max, bit for bit
     e_face = e[F].min(axis=1)
     crossed = e_face <= reach
     R = reach + (float(longest[crossed].max()) if crossed.any() else 0.0)
     keep = e_face <= R + longest
     exact_to = np.inf if keep.all() else R
-    U = _edge_distance(V, F[keep], sources)
     s = np.flatnonzero(S & ~src)
     tol = 1e-9 * max(1.0, reach + band)
+    # U decides a vertex up to max(dE) + half, and bounds the paths of the others up to R (or
+    # to the band's reach); a path that short only runs through vertices that close to a
+    # source, so the faces beyond are left out of the graph (fewer faces only lengthen paths:
+    # U stays an upper bound of the exact distance)
+    lim = (float(dE[s].max()) if len(s) else 0.0) + half
+    lim = max(lim, exact_to if np.isfinite(exact_to) else 1.5 * band + half)
+    U = _edge_distance(V, F[keep & (e_face <= lim)], sources, limit=lim)
     ok = (dE[s] <= band) & (dE[s] <= e[s]) & (U[s] - dE[s] <= half - tol)
     ok &= (U[s] < 1.5 * band + half - tol) & (U[s] <= exact_to - tol)
-    if not ok.all():
-        return None
     D = np.maximum(e, reach + m)
     D[s] = dE[s]
+    bad = s[~ok]
+    if len(bad):
+        Db = _exact_near(V, F, keep, sources, bad, U[bad], exact_to, tol)
+        if Db is None:
+            return None
+        # the band's rule (_straight_band) on the exact values
+        near = (Db < 1.5 * band + half) & (Db <= exact_to)
+        d = dE[bad]
+        agree = (d <= Db + 1e-12) & (Db - d <= half + 1e-9)
+        lam = np.clip((d - band) / (0.5 * band), 0.0, 1.0)
+        D[bad] = np.where(near & agree, np.minimum((1 - lam) * d + lam * Db, Db), Db)
     D[sources] = 0.0
     return D
 
 
-def _edge_distance(V, F, sources):
+#: At most this many vertices per island get the exact method on the faces around them
+#: (``_exact_near``); more, and the exact method runs on the whole island.
+_EXACT_NEAR_MAX = 256
+
+
+def _exact_near(V, F, keep, sources, targets, U, exact_to, tol):
+    """The exact distance at ``targets`` from the faces that their shortest paths can cross, or
+    None (too many targets, or one with no bound ``U``, or one beyond ``exact_to``).
+
+    A shortest path to a target of length <= U (an edge path's length, on the faces ``keep``)
+    stays within U of it in space, so it crosses only faces of ``keep`` with a vertex within
+    U + their longest edge of the target: the exact method on those faces gives the distance
+    on ``keep``. Below ``exact_to`` (R) that is also the whole mesh's distance (a path that
+    short only crosses faces of ``keep``), whichever of its branches
+    ``_boundary_distance_within`` takes."""
+    import igl
+
+    if len(targets) > _EXACT_NEAR_MAX or not np.all(np.isfinite(U)):
+        return None
+    if np.isfinite(exact_to) and np.any(U > exact_to - tol):
+        return None
+    X = V[targets]
+    slack = np.full(len(V), np.inf)  # min over targets of |x - target| - U(target)
+    for i in range(0, len(X), 32):
+        d = np.linalg.norm(V[:, None, :] - X[None, i : i + 32], axis=2) - U[None, i : i + 32]
+        slack = np.minimum(slack, d.min(axis=1))
+    W = V[F] - V[np.roll(F, 1, axis=1)]
+    longest = np.sqrt((W * W).sum(axis=2).max(axis=1))
+    faces = np.flatnonzero(keep & (slack[F].min(axis=1) <= longest + tol))
+    vid, Fs = np.unique(F[faces], return_inverse=True)
+    local = np.full(len(V), -1, np.int64)
+    local[vid] = np.arange(len(vid))
+    src = local[sources]
+    src = np.ascontiguousarray(src[src >= 0], dtype=np.int64)
+    none = np.zeros(0, dtype=np.int64)
+    Vs = np.ascontiguousarray(V[vid], dtype=np.float64)
+    Fs = np.ascontiguousarray(Fs.reshape(-1, 3), dtype=np.int64)
+    D = np.asarray(igl.exact_geodesic(Vs, Fs, src, none, local[targets], none), dtype=float)
+    if not np.all(np.isfinite(D) & (D < 1e30)) or np.any(D > U + tol):
+        return None
+    return D
+
+
+def _edge_distance(V, F, sources, limit=np.inf):
+    """Shortest paths along the edges of ``F`` from the nearest of ``sources`` (``inf`` beyond
+    ``limit`` and where none is reachable)."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
 
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     G = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(len(V), len(V))).tocsr()
-    return dijkstra(G, directed=False, indices=sources, min_only=True)
+    return dijkstra(G, directed=False, indices=sources, min_only=True, limit=limit)
 
 
 def refine_boundary(
