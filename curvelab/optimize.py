@@ -47,8 +47,13 @@ resumed run replays in the same way (its budgets count designs asked for, not co
 Checkpoints (after every generation, atomically) hold the first population, the
 archive and the history; resuming replays the run from the first population with every
 evaluation answered from the archive, which reproduces the uninterrupted run exactly, then goes
-on evaluating. Results do not depend on the executor. A script that calls :func:`optimize` with
-``workers > 1`` needs an ``if __name__ == "__main__":`` guard (workers start with "spawn").
+on evaluating. Results do not depend on the executor.
+
+Parallel runs (:mod:`curvelab.executors`): the pool starts once per run, on Linux by forking
+workers that share this process's evaluator; a generation's rows go out in decreasing chunks,
+and the previous generation's checkpoint is written while they evaluate; the final Pareto set is
+decoded on the workers. Off Linux workers start with "spawn", so a script that calls
+:func:`optimize` with ``workers > 1`` there needs an ``if __name__ == "__main__":`` guard.
 """
 
 from __future__ import annotations
