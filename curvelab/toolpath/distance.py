@@ -217,7 +217,7 @@ def _straight_within(V, F, sources, band, reach):
     D[s] = dE[s]
     bad = s[~ok]
     if len(bad):
-        Db = _exact_near(V, F, keep, sources, bad, U[bad], exact_to, tol)
+        Db = _exact_near(V, F, keep, sources, bad, (e[bad], U[bad]), exact_to, tol)
         if Db is None:
             return None
         # the band's rule (_straight_band) on the exact values
@@ -235,9 +235,11 @@ def _straight_within(V, F, sources, band, reach):
 _EXACT_NEAR_MAX = 256
 
 
-def _exact_near(V, F, keep, sources, targets, U, exact_to, tol):
+def _exact_near(V, F, keep, sources, targets, bounds, exact_to, tol):
     """The exact distance at ``targets`` from the faces that their shortest paths can cross, or
-    None (too many targets, or one with no bound ``U``, or one beyond ``exact_to``).
+    None (too many targets, or one with no upper bound, or one beyond ``exact_to``, or an
+    answer outside its bounds). ``bounds``: the straight distance to the nearest source and
+    the edge-path length U at each target.
 
     A shortest path to a target of length <= U (an edge path's length, on the faces ``keep``)
     stays within U of it in space, so it crosses only faces of ``keep`` with a vertex within
@@ -247,6 +249,7 @@ def _exact_near(V, F, keep, sources, targets, U, exact_to, tol):
     ``_boundary_distance_within`` takes."""
     import igl
 
+    lo, U = bounds
     if len(targets) > _EXACT_NEAR_MAX or not np.all(np.isfinite(U)):
         return None
     if np.isfinite(exact_to) and np.any(U > exact_to - tol):
@@ -268,7 +271,7 @@ def _exact_near(V, F, keep, sources, targets, U, exact_to, tol):
     Vs = np.ascontiguousarray(V[vid], dtype=np.float64)
     Fs = np.ascontiguousarray(Fs.reshape(-1, 3), dtype=np.int64)
     D = np.asarray(igl.exact_geodesic(Vs, Fs, src, none, local[targets], none), dtype=float)
-    if not np.all(np.isfinite(D) & (D < 1e30)) or np.any(D > U + tol):
+    if not np.all(np.isfinite(D) & (D < 1e30) & (D <= U + tol) & (D >= lo - 1e-9)):
         return None
     return D
 
