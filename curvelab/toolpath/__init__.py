@@ -9,11 +9,14 @@ Stage: takes curved :class:`~curvelab.layers.Layer` s (split near their boundary
 :func:`layers_for_contours`, or remeshed at the line width, :func:`curvelab.remesh.remesh_layers`)
 and :class:`ToolpathParams`; gives a :class:`Toolpath`.
 
-1. **Contours.** Each island (connected component of a layer) gets the exact surface geodesic
-   distance from its boundary (``igl.exact_geodesic``, Mitchell–Mount–Papadimitriou); its
-   iso-lines at ``line_width/2 + k*line_width`` are cut by marching triangles (linear
-   interpolation of the distance along edges), chained into closed loops (counter-clockwise seen
-   from the printing direction around the island), subdivided so that no segment is longer than
+1. **Contours.** Each island (connected component of a layer) gets the surface geodesic
+   distance from its boundary (``igl.exact_geodesic``, Mitchell–Mount–Papadimitriou; within
+   the straight band, near the boundary, the straight distance to the boundary edges where the
+   two agree, shown by bounds from shortest edge paths without the exact method wherever they
+   can: :func:`boundary_distance`); its iso-lines at ``line_width/2 + k*line_width`` are cut
+   by marching triangles (linear interpolation of the distance along edges), chained into
+   closed loops (counter-clockwise seen from the printing direction around the island),
+   subdivided so that no segment is longer than
    ``max_segment``, and joined outside-in into one path: each loop starts at its point nearest to
    where the previous one ended, so the connectors are about one line width long. Connectors
    longer than ``max_link`` (between loops around different holes) are travels.
