@@ -13,27 +13,44 @@ from curvelab.repair.directions import _admissible, _angle, _clamp, _rank, _unit
 
 log = logging.getLogger("curvelab.repair")
 
-_CHUNK = 4096  # queries per block in _margin (bounds the memory)
+_CHUNK = 1 << 16  # points per block in _margin_rows (bounds the memory)
 _EPS = 1e-6  # mm, the margin of the certain-containment test over ``tolerance``
+
+
+def _inside_rows(nozzle, tips, axes, X, lower, tol):
+    """:func:`_inside` for rows: points ``X (p,3)`` against queries ``tips, axes (p,3)``,
+    ``lower (p,)``; ``(p,)`` each."""
+    V = X - tips
+    a = np.einsum("pj,pj->p", V, axes)
+    r2 = np.einsum("pj,pj->p", V, V) - a * a
+    wide = nozzle.max_radius - tol - _EPS
+    with np.errstate(invalid="ignore"):
+        inside = (
+            (a > np.maximum(lower, tol) + _EPS)
+            & (a < nozzle.height - tol - _EPS)
+            & (r2 < wide * wide)
+        )  # the profile's radius is looked up only where these hold
+        i = np.flatnonzero(inside)
+        rho = nozzle.radius(a[i]) - tol - _EPS
+        inside[i] = (rho > 0) & (r2[i] < rho * rho)
+    return inside, a, np.sqrt(np.maximum(r2, 0.0))
 
 
 def _inside(nozzle, tips, axes, W, lower, tol):
     """Per point of ``W (k,w,3)`` (NaN: none): whether it lies inside the nozzle at each query
     deeper than ``tol`` (plus 1e-6 mm) and higher than ``lower`` over its tip plane, ``(k,w)``
-    bool; and its axial height and distance from the axis, ``(k,w)`` each, mm."""
-    X = W - tips[:, None, :]
-    a = np.einsum("kwj,kj->kw", X, axes)
-    r2 = np.einsum("kwj,kwj->kw", X, X) - a * a
-    with np.errstate(invalid="ignore"):
-        rho = nozzle.radius(a) - tol - _EPS
-        inside = (
-            (a > np.maximum(lower, tol)[:, None] + _EPS)
-            & (a < nozzle.height - tol - _EPS)
-            & (rho > 0)
-            & (r2 < rho * rho)
+    bool; and its axial height and distance from the axis, ``(k,w)`` each, mm (NaN: none).
+    Only the points given are tested."""
+    shape = W.shape[:2]
+    inside = np.zeros(shape, bool)
+    a, r = np.full(shape, np.nan), np.full(shape, np.nan)
+    qi, wi = np.nonzero(~np.isnan(W[..., 0]))
+    if len(qi):
+        lower = np.broadcast_to(np.asarray(lower, float), (shape[0],))
+        inside[qi, wi], a[qi, wi], r[qi, wi] = _inside_rows(
+            nozzle, tips[qi], axes[qi], W[qi, wi], lower[qi], tol
         )
-    inside = np.where(np.isnan(a), False, inside)
-    return inside, a, np.sqrt(np.maximum(r2, 0.0))
+    return inside, a, r
 
 
 def _contains(nozzle, tips, axes, W, lower, tol):
@@ -60,41 +77,46 @@ def _margin(nozzle, tips, axes, W, lower, tol):
 
 
 def _margins(nozzle, tips, axes, W, lower, tol):
-    """Per query and point of ``W (k,w,3)``, ``(k,w)``: an angle (radians) by which the
-    query's axis can turn about the tip while the point stays :func:`_inside` the nozzle; 0
-    where it is not inside.
+    """Per query and point of ``W (k,w,3)`` (NaN: none), ``(k,w)``: an angle (radians) by
+    which the query's axis can turn about the tip while the point stays :func:`_inside` the
+    nozzle; 0 where it is not inside (:func:`_margin_rows`)."""
+    out = np.zeros(W.shape[:2])
+    qi, wi = np.nonzero(~np.isnan(W[..., 0]))
+    if len(qi):
+        lower = np.broadcast_to(np.asarray(lower, float), (W.shape[0],))
+        out[qi, wi] = _margin_rows(nozzle, tips[qi], axes[qi], W[qi, wi], lower[qi], tol)
+    return out
+
+
+def _margin_rows(nozzle, tips, axes, X, lower, tol):
+    """Per point ``X (p,3)`` and its query (``tips, axes (p,3)``, ``lower (p,)``): an angle
+    (radians) by which the query's axis can turn about the tip while the point stays
+    :func:`_inside` the nozzle; 0 where it is not inside, ``(p,)``.
 
     A point at distance rho from the tip moves by at most rho * phi when the axis turns by
     phi, and so do its axial height and its distance from the axis; it stays inside while
     that is less than its distance ``delta`` from the boundary of the region
     :func:`_inside` tests (the profile shrunk by ``tol``, above ``lower``, below the top): the
-    margin is ``delta / rho`` (0 outside).
+    margin is ``delta / rho``. Only the points inside are measured.
     """
-    k = len(tips)
-    if k > _CHUNK:  # bounded memory
-        return np.concatenate([
-            _margins(nozzle, tips[c : c + _CHUNK], axes[c : c + _CHUNK], W[c : c + _CHUNK],
-                    lower[c : c + _CHUNK], tol)
-            for c in range(0, k, _CHUNK)
-        ])  # fmt: skip
-    inside, a, r = _inside(nozzle, tips, axes, W, lower, tol)
-    out = np.zeros(inside.shape)
-    qi, wi = np.nonzero(inside)  # only the points inside have a margin: the rest stay 0
-    if len(qi) == 0:
-        return out
-    a, r = a[qi, wi], r[qi, wi]
-    lo = np.maximum(lower, tol)[qi] + _EPS
-    delta = np.minimum(a - lo, nozzle.height - tol - _EPS - a)
-    seg = _outline(nozzle, tol)
-    p0, e = seg[:, 0], seg[:, 1] - seg[:, 0]
-    Q = np.stack([a, r], axis=-1)[:, None, :] - p0  # (p,s,2)
-    ee = np.einsum("sj,sj->s", e, e)
-    t = np.clip(np.einsum("psj,sj->ps", Q, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
-    d = np.linalg.norm(Q - t[..., None] * e, axis=-1).min(axis=-1)
-    delta = np.minimum(delta, d) - _EPS
-    rho = np.linalg.norm(W[qi, wi] - tips[qi], axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out[qi, wi] = np.where(delta > 0, delta / rho, 0.0)
+    out = np.zeros(len(X))
+    inside, a, r = _inside_rows(nozzle, tips, axes, X, lower, tol)
+    i = np.flatnonzero(inside)
+    for c in range(0, len(i), _CHUNK):  # bounded memory
+        ic = i[c : c + _CHUNK]
+        ac, rc = a[ic], r[ic]
+        lo = np.maximum(lower[ic], tol) + _EPS
+        delta = np.minimum(ac - lo, nozzle.height - tol - _EPS - ac)
+        seg = _outline(nozzle, tol)
+        p0, e = seg[:, 0], seg[:, 1] - seg[:, 0]
+        Q = np.stack([ac, rc], axis=-1)[:, None, :] - p0  # (p,s,2)
+        ee = np.einsum("sj,sj->s", e, e)
+        t = np.clip(np.einsum("psj,sj->ps", Q, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+        d = np.linalg.norm(Q - t[..., None] * e, axis=-1).min(axis=-1)
+        delta = np.minimum(delta, d) - _EPS
+        rho = np.linalg.norm(X[ic] - tips[ic], axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[ic] = np.where(delta > 0, delta / rho, 0.0)
     return out
 
 
@@ -117,21 +139,63 @@ class _Beads:
         self.near, self.t = near, np.linspace(0.0, 1.0, samples)
 
     def around(self, W, when, tips, axes):
-        """Points on the pieces nearest ``W (h,3)`` and nearest the axis ``axes (h,3)`` from
-        ``tips (h,3)`` (at :attr:`AXIS` heights), those laid into points ``<= when (h,)``
-        (NaN rows for the others), ``(h, p, 3)``."""
+        """The pieces nearest ``W (h,3)`` and nearest the axis ``axes (h,3)`` from ``tips
+        (h,3)`` (at :attr:`AXIS` heights), those laid into points ``<= when (h,)``: ``(row,
+        column)`` pairs of the ``(h, c)`` table of them in query order, and their pieces."""
         h = len(W)
         if not self.ok or h == 0:
-            return np.full((h, 0, 3), np.nan)
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
         a = np.asarray(self.AXIS)
         Q = np.concatenate([W[:, None, :], tips[:, None, :] + a[None, :, None] * axes[:, None, :]],
                            axis=1)  # fmt: skip
         _, j = self.tree.query(Q.reshape(-1, 3), k=self.near)
         j = j.reshape(h, -1)
-        A, B = self.start[j], self.end[j]  # (h, near, 3)
-        X = A[:, :, None, :] + self.t[None, None, :, None] * (B - A)[:, :, None, :]
-        X[self.laid[j] > np.asarray(when)[:, None]] = np.nan
-        return X.reshape(h, -1, 3)
+        ri, ci = np.nonzero(self.laid[j] <= np.asarray(when)[:, None])
+        pc = j[ri, ci]
+        # a piece met again later in a row adds nothing: its first pair is kept
+        _, first = np.unique(ri * len(self.laid) + pc, return_index=True)
+        first.sort()
+        return ri[first], ci[first], pc[first]
+
+    def deepest(self, nozzle, W, when, tips, axes, lower, tol):
+        """The bead point with the largest :func:`_margins` among ``W (h,3)`` and the points
+        along the pieces :meth:`around` it (``samples`` per piece), per query: ``(margin (h,),
+        point (h,3))``; of equal margins the first in the order ``W``, then the pieces in query
+        order, each from its start (``W`` where none is inside)."""
+        best = _margin_rows(nozzle, tips, axes, W, lower, tol)
+        point = W.copy()
+        ri, ci, pc = self.around(W, when, tips, axes)
+        if len(ri) == 0:
+            return best, point
+        # pieces whose ball (centre, half length) misses the nozzle's height range or lies
+        # wider than its widest part hold no point inside it
+        A, B = self.start[pc], self.end[pc]
+        V, half = 0.5 * (A + B) - tips[ri], 0.5 * np.linalg.norm(B - A, axis=1)
+        am = np.einsum("pj,pj->p", V, axes[ri])
+        rm2 = np.maximum(np.einsum("pj,pj->p", V, V) - am * am, 0.0)
+        wide = nozzle.max_radius - tol + half
+        near = (
+            (am + half > np.maximum(lower[ri], tol))
+            & (am - half < nozzle.height - tol)
+            & (rm2 < wide * wide)
+        )
+        ri, ci, A, B = ri[near], ci[near], A[near], B[near]
+        if len(ri) == 0:
+            return best, point
+        ns = len(self.t)
+        X = (A[:, None, :] + self.t[None, :, None] * (B - A)[:, None, :]).reshape(-1, 3)
+        rr = np.repeat(ri, ns)
+        pos = (ci[:, None] * ns + np.arange(ns)).ravel()
+        m = _margin_rows(nozzle, tips[rr], axes[rr], X, lower[rr], tol)
+        g = np.flatnonzero(m > 0)
+        if len(g):
+            o = np.lexsort((pos[g], -m[g], rr[g]))  # per query: largest margin, then first
+            g = g[o]
+            g = g[np.r_[True, rr[g][1:] != rr[g][:-1]]]
+            win = g[m[g] > best[rr[g]]]  # ties go to W, which comes first
+            best[rr[win]] = m[win]
+            point[rr[win]] = X[win]
+        return best, point
 
 
 def _reach(nozzle) -> float:
@@ -246,12 +310,9 @@ def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive
             hit = ask[p >= 0]
             qh = q[hit]
             wh = w[p >= 0]
-            near = beads.around(wh, pts[qh], tips_all[qh], t[hit])
-            X = np.concatenate([wh[:, None, :], near], axis=1)
-            mx = _margins(nozzle, tips_all[qh], t[hit], X, lower[qh], tol)
-            best = mx.argmax(axis=1)
-            margin[hit] = np.maximum(margin[hit], mx[np.arange(len(hit)), best])
-            _remember(wit, n_seen, qh, X[np.arange(len(hit)), best])  # the deepest kept
+            mh, xh = beads.deepest(nozzle, wh, pts[qh], tips_all[qh], t[hit], lower[qh], tol)
+            margin[hit] = np.maximum(margin[hit], mh)
+            _remember(wit, n_seen, qh, xh)  # the deepest kept
             # free of beads; and of the platform where no margin came from it
             free[ask[(p < 0) & (margin[ask] <= 0)]] = True
         # free admissible: the one nearest the target per point
