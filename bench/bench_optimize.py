@@ -248,7 +248,17 @@ def bench_parallel(reps: int = 3, pop: int = 40, gens: int = 25, tree: str | Non
                                              3),
            "same_pareto_set": len({r["pareto"] for v in runs.values() for r in v}) == 1,
            "load_1min": [r["load_before"] for v in runs.values() for r in v],
-           "cpus": os.cpu_count()})  # fmt: skip
+           "cpus": os.cpu_count(), "sched_autogroup": _autogroup()})  # fmt: skip
+
+
+def _autogroup() -> str | None:
+    """Linux's per-session CPU share ("1": on). With it on, the processes of one session share
+    one slice of a busy machine, so a second worker cannot raise the run's share: the wall
+    ratio only shows on a machine the other sessions leave idle."""
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip()
+    except OSError:
+        return None
 
 
 def bench_resume(pop: int = 20, gens: int = 8) -> None:
