@@ -11,6 +11,18 @@ Discretisation: piecewise-linear finite elements. ``G (3m,n)`` is the per-tet gr
 ``L = G^T W G`` the cotangent stiffness (W = tet volumes), ``div X = G^T W X`` its consistent
 divergence, ``M`` the lumped mass. :class:`FieldSolver` factorises both systems once; every
 further field (the optimiser evaluates hundreds) is one right-hand side and two triangular solves.
+
+The heat step's direction is refined before use (Belyaev & Fayolle 2015, "On variational and
+PDE-based distance function approximations"): ``H_{k+1} = grad phi_k / |grad phi_k|`` with
+``L phi_k = div H_k``, each step one more solve with the Poisson factorisation already made. The
+heat method's direction alone leans away from the true distance gradient by an angle that grows
+with ``sqrt(t)`` (the heat of a finite base blurs into that of its centre), and the least-squares
+fit of a tilted unit field has ``|grad phi| < 1``: the field then falls below the height above
+the base (measured on the peer TetGen kitten, 97k tets: 4.0 % of the vertices more than 1 mm
+below their height above the base band, deficit up to 3.0 mm = 2.0 mean edges). The smaller
+``t`` that would tilt less fails on real non-Delaunay tet meshes (see :class:`FieldSolver`); the
+refinement keeps that ``t`` and converges towards ``|grad phi| = 1`` (0 % there, deficit under one
+mean edge on every shared model, see tests/test_field.py).
 The factorisation is SciPy's SuperLU on small meshes and CHOLMOD's on large ones when
 ``cholespy`` is installed (see :data:`SOLVERS`).
 """
@@ -29,6 +41,8 @@ from curvelab.params import BASE_TOL, T_FACTOR
 from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = [
+    "REFINE_MAX",
+    "REFINE_TOL",
     "SOLVERS",
     "CHOLMOD_MIN_VERTICES",
     "Field",
@@ -160,6 +174,15 @@ CHOLMOD_MIN_VERTICES = 35_000
 #: 12.6 s vs AMG 13.7 s (loaded machine), at 113k (620k tets) 54 s vs 5.3 s (idle), phi within
 #: 4e-4 mm; the crossing lies just above the first, so AMG from 60k.
 AMG_ONE_OFF_MIN_VERTICES = 60_000
+#: Most refinement steps of the heat direction (module notes). Measured on the shared models
+#: (fraction of vertices more than 1 mm below their height / largest deficit in mean edges h,
+#: after 0, 10, 20, 30 steps): peer kitten 10.0 % / 2.0h, 1.8 % / 1.06h, 0.32 % / 0.80h,
+#: 0.00 % / 0.64h; peer 3holes x100 12.7 % / 1.0h, 1.5 % / 0.46h, 0.48 % / 0.35h, 0 % / 0.28h.
+REFINE_MAX = 30
+#: The refinement stops once no vertex's field moves by more than this many mean edge lengths
+#: in one step (the steps shrink about as 1/k: 0.07h after 20 on the peer kitten, 0.05h after 20
+#: on 3holes, 0.01h after 15 on the ring).
+REFINE_TOL = 0.05
 
 
 def available_solvers() -> tuple[str, ...]:
@@ -289,10 +312,10 @@ class _AMG:
             self._ml = pyamg.smoothed_aggregation_solver(sp.csr_matrix(A), symmetry="symmetric")
         self._tol = tol
 
-    def solve(self, b: np.ndarray) -> np.ndarray:
+    def solve(self, b: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
         b = np.asarray(b, dtype=float)
         with _one_blas_thread():
-            return self._ml.solve(b, tol=self._tol, accel="cg", maxiter=1000)
+            return self._ml.solve(b, x0=x0, tol=self._tol, accel="cg", maxiter=1000)
 
     def v_cycle(self, b: np.ndarray) -> np.ndarray:
         """One V-cycle from zero (the floor of one preconditioner application)."""
@@ -331,6 +354,11 @@ class FieldSolver:
     one_off : bool
         Only one field will be solved (no factorisation to reuse): ``"auto"`` then takes AMG
         from :data:`AMG_ONE_OFF_MIN_VERTICES` vertices when ``pyamg`` is installed.
+    refine : int
+        Most refinement steps of the heat direction (module notes; 0: the heat direction as it
+        is, which falls below height on the shared models).
+    refine_tol : float
+        Stop refining once a step moves no vertex by more than ``refine_tol`` mean edge lengths.
 
     Examples
     --------
@@ -347,6 +375,8 @@ class FieldSolver:
         decay_span: float = 30.0,
         solver: str = "auto",
         one_off: bool = False,
+        refine: int = REFINE_MAX,
+        refine_tol: float = REFINE_TOL,
     ):
         base = np.unique(np.asarray(base, dtype=np.int64))
         n = mesh.n_vertices
@@ -360,6 +390,14 @@ class FieldSolver:
             raise InputError(f"t_factor: must be > 0, got {t_factor}")
         if not (np.isfinite(decay_span) and decay_span > 0):
             raise InputError(f"decay_span: must be > 0, got {decay_span}")
+        if int(refine) != refine or refine < 0:
+            raise InputError(f"refine: must be a whole number of steps >= 0, got {refine}")
+        if not (np.isfinite(refine_tol) and refine_tol >= 0):
+            raise InputError(f"refine_tol: must be >= 0 mean edge lengths, got {refine_tol}")
+        self.refine = int(refine)
+        self.refine_tol = float(refine_tol)
+        #: refinement steps taken by :meth:`heat_direction` (None before it runs)
+        self.refine_steps: int | None = None
         self.solver = _pick_solver(solver, n, one_off)
         self.decay_span = float(decay_span)
         self.mesh = mesh
@@ -379,11 +417,14 @@ class FieldSolver:
         self._h = None
 
     # -- heat step ---------------------------------------------------------------------------
-    @property
-    def t(self) -> float:
+    def _mean_edge(self) -> float:
         if self._h is None:
             self._h = _mean_edge_length_of_pattern(self.mesh.V, self.L)
-        h = self._h
+        return self._h
+
+    @property
+    def t(self) -> float:
+        h = self._mean_edge()
         return max(self.t_factor * h, self.mesh.bbox_diagonal() / self.decay_span) ** 2
 
     def heat(self) -> np.ndarray:
@@ -396,20 +437,30 @@ class FieldSolver:
         return self._heat_lu.solve(delta)
 
     def heat_direction(self) -> np.ndarray:
-        """Per-tet unit direction ``H = -grad u / |grad u|`` pointing away from the base; (m,3).
+        """Per-tet unit direction pointing away from the base; (m,3).
 
-        Tets where the heat gradient vanishes (numerically flat) get the mean direction of the
-        mesh so that the field stays finite.
+        The heat step's ``-grad u / |grad u|``, then refined (module notes): up to
+        ``refine`` times ``H <- grad phi / |grad phi|`` with ``phi`` the Poisson field of ``H``,
+        until a step moves no vertex by more than ``refine_tol`` mean edge lengths.
+        Tets where a gradient vanishes (numerically flat) get the mean direction of the mesh so
+        that the field stays finite.
         """
         if self._H is None:
-            g = -self.gradient(self.heat())
-            norm = np.linalg.norm(g, axis=1)
-            ok = norm > 1e-300
-            H = np.zeros_like(g)
-            H[ok] = g[ok] / norm[ok, None]
-            if not ok.all():
-                mean = H[ok].mean(axis=0)
-                H[~ok] = mean / max(np.linalg.norm(mean), 1e-300)
+            H = _unit_rows(-self.gradient(self.heat()))
+            steps = 0
+            if self.refine:
+                tol = self.refine_tol * self._mean_edge()
+                phi = self._poisson_interior(H)
+                while steps < self.refine:
+                    H = _unit_rows(self.gradient(self._full(phi)))
+                    steps += 1
+                    new = self._poisson_interior(H, x0=phi)
+                    moved = float(np.abs(new - phi).max()) if len(new) else 0.0
+                    phi = new
+                    if moved <= tol:
+                        break
+                H = _unit_rows(self.gradient(self._full(phi)))
+            self.refine_steps = steps
             self._H = H
         return self._H
 
@@ -427,9 +478,19 @@ class FieldSolver:
 
         Solves ``L phi = div X`` for the interior vertices; ``X (m,3)``; returns ``phi (n,)``.
         """
-        b = self.divergence(X)
+        return self._full(self._poisson_interior(X))
+
+    def _poisson_interior(self, X: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+        """The Poisson field's interior values; ``x0``: a start for the iterative solver."""
+        b = self.divergence(X)[self.interior]
+        if x0 is not None and isinstance(self._poisson_lu, _AMG):
+            return self._poisson_lu.solve(b, x0=x0)
+        return self._poisson_lu.solve(b)
+
+    def _full(self, phi_interior: np.ndarray) -> np.ndarray:
+        """Per-vertex values from interior ones, 0 on the base."""
         phi = np.zeros(self.mesh.n_vertices)
-        phi[self.interior] = self._poisson_lu.solve(b[self.interior])
+        phi[self.interior] = phi_interior
         return phi
 
     def solve_floor(self, b: np.ndarray) -> np.ndarray:
@@ -457,6 +518,18 @@ class FieldSolver:
             base=self.base,
             weight=R,
         )
+
+
+def _unit_rows(g: np.ndarray) -> np.ndarray:
+    """Rows of ``g (m,3)`` scaled to unit length; zero rows get the mean direction."""
+    norm = np.linalg.norm(g, axis=1)
+    ok = norm > 1e-300
+    H = np.zeros_like(g)
+    H[ok] = g[ok] / norm[ok, None]
+    if not ok.all():
+        mean = H[ok].mean(axis=0) if ok.any() else np.zeros(g.shape[1])
+        H[~ok] = mean / max(np.linalg.norm(mean), 1e-300)
+    return H
 
 
 def geodesic_field(

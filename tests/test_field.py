@@ -49,6 +49,53 @@ def test_geodesic_on_a_bar_is_the_height_and_converges():
     assert e2 < 0.75 * e1, (e1, e2)
 
 
+def test_refined_direction_brings_the_bar_to_its_height():
+    # on a bar the distance from the base is the height; the heat direction alone tilts on the
+    # jittered tets (deficit 0.29 mean edges h), the refined one keeps within 0.12 h
+    V, T = box_mesh(4, 4, 24, size=(10, 10, 60), jitter=0.2)
+    mesh = TetMesh(V, T)
+    base = find_base(mesh, 1e-9)
+    h = mesh.mean_edge_length
+    raw = FieldSolver(mesh, base, refine=0).field().phi
+    ref = FieldSolver(mesh, base).field().phi
+    deficit_raw = np.max(V[:, 2] - raw)
+    deficit = np.max(V[:, 2] - ref)
+    assert deficit < 0.15 * h and deficit < 0.5 * deficit_raw, (deficit, deficit_raw, h)
+    assert np.abs(ref - V[:, 2]).max() < 0.15 * h
+
+
+def _l_shape(cell):
+    """An L in the xz-plane, 4 mm thick: a column x in [0,10] on the base z = 0 and an arm
+    x in [10,30] for z in [14,20] that overhangs; its in-volume distance from the base is z in
+    the column and 14 + |p - (10, 14)| past the corner (the path bends at the inner edge)."""
+    V, T = box_mesh(int(30 / cell), int(4 / cell), int(20 / cell), size=(30, 4, 20))
+    C = V[T].mean(axis=1)
+    T = T[(C[:, 0] < 10) | (C[:, 2] > 14)]
+    used = np.unique(T)
+    new = np.full(len(V), -1)
+    new[used] = np.arange(len(used))
+    V = V[used]
+    x, z = V[:, 0], V[:, 2]
+    dist = np.where(x > 10, 14 + np.hypot(x - 10, z - 14), z)
+    return TetMesh(V, new[T]), dist
+
+
+def test_geodesic_around_an_overhang_is_the_in_volume_distance():
+    # bounds in mean edges h (1.26 mm): max error 1.25 h, mean 0.4 h, none below the true
+    # distance by more than 0.25 h. Measured: refined 1.02 h / 0.34 h / 0.17 h; the heat
+    # direction alone 2.6 h / 0.85 h / 0.86 h (fails all three)
+    mesh, dist = _l_shape(1.0)
+    base = find_base(mesh, 1e-9)
+    h = mesh.mean_edge_length
+
+    def ok(phi):
+        e = phi - dist
+        return np.abs(e).max() < 1.25 * h and np.abs(e).mean() < 0.4 * h and e.min() > -0.25 * h
+
+    assert ok(FieldSolver(mesh, base).field().phi)
+    assert not ok(FieldSolver(mesh, base, refine=0).field().phi)
+
+
 def test_planar_field_is_height_along_up():
     V, T = box_mesh(2, 3, 2, size=(4, 6, 3))
     mesh = TetMesh(V, T, up=np.array([0.0, 1.0, 0.0]))
@@ -69,6 +116,10 @@ def test_weight_validation():
         FieldSolver(mesh, [])
     with pytest.raises(InputError, match="t_factor"):
         FieldSolver(mesh, [0], t_factor=-1)
+    with pytest.raises(InputError, match="refine:"):
+        FieldSolver(mesh, [0], refine=1.5)
+    with pytest.raises(InputError, match="refine_tol"):
+        FieldSolver(mesh, [0], refine_tol=-1)
 
 
 def test_uniform_weight_scales_the_field():
@@ -87,13 +138,14 @@ def test_uniform_weight_scales_the_field():
 )
 def test_real_geodesic_never_below_height(name, up):
     # DESIGN.md's invariant: a distance from the base is never shorter than the height above it,
-    # up to the heat method's smoothing (two mean edge lengths). t = h^2 fails it on the kitten.
+    # here to within one mean edge length (measured: 0.56 h kitten, 0.51 h Yoga, 0.14 h ring;
+    # the heat direction without refinement: 1.41 h on the kitten)
     from conftest import shared
     from curvelab.io import load_model
 
     mesh = load_model(shared(name), up=up)
     f = geodesic_field(mesh)
-    tol = 2 * mesh.mean_edge_length
+    tol = mesh.mean_edge_length
     below = f.phi < mesh.height - tol
     assert np.all(np.isfinite(f.phi))
     assert below.sum() == 0, f"{below.mean():.2%} of vertices below their height"
@@ -102,9 +154,20 @@ def test_real_geodesic_never_below_height(name, up):
 
 def test_plain_t_equal_h_squared_fails_the_invariant_on_the_kitten(kitten):
     # the reason for the default: with t = h^2 the heat far from the base is round-off noise
-    solver = FieldSolver(kitten, find_base(kitten), t_factor=1.0, decay_span=1e9)
+    solver = FieldSolver(kitten, find_base(kitten), t_factor=1.0, decay_span=1e9, refine=0)
     phi = solver.field().phi
     assert np.mean(phi < kitten.height - 2 * kitten.mean_edge_length) > 0.05
+
+
+def test_the_heat_direction_alone_falls_below_height_on_the_kitten(kitten):
+    # the reason for the refinement: with the default t the heat direction's field lies more
+    # than one mean edge below the height (1.41 h); the refined field stays within 0.6 h
+    base = find_base(kitten)
+    h = kitten.mean_edge_length
+    raw = FieldSolver(kitten, base, refine=0).field().phi
+    ref = FieldSolver(kitten, base).field().phi
+    assert np.max(kitten.height - raw) > 1.2 * h
+    assert np.max(kitten.height - ref) < 0.6 * h
 
 
 def test_stiffness_is_the_product_of_the_operators():
