@@ -102,21 +102,31 @@ def _margin_rows(nozzle, tips, axes, X, lower, tol):
     out = np.zeros(len(X))
     inside, a, r = _inside_rows(nozzle, tips, axes, X, lower, tol)
     i = np.flatnonzero(inside)
-    for c in range(0, len(i), _CHUNK):  # bounded memory
-        ic = i[c : c + _CHUNK]
-        ac, rc = a[ic], r[ic]
-        lo = np.maximum(lower[ic], tol) + _EPS
+    if len(i):
+        delta = _depth(nozzle, a[i], r[i], lower[i], tol)
+        rho = np.linalg.norm(X[i] - tips[i], axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[i] = np.where(delta > 0, delta / rho, 0.0)
+    return out
+
+
+def _depth(nozzle, a, r, lower, tol):
+    """Distance (less 1e-6 mm) of the points at axial height ``a`` and radius ``r`` (``(p,)``
+    each, mm) from the boundary of the region :func:`_inside` tests: the lower plane at
+    ``lower`` (or ``tol``), the top, and the profile shrunk by ``tol`` (unsigned: also for
+    points outside it), ``(p,)``."""
+    out = np.empty(len(a))
+    seg = _outline(nozzle, tol)
+    p0, e = seg[:, 0], seg[:, 1] - seg[:, 0]
+    ee = np.einsum("sj,sj->s", e, e)
+    for c in range(0, len(a), _CHUNK):  # bounded memory
+        ac, rc = a[c : c + _CHUNK], r[c : c + _CHUNK]
+        lo = np.maximum(lower[c : c + _CHUNK], tol) + _EPS
         delta = np.minimum(ac - lo, nozzle.height - tol - _EPS - ac)
-        seg = _outline(nozzle, tol)
-        p0, e = seg[:, 0], seg[:, 1] - seg[:, 0]
         Q = np.stack([ac, rc], axis=-1)[:, None, :] - p0  # (p,s,2)
-        ee = np.einsum("sj,sj->s", e, e)
         t = np.clip(np.einsum("psj,sj->ps", Q, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
         d = np.linalg.norm(Q - t[..., None] * e, axis=-1).min(axis=-1)
-        delta = np.minimum(delta, d) - _EPS
-        rho = np.linalg.norm(X[ic] - tips[ic], axis=-1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[ic] = np.where(delta > 0, delta / rho, 0.0)
+        out[c : c + _CHUNK] = np.minimum(delta, d) - _EPS
     return out
 
 
@@ -157,6 +167,13 @@ class _Beads:
         first.sort()
         return ri[first], ci[first], pc[first]
 
+    def _margins_of(self, nozzle, ri, A, B, tips, axes, lower, tol):
+        """:func:`_margin_rows` of the sample points of pieces ``A -> B`` of queries ``ri``,
+        ``(len(ri) * samples,)``."""
+        X = (A[:, None, :] + self.t[None, :, None] * (B - A)[:, None, :]).reshape(-1, 3)
+        rr = np.repeat(ri, len(self.t))
+        return _margin_rows(nozzle, tips[rr], axes[rr], X, lower[rr], tol)
+
     def deepest(self, nozzle, W, when, tips, axes, lower, tol):
         """The bead point with the largest :func:`_margins` among ``W (h,3)`` and the points
         along the pieces :meth:`around` it (``samples`` per piece), per query: ``(margin (h,),
@@ -180,6 +197,24 @@ class _Beads:
             & (rm2 < wide * wide)
         )
         ri, ci, A, B = ri[near], ci[near], A[near], B[near]
+        if len(ri) == 0:
+            return best, point
+        # a bound on the margin of any point of a piece: its depth and its distance from the
+        # tip move by at most the half length from those of the centre (both 1-Lipschitz)
+        V, half, am, rm2 = V[near], half[near], am[near], rm2[near]
+        dm = _depth(nozzle, am, np.sqrt(rm2), lower[ri], tol) + half
+        rho = np.linalg.norm(V, axis=1) - half
+        with np.errstate(divide="ignore"):
+            ub = np.where(dm <= 0, 0.0, np.where(rho > 0, dm / np.where(rho > 0, rho, 1.0),
+                                                  np.inf)) * (1 + 1e-9)  # fmt: skip
+        # the piece of best bound per query gives a margin the others must reach
+        o = np.lexsort((-ub, ri))
+        top = o[np.r_[True, ri[o][1:] != ri[o][:-1]]]
+        mt = self._margins_of(nozzle, ri[top], A[top], B[top], tips, axes, lower, tol)
+        lb = best.copy()
+        np.maximum.at(lb, np.repeat(ri[top], len(self.t)), mt)
+        keep = (ub > 0) & (ub >= lb[ri])
+        ri, ci, A, B = ri[keep], ci[keep], A[keep], B[keep]
         if len(ri) == 0:
             return best, point
         ns = len(self.t)
