@@ -16,9 +16,11 @@ Model: ``kitten_tet.mesh`` (54,660 tets, up +y), geodesic layers every 0.5 mm re
 Agreement: the hit points of old and new on the old nozzle, and of new and the brute-force
 checker (every bead laid before) on a seeded sample of points; the previous and new V6 hits
 must be the same point for point (kind and nozzle part). Target: a full check of ~150k points
-in <= 5 s on one core (CPU, the part's tree built inside the timing). ``--repair`` also times one
+in <= 5 s on one core (CPU, the part's tree built inside the timing). ``--repair`` also times
 :func:`curvelab.repair.repair_orientation` with the V6 nozzle (target <= 60 s), and with
-``--repair-previous`` the repair of ``--prev-commit`` (its checker too) beside it.
+``--repair-previous`` the repair package of ``--repair-commit`` (with today's checker) beside
+it, in turns (``--repair-repeats``), and whether the two give the same directions and the same
+proved and unproved points.
 
 Run: ``.venv/bin/python bench/bench_collision.py [--repeats 3] [--repair]``
 """
@@ -44,7 +46,8 @@ from curvelab.toolpath import ToolpathParams, build_toolpath, plan_geometry
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 OLD_COMMIT = "d9c1c12"  # the last commit with the KD-tree checker
-PREV_COMMIT = "525821b"  # the complete tree in Morton order (packed walk), and its repair
+PREV_COMMIT = "525821b"  # the complete tree in Morton order (packed walk)
+REPAIR_COMMIT = "9b621e0"  # the repair package before the proof's margins were bounded
 
 
 def old_checker(commit: str):
@@ -64,6 +67,27 @@ def module_at(commit: str, path: str, name: str):
     sys.modules[name] = mod
     exec(compile(src, f"{commit}:{path}", "exec"), mod.__dict__)
     return mod
+
+
+def package_at(commit: str, path: str, name: str, modules: tuple):
+    """The package at ``path`` as it was at ``commit``, loaded as ``name``: its ``modules``
+    (in import order, ``__init__`` last), their imports of one another renamed."""
+    pkg = types.ModuleType(name)
+    pkg.__path__ = []
+    sys.modules[name] = pkg
+    dotted = path.replace("/", ".") + "."
+    for sub in modules:
+        src = subprocess.run(
+            ["git", "-C", str(ROOT), "show", f"{commit}:{path}/{sub}.py"],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.replace(dotted, name + ".")
+        mod = pkg if sub == "__init__" else types.ModuleType(f"{name}.{sub}")
+        if mod is not pkg:
+            sys.modules[mod.__name__] = mod
+        exec(compile(src, f"{commit}:{path}/{sub}.py", "exec"), mod.__dict__)
+    return pkg
 
 
 def timed(*fns, repeats: int):
@@ -95,6 +119,8 @@ def main() -> None:
     ap.add_argument(
         "--repair-previous", action="store_true", help="with --repair: the previous one too"
     )
+    ap.add_argument("--repair-commit", default=REPAIR_COMMIT)
+    ap.add_argument("--repair-repeats", type=int, default=1)
     args = ap.parse_args()
 
     t0 = time.perf_counter()
@@ -182,29 +208,37 @@ def main() -> None:
 
         normals, outward = path_frames(geom, tp, mesh)
         kw = {"up": mesh.up, "floor": floor, "normals": normals, "outward": outward}
-        runs = [("new", repair_orientation, part)]
+        runs = [("new", repair_orientation)]
         if args.repair_previous:
-            old_rep = module_at(args.prev_commit, "curvelab/repair.py", "prev_repair")
-            runs.insert(0, ("previous", old_rep.repair_orientation, prev.PrintedPart(
-                tp, up=mesh.up, floor=floor)))  # fmt: skip
-        repaired = []
-        for name, fn, p in runs:
-            w0, c0 = time.perf_counter(), time.process_time()
-            res = fn(tp, v6, part=p, **kw)
-            repaired.append(res.toolpath.directions)
+            old_rep = package_at(args.repair_commit, "curvelab/repair", "prev_repair",
+                                 ("directions", "proof", "__init__"))  # fmt: skip
+            runs.insert(0, ("previous", old_rep.repair_orientation))
+        fns = [lambda fn=fn: fn(tp, v6, part=part, **kw) for _, fn in runs]
+        results = timed(*fns, repeats=args.repair_repeats)
+        for (name, _), (w, c, res) in zip(runs, results, strict=True):
             s = res.summary()
             print(
-                f"repair (V6, {name}): wall {time.perf_counter() - w0:.1f} s, CPU "
-                f"{time.process_time() - c0:.1f} s; hits {s['hits_before']} -> "
+                f"repair (V6, {name}, median of {args.repair_repeats}): wall {w:.1f} s, CPU "
+                f"{c:.1f} s; hits {s['hits_before']} -> "
                 f"{s['hits_after']} ({s['infeasible']} infeasible, {s['unresolved']} unresolved"
                 f"), {s['iterations']} rounds, converged {s['converged']}, largest turn "
                 f"{s['max_turn_deg_per_mm']:.0f} deg/mm, {s['moves_over_bound']} moves over "
                 f"the bound, overhang {s['overhang_before']} -> {s['overhang_after']}"
             )
             print(f"  summary: {s}")
-        if len(repaired) == 2:
-            same = np.array_equal(repaired[0], repaired[1])
-            print(f"previous and new repair: {'the same' if same else 'DIFFERENT'} directions")
+        if len(results) == 2:
+            a, b = results[0][2], results[1][2]
+            same = np.array_equal(a.directions, b.directions)
+            print(
+                f"previous and new repair: {'the same' if same else 'DIFFERENT'} directions; "
+                f"infeasible {len(a.infeasible)} -> {len(b.infeasible)} (same points: "
+                f"{np.array_equal(a.infeasible, b.infeasible)}), unproved {len(a.unproved)} -> "
+                f"{len(b.unproved)}, causes {a.infeasible_summary()['platform_bound']}/"
+                f"{a.infeasible_summary()['overhang_bound']}/{a.infeasible_summary()['part_bound']}"
+                f" -> {b.infeasible_summary()['platform_bound']}/"
+                f"{b.infeasible_summary()['overhang_bound']}/{b.infeasible_summary()['part_bound']}"
+                " (platform/overhang/part)"
+            )
     sys.stdout.flush()
 
 

@@ -356,3 +356,46 @@ def test_a_point_needing_more_than_the_cap_is_freed_by_the_wider_search():
     assert set(floor.tolist()) <= set(res.repaired.tolist())
     assert (np.degrees(_angle(res.directions[floor], tp.directions[floor])) > 60).all()
     assert res.max_turn_deg_per_mm <= 10 * (1 + 1e-6)
+
+
+def _deepest_by_every_point(beads, nozzle, W, when, tips, axes, lower, tol):
+    """The deepest bead point near each hit the plain way: every sample of every piece near
+    it, margins of all, the first largest (the reference for :meth:`_Beads.deepest`)."""
+    from curvelab.repair import _margins
+
+    h = len(W)
+    Q = np.concatenate([W[:, None, :], tips[:, None, :] + np.asarray(beads.AXIS)[None, :, None]
+                        * axes[:, None, :]], axis=1)  # fmt: skip
+    _, j = beads.tree.query(Q.reshape(-1, 3), k=beads.near)
+    j = j.reshape(h, -1)
+    A, B = beads.start[j], beads.end[j]
+    X = A[:, :, None, :] + beads.t[None, None, :, None] * (B - A)[:, :, None, :]
+    X[beads.laid[j] > when[:, None]] = np.nan
+    X = np.concatenate([W[:, None, :], X.reshape(h, -1, 3)], axis=1)
+    M = _margins(nozzle, tips, axes, X, lower, tol)
+    best = M.argmax(axis=1)
+    r = np.arange(h)
+    return M[r, best], X[r, best]
+
+
+def test_the_deepest_bead_point_is_the_one_every_sample_gives():
+    from curvelab.repair.proof import _Beads
+
+    tp = slot(3.0)
+    part = PrintedPart(tp)
+    nz = Nozzle()
+    rng = np.random.default_rng(1)
+    q = rng.choice(np.flatnonzero(tp.layer >= 4), 600)
+    axes = rng.normal(size=(len(q), 3))
+    axes[:, 2] = np.abs(axes[:, 2]) + 0.3
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    tips, lower = tp.points[q], tp.thickness[q]
+    p, W = part.hits(nz, tips, axes, q, lower)
+    hit = p >= 0
+    assert hit.sum() > 200
+    beads = _Beads(part)
+    args = (nz, W[hit], q[hit], tips[hit], axes[hit], lower[hit], 0.1)
+    m, x = beads.deepest(*args)
+    m0, x0 = _deepest_by_every_point(beads, *args)
+    assert (m0 > 0).sum() > 100
+    assert np.array_equal(m, m0) and np.array_equal(x, x0)
