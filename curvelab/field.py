@@ -174,14 +174,15 @@ CHOLMOD_MIN_VERTICES = 35_000
 #: 12.6 s vs AMG 13.7 s (loaded machine), at 113k (620k tets) 54 s vs 5.3 s (idle), phi within
 #: 4e-4 mm; the crossing lies just above the first, so AMG from 60k.
 AMG_ONE_OFF_MIN_VERTICES = 60_000
-#: Most refinement steps of the heat direction (module notes). Measured on the shared models
-#: (fraction of vertices more than 1 mm below their height / largest deficit in mean edges h,
-#: after 0, 10, 20, 30 steps): peer kitten 10.0 % / 2.0h, 1.8 % / 1.06h, 0.32 % / 0.80h,
-#: 0.00 % / 0.64h; peer 3holes x100 12.7 % / 1.0h, 1.5 % / 0.46h, 0.48 % / 0.35h, 0 % / 0.28h.
+#: Most refinement steps of the heat direction (module notes). Without acceleration the steps
+#: shrink about as 1/k; measured on the shared models (fraction of vertices more than 1 mm
+#: below their height / largest deficit in mean edges h, after 0, 10, 20, 30 plain steps): peer
+#: kitten 10.0 % / 2.0h, 1.8 % / 1.06h, 0.32 % / 0.80h, 0.00 % / 0.64h; peer 3holes x100
+#: 12.7 % / 1.0h, 1.5 % / 0.46h, 0.48 % / 0.35h, 0 % / 0.28h. With the Anderson acceleration
+#: (:data:`ANDERSON_MEMORY`) :data:`REFINE_TOL` is reached in 5-11 steps on the shared models.
 REFINE_MAX = 30
-#: The refinement stops once no vertex's field moves by more than this many mean edge lengths
-#: in one step (the steps shrink about as 1/k: 0.07h after 20 on the peer kitten, 0.05h after 20
-#: on 3holes, 0.01h after 15 on the ring).
+#: The refinement stops once a step would move no vertex's field by more than this many mean
+#: edge lengths (0.02 takes 13-30 steps and lowers the deficits by ~0.1-0.3 h, Yoga's not).
 REFINE_TOL = 0.05
 
 
@@ -451,14 +452,15 @@ class FieldSolver:
             if self.refine:
                 tol = self.refine_tol * self._mean_edge()
                 phi = self._poisson_interior(H)
+                xs, fs = [], []  # the last iterates and their steps (Anderson acceleration)
                 while steps < self.refine:
                     H = _unit_rows(self.gradient(self._full(phi)))
                     steps += 1
-                    new = self._poisson_interior(H, x0=phi)
-                    moved = float(np.abs(new - phi).max()) if len(new) else 0.0
-                    phi = new
-                    if moved <= tol:
+                    step = self._poisson_interior(H, x0=phi) - phi
+                    if len(step) == 0 or float(np.abs(step).max()) <= tol:
+                        phi = phi + step
                         break
+                    phi = _anderson(xs, fs, phi, step)
                 H = _unit_rows(self.gradient(self._full(phi)))
             self.refine_steps = steps
             self._H = H
@@ -518,6 +520,29 @@ class FieldSolver:
             base=self.base,
             weight=R,
         )
+
+
+#: Iterates that the refinement's Anderson acceleration combines (besides the newest). Measured
+#: (steps until no vertex moves 0.05 mean edges; fraction > 1 mm below height / deficit):
+#: peer kitten 30 plain (not yet there; 0.00 % / 0.64 h) vs 11 with 4 (0.10 % / 0.73 h), Yoga
+#: 30 (0.28 % / 0.51 h) vs 9 (0.21 % / 0.46 h), peer 3holes 21 (0.36 % / 0.34 h) vs 9
+#: (0.87 % / 0.37 h); 2 kept iterates take 13-18 steps and overshoot on Yoga.
+ANDERSON_MEMORY = 4
+
+
+def _anderson(xs: list, fs: list, x: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """One Anderson-accelerated step of the fixed-point map ``x -> x + f`` (Walker & Ni 2011,
+    type II): the combination of the last iterates whose steps cancel best in least squares.
+    ``xs``/``fs`` hold the previous iterates and steps and are updated in place."""
+    xs.append(x)
+    fs.append(f)
+    del xs[: -(ANDERSON_MEMORY + 1)], fs[: -(ANDERSON_MEMORY + 1)]
+    if len(fs) < 2:
+        return x + f
+    dF = np.diff(np.asarray(fs), axis=0).T  # (n, k)
+    dX = np.diff(np.asarray(xs), axis=0).T
+    gamma = np.linalg.lstsq(dF, f, rcond=None)[0]
+    return x + f - (dX + dF) @ gamma
 
 
 def _unit_rows(g: np.ndarray) -> np.ndarray:
