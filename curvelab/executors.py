@@ -41,6 +41,7 @@ resumed run answer replayed generations from its checkpoint without evaluating a
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -324,9 +325,17 @@ class ProcessExecutor(_Executor):
             initializer=_worker_init,
             initargs=(spec, os.getpid(), self._token),
         )
-        # start every worker now (fork: from this state; spawn: their builds run side by side)
-        for f in [self.pool.submit(_worker_ping) for _ in range(self.workers)]:
-            f.result()
+        # start every worker now (fork: from this state; spawn: their builds run side by side);
+        # before a fork the parent's objects are frozen out of the collector, so the workers'
+        # collections neither walk nor copy-on-write the pages they inherit (Python's gc notes)
+        if start == "fork":
+            gc.freeze()
+        try:
+            for f in [self.pool.submit(_worker_ping) for _ in range(self.workers)]:
+                f.result()
+        finally:
+            if start == "fork":
+                gc.unfreeze()
 
     def submit(self, X) -> _Pending:
         X = np.array(X, dtype=float)
