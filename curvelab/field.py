@@ -41,6 +41,7 @@ from curvelab.params import BASE_TOL, T_FACTOR
 from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = [
+    "REFINE_CG_TOL",
     "REFINE_MAX",
     "REFINE_TOL",
     "SOLVERS",
@@ -184,6 +185,11 @@ REFINE_MAX = 30
 #: The refinement stops once a step would move no vertex's field by more than this many mean
 #: edge lengths (0.02 takes 13-30 steps and lowers the deficits by ~0.1-0.3 h, Yoga's not).
 REFINE_TOL = 0.05
+#: CG's relative residual in a refinement step with ``"amg"`` (started from the last iterate;
+#: the field itself is then solved to 1e-12). A step only has to resolve a REFINE_TOL move.
+#: Measured at 574k tets (kitten, one-off field, 11 steps): 21.5 s CPU with 1e-8, 13.2 s with
+#: 1e-6 (7.8 s without refinement), the field within 2e-5 mm of the 1e-8 one.
+REFINE_CG_TOL = 1e-6
 
 
 def available_solvers() -> tuple[str, ...]:
@@ -313,10 +319,14 @@ class _AMG:
             self._ml = pyamg.smoothed_aggregation_solver(sp.csr_matrix(A), symmetry="symmetric")
         self._tol = tol
 
-    def solve(self, b: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+    def solve(
+        self, b: np.ndarray, x0: np.ndarray | None = None, tol: float | None = None
+    ) -> np.ndarray:
         b = np.asarray(b, dtype=float)
         with _one_blas_thread():
-            return self._ml.solve(b, x0=x0, tol=self._tol, accel="cg", maxiter=1000)
+            return self._ml.solve(
+                b, x0=x0, tol=self._tol if tol is None else tol, accel="cg", maxiter=1000
+            )
 
     def v_cycle(self, b: np.ndarray) -> np.ndarray:
         """One V-cycle from zero (the floor of one preconditioner application)."""
@@ -448,23 +458,29 @@ class FieldSolver:
         """
         if self._H is None:
             H = _unit_rows(-self.gradient(self.heat()))
-            steps = 0
+            self.refine_steps = 0
             if self.refine:
-                tol = self.refine_tol * self._mean_edge()
-                phi = self._poisson_interior(H)
-                xs, fs = [], []  # the last iterates and their steps (Anderson acceleration)
-                while steps < self.refine:
-                    H = _unit_rows(self.gradient(self._full(phi)))
-                    steps += 1
-                    step = self._poisson_interior(H, x0=phi) - phi
-                    if len(step) == 0 or float(np.abs(step).max()) <= tol:
-                        phi = phi + step
-                        break
-                    phi = _anderson(xs, fs, phi, step)
-                H = _unit_rows(self.gradient(self._full(phi)))
-            self.refine_steps = steps
+                with _one_blas_thread():  # sparse work and small BLAS calls (see the helper)
+                    H = self._refined(H)
             self._H = H
         return self._H
+
+    def _refined(self, H: np.ndarray) -> np.ndarray:
+        """The refinement loop of :meth:`heat_direction`; sets ``refine_steps``."""
+        tol = self.refine_tol * self._mean_edge()
+        phi = self._poisson_interior(H)
+        xs, fs = [], []  # the last iterates and their steps (Anderson acceleration)
+        steps = 0
+        while steps < self.refine:
+            H = _unit_rows(self.gradient(self._full(phi)))
+            steps += 1
+            step = self._poisson_interior(H, x0=phi) - phi
+            if len(step) == 0 or float(np.abs(step).max()) <= tol:
+                phi = phi + step
+                break
+            phi = _anderson(xs, fs, phi, step)
+        self.refine_steps = steps
+        return _unit_rows(self.gradient(self._full(phi)))
 
     # -- Poisson step ------------------------------------------------------------------------
     def gradient(self, f: np.ndarray) -> np.ndarray:
@@ -485,8 +501,8 @@ class FieldSolver:
     def _poisson_interior(self, X: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
         """The Poisson field's interior values; ``x0``: a start for the iterative solver."""
         b = self.divergence(X)[self.interior]
-        if x0 is not None and isinstance(self._poisson_lu, _AMG):
-            return self._poisson_lu.solve(b, x0=x0)
+        if x0 is not None and isinstance(self._poisson_lu, _AMG):  # a refinement step
+            return self._poisson_lu.solve(b, x0=x0, tol=REFINE_CG_TOL)
         return self._poisson_lu.solve(b)
 
     def _full(self, phi_interior: np.ndarray) -> np.ndarray:
@@ -547,10 +563,9 @@ def _anderson(xs: list, fs: list, x: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def _unit_rows(g: np.ndarray) -> np.ndarray:
     """Rows of ``g (m,3)`` scaled to unit length; zero rows get the mean direction."""
-    norm = np.linalg.norm(g, axis=1)
+    norm = np.sqrt(np.einsum("ij,ij->i", g, g))
     ok = norm > 1e-300
-    H = np.zeros_like(g)
-    H[ok] = g[ok] / norm[ok, None]
+    H = g / np.where(ok, norm, 1.0)[:, None]
     if not ok.all():
         mean = H[ok].mean(axis=0) if ok.any() else np.zeros(g.shape[1])
         H[~ok] = mean / max(np.linalg.norm(mean), 1e-300)

@@ -201,19 +201,23 @@ def test_divergence_operator_is_the_broadcast_product_bit_for_bit():
 
 @pytest.mark.parametrize("solver", available_solvers())
 def test_every_solver_gives_the_superlu_field(solver):
-    # SuperLU is today's solver; CHOLMOD agrees to round-off, AMG-CG to its 1e-12 residual
+    # SuperLU is today's solver; CHOLMOD agrees to round-off, AMG-CG to the residual of its
+    # refinement steps (REFINE_CG_TOL 1e-6: measured 1.1e-6 mm on this 20 mm field)
+    from curvelab.field import REFINE_CG_TOL
+
     V, T = box_mesh(4, 4, 8, size=(10, 10, 20), jitter=0.25)
     mesh = TetMesh(V, T)
     base = find_base(mesh, 1e-9)
     ref = FieldSolver(mesh, base, solver="superlu").field()
     f = FieldSolver(mesh, base, solver=solver).field()
     scale = np.abs(ref.phi).max()
-    np.testing.assert_allclose(f.phi, ref.phi, atol=1e-9 * scale)
+    tol = 1e-9 if solver != "amg" else 2 * REFINE_CG_TOL
+    np.testing.assert_allclose(f.phi, ref.phi, atol=tol * scale)
     w = np.random.default_rng(0).uniform(0.5, 2.0, len(T))
     np.testing.assert_allclose(
         FieldSolver(mesh, base, solver=solver).field(w).phi,
         FieldSolver(mesh, base, solver="superlu").field(w).phi,
-        atol=1e-9 * scale,
+        atol=tol * scale,
     )
 
 
@@ -265,7 +269,8 @@ def test_kitten_field_is_the_same_with_every_solver(kitten):
     base = find_base(kitten)
     ref = FieldSolver(kitten, base, solver="superlu").field().phi
     # direct solvers: round-off; AMG-CG: its 1e-12 residual does not resolve the heat far from
-    # the base (~1e-13 of its peak), so the direction there moves: 1e-4 mm on a 96 mm field
+    # the base (~1e-13 of its peak), so the direction there moves, and its refinement steps
+    # stop at a 1e-6 residual: within 2e-6 of the 96 mm field
     tol = {"cholmod": 1e-10, "superlu": 0.0, "amg": 2e-6}
     for solver in available_solvers():
         phi = FieldSolver(kitten, base, solver=solver).field().phi
