@@ -399,3 +399,27 @@ def test_the_deepest_bead_point_is_the_one_every_sample_gives():
     m0, x0 = _deepest_by_every_point(beads, *args)
     assert (m0 > 0).sum() > 100
     assert np.array_equal(m, m0) and np.array_equal(x, x0)
+
+
+def test_a_cell_sunk_under_the_platform_is_so_at_every_tilt_in_it():
+    from curvelab.collision import _lowest
+    from curvelab.repair.proof import _sunk
+
+    nz = Nozzle()
+    rng = np.random.default_rng(2)
+    k = 3000
+    th0 = rng.uniform(0, math.pi * 2 / 3, k)
+    th1 = th0 + rng.uniform(0, 0.3, k)
+    height = rng.uniform(0, 6.0, k)
+    sunk = _sunk(nz, height, th0, th1, 0.1)
+    assert 200 < sunk.sum() < k - 200
+    up = np.array([0.0, 0, 1])
+    for f in np.linspace(0, 1, 9):
+        th = th0 + f * (th1 - th0)
+        axes = np.stack([np.sin(th), np.zeros(k), np.cos(th)], axis=1)
+        low = _lowest(nz, height[:, None] * up, axes, up)
+        assert (low[sunk] < -0.1).all()
+    # at a single tilt it is the platform test itself
+    axes = np.stack([np.sin(th0), np.zeros(k), np.cos(th0)], axis=1)
+    low = _lowest(nz, height[:, None] * up, axes, up)
+    assert np.array_equal(_sunk(nz, height, th0, th0, 0.1), low < -0.1)

@@ -241,6 +241,25 @@ def _reach(nozzle) -> float:
     return max(math.hypot(a, r) for a, r in ends)
 
 
+def _sunk(nozzle, height, th0, th1, tol):
+    """Whether the nozzle reaches deeper than ``tol`` under the platform at every tilt from
+    ``up`` in ``[th0, th1]`` (radians, ``(k,)``), its tip ``height (k,)`` mm above it.
+
+    The lowest point of the nozzle (:func:`curvelab.collision._lowest`) at tilt th is the
+    least over the profile's corners ``(a, r)`` of ``a cos th - r sin th`` = ``rho cos(th +
+    phi)`` with phi in [0, pi/2]; on ``[th0, th1]`` within [0, pi] each is largest at an end
+    (the cosine has no inner maximum on (0, 2 pi)), so the least of those largest values
+    bounds the lowest point over the whole range from above.
+    """
+    th0, th1 = np.clip(th0, 0.0, math.pi), np.clip(th1, 0.0, math.pi)
+    c0, s0, c1, s1 = np.cos(th0), np.sin(th0), np.cos(th1), np.sin(th1)
+    top = np.full(len(height), np.inf)
+    for _, a0, a1, r0, r1 in nozzle.parts():
+        for a, r in ((a0, r0), (a1, r1)):
+            top = np.minimum(top, np.maximum(a * c0 - r * s0, a * c1 - r * s1))
+    return height + top < -tol
+
+
 def _remember(wit, n_seen, j, w):
     """Keep the last ``wit.shape[1]`` bead points inside the nozzle per query point, round
     robin: ``j (h,)`` query points, ``w (h,3)`` their new points (in place)."""
@@ -269,7 +288,39 @@ def _cube_dirs(face, u, v):
     return _unit(X)
 
 
+FINER_LEVELS = 2  # levels added for the points the first passes leave undecided
+
+
 def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive, levels):
+    """Search the whole admissible set of each point for a free direction, or prove there is
+    none: ``(found (k,3), proved (k,))``; ``found`` NaN where no free direction was found,
+    ``proved`` True where none exists (:func:`_prove_pass`).
+
+    Three passes, each on the points the ones before left undecided: the cells of a level in
+    four groups (the bead points found in one group's tests cover cells of the next), then
+    the cells of a level all at once (the witnesses kept differ, and so can the cells left
+    at the last level), then four groups again with :data:`FINER_LEVELS` more levels. A
+    point's outcome in a pass does not depend on the other points searched with it; the
+    free cells, and so the direction found, are the same in either of the first two.
+    """
+    beads = _Beads(part)
+    waive = np.asarray(waive, bool)
+
+    def run(sel, lv, groups):
+        return _prove_pass(part, nozzle, tp, pts[sel], target[sel], up, outward[sel], params,
+                           tol, lower[sel], waive[sel], lv, groups, beads)  # fmt: skip
+
+    found, proved = run(np.arange(len(pts)), levels, 4)
+    for lv, groups in ((levels, 1), (levels + FINER_LEVELS, 4)):
+        left = np.flatnonzero(~proved & np.isnan(found[:, 0]))
+        if not len(left):
+            break
+        found[left], proved[left] = run(left, lv, groups)
+    return found, proved
+
+
+def _prove_pass(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive, levels,
+                groups, beads):  # fmt: skip
     """Search the whole admissible set of each point for a free direction, or prove there is
     none: ``(found (k,3), proved (k,))``; ``found`` NaN where no free direction was found,
     ``proved`` True where none exists.
@@ -284,6 +335,8 @@ def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive
     :func:`_reach`). A cell the margin covers is proved blocked; the rest are split. A point
     is proved infeasible when no cell is left; cells left at the last level (the margins
     shrink to nothing at the edge of a free window narrower than a cell) leave it unproved.
+    With ``groups`` 4 the cells of a level are tested in four interleaved groups, 1 all at
+    once; ``beads`` is the :class:`_Beads` of ``part``.
     """
     k = len(pts)
     found = np.full((k, 3), np.nan)
@@ -295,7 +348,6 @@ def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive
     rule = np.isfinite(outward[:, 0]) & ~np.asarray(waive, bool)
     out0 = np.nan_to_num(outward)
     reach = _reach(nozzle)
-    beads = _Beads(part)
     n0 = 8
     f, i, j = np.meshgrid(np.arange(6), np.arange(n0), np.arange(n0), indexing="ij")
     base = np.stack([f.ravel(), i.ravel(), j.ravel()], axis=1)
@@ -334,12 +386,34 @@ def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive
         if part.platform:
             low = _lowest(nozzle, tips_all[q], t, part.up) - part.floor
             margin = np.where(low < -tol, (-tol - low) / reach, 0.0)
-        margin = np.maximum(margin, _margin(nozzle, tips_all[q], t, wit[q], lower[q], tol))
-        # the part is asked where what is known does not cover the cell: it may be free, or
-        # hold a bead point deeper inside
-        ask = np.flatnonzero((margin < reach_c * (1 + 1e-9)) & adm)
+            # a cell whose every tilt puts the nozzle under the platform is blocked whole
+            cp = _angle(c, part.up[None, :])
+            sunk = _sunk(nozzle, tips_all[q] @ part.up - part.floor, cp - R, cp + R, tol)
+            margin[sunk] = np.inf
+        # the cells in four interleaved groups (by the parity of their place on the face), one
+        # after the other: the bead points found inside in a group's tests cover cells of the
+        # next ones without a test (a cell that holds a free direction is never covered, so
+        # the free cells, and the direction found, do not change)
+        grp = 2 * (np.rint((u0 + 1) / h).astype(np.int64) % 2) + np.rint((v0 + 1) / h).astype(
+            np.int64) % 2  # fmt: skip
+        if groups == 1:
+            grp[:] = 0
         free = np.zeros(len(t), bool)
-        if len(ask):
+        n_ask = 0
+        for g in range(4):
+            s = np.flatnonzero(grp == g)
+            if not len(s):
+                continue
+            qs = q[s]
+            margin[s] = np.maximum(
+                margin[s], _margin(nozzle, tips_all[qs], t[s], wit[qs], lower[qs], tol)
+            )
+            # the part is asked where what is known does not cover the cell: it may be free,
+            # or hold a bead point deeper inside
+            ask = s[(margin[s] < reach_c[s] * (1 + 1e-9)) & adm[s]]
+            n_ask += len(ask)
+            if not len(ask):
+                continue
             p, w = part.hits(nozzle, tips_all[q[ask]], t[ask], pts[q[ask]], lower[q[ask]],
                              tolerance=tol)  # fmt: skip
             hit = ask[p >= 0]
@@ -360,7 +434,7 @@ def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive
             found[q[win]] = t[win]
             open_[q[fi]] = False
         rest = open_[q] & ~(margin >= reach_c * (1 + 1e-9))
-        log.debug("proof level %d: %d cells, %d asked, %d free, %d left", level, len(t), len(ask),
+        log.debug("proof level %d: %d cells, %d asked, %d free, %d left", level, len(t), n_ask,
                   len(fi), int(rest.sum()))  # fmt: skip
         if level == levels - 1:
             left[q[rest]] = True
