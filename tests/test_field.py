@@ -150,6 +150,27 @@ def test_real_geodesic_never_below_height(name, up):
     assert np.all(np.isfinite(f.phi))
     assert below.sum() == 0, f"{below.mean():.2%} of vertices below their height"
     assert f.phi.max() >= mesh.height.max() - tol
+    # and never longer than the shortest path along tet edges (a path inside the part), to
+    # within two mean edges: where two fronts meet (the ring's top) the least-squares field
+    # rounds the ridge over (measured 1.2 h at 0.3 % of the ring's vertices; the heat direction
+    # alone: 3.8 h at 32 %)
+    above = f.phi > _edge_path_distance(mesh, f.base) + 2 * tol
+    assert above.sum() == 0, f"{above.mean():.2%} of vertices beyond the edge-path distance"
+
+
+def _edge_path_distance(mesh, base):
+    """Shortest distance from the base along the mesh's edges (Dijkstra): an upper bound of the
+    in-volume distance."""
+    from scipy.sparse.csgraph import dijkstra
+
+    T = np.asarray(mesh.T)
+    E = np.unique(
+        np.sort(np.vstack([T[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]), 1), axis=0
+    )
+    w = np.linalg.norm(mesh.V[E[:, 0]] - mesh.V[E[:, 1]], axis=1)
+    n = mesh.n_vertices
+    A = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
+    return dijkstra(A, directed=False, indices=base, min_only=True)
 
 
 def test_plain_t_equal_h_squared_fails_the_invariant_on_the_kitten(kitten):
