@@ -118,3 +118,24 @@ def test_toolpath_repair_reports_in_the_summary(part, tmp_path):
     assert "repair_s" in s["timings_s"]
     both = ["toolpath", str(run), "--auto-orient", "--repair", "--out", str(tmp_path / "x")]
     assert main(both) == 2 and not (tmp_path / "x").exists()
+
+
+def test_toolpath_nozzle_from_a_cell_file(part, tmp_path, capsys):
+    # one nozzle model: the cell's hot end and extruder body are what the toolpath is checked with
+    from importlib import resources
+
+    text = resources.files("curvelab.machine").joinpath("default_cell.toml").read_text()
+    assert "body_radius = 35.0" in text
+    cell = tmp_path / "cell.toml"
+    cell.write_text(text.replace("body_radius = 35.0", "body_radius = 20.0"))
+    run, out = tmp_path / "run", tmp_path / "tp"
+    assert main(["slice", str(part), "--method", "planar", "--out", str(run)]) == 0
+    argv = ["toolpath", str(run), "--alpha", "0", "--contours", "1", "--no-collision"]
+    assert main(argv + ["--cell", str(cell), "--out", str(out)]) == 0
+    body = json.loads((out / "summary.json").read_text())["nozzle"]["body"]
+    assert body[-1] == ["extruder body", 40.0, 120.0]
+    capsys.readouterr()
+    bad = argv + ["--cell", str(cell), "--cone-angle", "30", "--out", str(tmp_path / "x")]
+    assert main(bad) == 2 and not (tmp_path / "x").exists()
+    err = capsys.readouterr().err
+    assert "--cone-angle" in err and "--cell" in err and "\n" not in err.strip()

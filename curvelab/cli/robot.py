@@ -164,7 +164,8 @@ def _warn_other_nozzle(source, cell) -> None:
     if not same:
         print(
             f"warning: the toolpath was checked with another nozzle than the cell's hot end "
-            f"({cell.hot_end!r}); set [obstacles] hot_end in the cell file",
+            f"({cell.hot_end!r}); set [obstacles] hot_end, body_radius and body_height in the "
+            "cell file to the toolpath's nozzle, or plan the toolpath with --cell",
             file=sys.stderr,
         )
 

@@ -107,9 +107,15 @@ def add_toolpath_args(p, *, orient_required: bool) -> None:
     n.add_argument(
         "--nozzle",
         choices=("v6", "cone"),
-        default="v6",
+        default=None,
         help="v6: an E3D V6-class hot end with heater block and heat sink (default); "
-        "cone: tip, cone and holder only",
+        "cone: tip, cone and holder only; both with the default cell's extruder body on top",
+    )
+    n.add_argument(
+        "--cell",
+        default=None,
+        help="robot cell file (.toml): its hot end and extruder body are the nozzle checked "
+        "(and, with plan --robot, the cell planned; default: the packaged UR5 cell)",
     )
     n.add_argument("--tip-diameter", type=float, default=None, help="mm")
     n.add_argument("--cone-angle", type=float, default=None, help="cone half-angle, degrees")
@@ -173,6 +179,7 @@ def _floats(text: str, k: int, name: str) -> tuple:
 def params_from_args(args):
     """``(ToolpathParams, Nozzle, orient)`` from the toolpath options."""
     from curvelab.collision import Nozzle
+    from curvelab.collision.nozzle import EXTRUDER_BODY
     from curvelab.toolpath import ToolpathParams
 
     if args.auto_orient and args.beta is not None:
@@ -202,9 +209,21 @@ def params_from_args(args):
         "holder_height": args.holder_height,
     }
     given = {k: v for k, v in given.items() if v is not None}
-    if args.nozzle == "cone":
-        given["body"] = ()
-    nozzle = Nozzle(**given)
+    if getattr(args, "cell", None) is not None:
+        # one nozzle model: the cell's hot end and extruder body, as the robot plan checks them
+        from curvelab.machine.cell import load_cell
+        from curvelab.machine.clearance import hot_end
+
+        flags = {"cone_half_angle": "--cone-angle"}
+        clash = [flags.get(k, "--" + k.replace("_", "-")) for k in given]
+        clash += ["--nozzle"] if args.nozzle else []
+        if clash:
+            raise InputError(f"{clash[0]}: goes without --cell (the cell file gives the nozzle)")
+        nozzle = hot_end(load_cell(args.cell))
+    else:
+        if args.nozzle == "cone":
+            given["body"] = (EXTRUDER_BODY,)
+        nozzle = Nozzle(**given)
     if args.repair and args.auto_orient:
         raise InputError("--repair: goes with --alpha, not with --auto-orient")
     orient = "auto" if args.auto_orient else ("repair" if args.repair else "fixed")

@@ -2,11 +2,12 @@
 
 Takes a :class:`~curvelab.toolpath.Toolpath` (points and nozzle vectors P_V, part frame, mm), a
 :class:`Nozzle` (an axially symmetric hot end: flat tip, cone, hex, heater block, heat break,
-heat sink; E3D V6-class by default) and a :class:`PrintedPart` built once from the toolpath;
-gives, per toolpath point, whether the nozzle solid placed there (tip on the point, axis along
-P_V) meets material printed before it, which part of the nozzle does (tip or cone: *gouging*;
-hex, heater block, heat break or heat sink: *collision*; or the platform plane), and one
-witness point (:class:`CollisionReport`, with a diagnosis by kind, part, layer and island).
+heat sink; E3D V6-class by default, with the default robot cell's extruder body, 70 x 120 mm,
+on top) and a :class:`PrintedPart` built once from the toolpath; gives, per toolpath point,
+whether the nozzle solid placed there (tip on the point, axis along P_V) meets material printed
+before it, which part of the nozzle does (tip or cone: *gouging*; hex, heater block, heat break,
+heat sink or extruder body: *collision*; or the platform plane), and one witness point
+(:class:`CollisionReport`, with a diagnosis by kind, part, layer and island).
 
 What is printed before point i is what the path has laid down before it: the beads of every
 printing move up to i, earlier layers and the same layer alike (the printed shell of g
@@ -42,6 +43,7 @@ from __future__ import annotations
 from curvelab.collision.check import CollisionReport, _lowest, check_collisions, checked_points  # noqa: F401  (_lowest: curvelab.repair)
 from curvelab.collision.nozzle import (
     COLLISION,
+    EXTRUDER_BODY,
     GOUGE,
     KIND_NAMES,
     METHODS,
@@ -62,6 +64,7 @@ __all__ = [
     "PLATFORM",
     "Nozzle",
     "V6_BODY",
+    "EXTRUDER_BODY",
     "PrintedPart",
     "CollisionReport",
     "OrientResult",
