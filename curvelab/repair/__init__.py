@@ -30,11 +30,12 @@ A colliding point whose cap holds no free admissible direction is searched over 
 admissible set (:func:`_prove`): the sphere of directions in cells, each tested at one
 admissible direction; a blocked test direction blocks every direction within a margin of it
 (the angle the axis can turn while a bead point stays inside the nozzle, or the nozzle stays
-below the platform), and a cell inside that margin is proved blocked; other cells are split,
-down to ``proof_levels`` levels. "Infeasible" means proved: every admissible direction meets
-the part or the platform. A point the proof search neither frees nor proves blocked (a free
-window narrower than its finest cells, or none and margins too thin to show it) is reported
-as unresolved, not infeasible.
+below the platform; a cell whose every tilt sinks the nozzle under the platform is blocked
+whole), and a cell inside that margin is proved blocked; other cells are split, down to
+``proof_levels`` levels (the points still undecided then get two levels more). "Infeasible"
+means proved: every admissible direction meets the part or the platform. A point the proof
+search neither frees nor proves blocked (a free window narrower than its finest cells, or none
+and margins too thin to show it) is reported as unresolved, not infeasible.
 
 The overhang rule is a quality rule and collision a safety rule: a boundary point whose Eq. 12
 direction breaks the rule already (``overhang_fallback``) may take a free direction that breaks
