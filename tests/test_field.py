@@ -45,23 +45,13 @@ def test_geodesic_on_a_bar_is_the_height_and_converges():
     # The heat method smooths near the source; its error is O(h) and shrinks with refinement.
     e1, h1 = _bar_error(2)
     e2, h2 = _bar_error(4)
-    assert e2 < 0.5 * h2 + 0.05, (e2, h2)  # within half a mean edge length on the fine mesh
+    assert e2 < 0.15 * h2, (e2, h2)  # measured 0.12 h on the fine mesh
     assert e2 < 0.75 * e1, (e1, e2)
-
-
-def test_refined_direction_brings_the_bar_to_its_height():
-    # on a bar the distance from the base is the height; the heat direction alone tilts on the
-    # jittered tets (deficit 0.29 mean edges h), the refined one keeps within 0.12 h
+    # the heat direction alone tilts on the jittered tets: 0.29 h below the height
     V, T = box_mesh(4, 4, 24, size=(10, 10, 60), jitter=0.2)
     mesh = TetMesh(V, T)
-    base = find_base(mesh, 1e-9)
-    h = mesh.mean_edge_length
-    raw = FieldSolver(mesh, base, refine=0).field().phi
-    ref = FieldSolver(mesh, base).field().phi
-    deficit_raw = np.max(V[:, 2] - raw)
-    deficit = np.max(V[:, 2] - ref)
-    assert deficit < 0.15 * h and deficit < 0.5 * deficit_raw, (deficit, deficit_raw, h)
-    assert np.abs(ref - V[:, 2]).max() < 0.15 * h
+    raw = FieldSolver(mesh, find_base(mesh, 1e-9), refine=0).field().phi
+    assert np.max(V[:, 2] - raw) > 0.25 * h2
 
 
 def _l_shape(cell):
@@ -173,18 +163,14 @@ def _edge_path_distance(mesh, base):
     return dijkstra(A, directed=False, indices=base, min_only=True)
 
 
-def test_plain_t_equal_h_squared_fails_the_invariant_on_the_kitten(kitten):
-    # the reason for the default: with t = h^2 the heat far from the base is round-off noise
-    solver = FieldSolver(kitten, find_base(kitten), t_factor=1.0, decay_span=1e9, refine=0)
-    phi = solver.field().phi
-    assert np.mean(phi < kitten.height - 2 * kitten.mean_edge_length) > 0.05
-
-
 def test_the_heat_direction_alone_falls_below_height_on_the_kitten(kitten):
-    # the reason for the refinement: with the default t the heat direction's field lies more
-    # than one mean edge below the height (1.41 h); the refined field stays within 0.75 h (0.59 h)
+    # the reasons for the defaults: with t = h^2 the heat far from the base is round-off noise;
+    # with the default t the heat direction's field lies more than one mean edge below the
+    # height (1.41 h); the refined field stays within 0.75 h (0.59 h)
     base = find_base(kitten)
     h = kitten.mean_edge_length
+    plain = FieldSolver(kitten, base, t_factor=1.0, decay_span=1e9, refine=0).field().phi
+    assert np.mean(plain < kitten.height - 2 * h) > 0.05
     raw = FieldSolver(kitten, base, refine=0).field().phi
     ref = FieldSolver(kitten, base).field().phi
     assert np.max(kitten.height - raw) > 1.2 * h
