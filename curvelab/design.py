@@ -129,6 +129,7 @@ class OptimizeParams:
     vo_tol : float, allowed V_O excess as a fraction of the geodesic count (at least
         :data:`VO_SLACK` vertices)
     base_tol, t_factor : base detection (mm) and heat time factor, as in curvelab.field
+    heat_refine : most refinement steps of the heat direction (0: the single heat solve)
     estimate : EstimateParams, thresholds shared with the metric
     """
 
@@ -145,6 +146,7 @@ class OptimizeParams:
     init_spread: float = 0.3
     base_tol: float = P.BASE_TOL  # mm
     t_factor: float = P.T_FACTOR
+    heat_refine: int = P.HEAT_REFINE  # refinement steps of the heat direction (curvelab.field)
     estimate: EstimateParams = field(default_factory=EstimateParams)
 
     def __post_init__(self):
@@ -336,7 +338,9 @@ class Evaluator:
         if base is None:
             base = find_base(mesh, params.base_tol)
         self.base = np.asarray(base, dtype=np.int64)
-        self.solver = FieldSolver(mesh, self.base, t_factor=params.t_factor)
+        self.solver = FieldSolver(
+            mesh, self.base, t_factor=params.t_factor, refine=params.heat_refine
+        )
         self.H = self.solver.heat_direction()
         self.geometry = EstimateGeometry.from_solver(
             mesh, self.solver, self.base, params.estimate.base_band

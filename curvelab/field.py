@@ -37,7 +37,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from curvelab.errors import InputError
-from curvelab.params import BASE_TOL, T_FACTOR
+from curvelab.params import BASE_TOL, HEAT_REFINE, T_FACTOR
 from curvelab.tetmesh import TetMesh, find_base
 
 __all__ = [
@@ -181,7 +181,7 @@ AMG_ONE_OFF_MIN_VERTICES = 60_000
 #: kitten 10.0 % / 2.0h, 1.8 % / 1.06h, 0.32 % / 0.80h, 0.00 % / 0.64h; peer 3holes x100
 #: 12.7 % / 1.0h, 1.5 % / 0.46h, 0.48 % / 0.35h, 0 % / 0.28h. With the Anderson acceleration
 #: (:data:`ANDERSON_MEMORY`) :data:`REFINE_TOL` is reached in 5-11 steps on the shared models.
-REFINE_MAX = 30
+REFINE_MAX = HEAT_REFINE
 #: The refinement stops once a step would move no vertex's field by more than this many mean
 #: edge lengths (0.02 takes 13-30 steps and lowers the deficits by ~0.1-0.3 h, Yoga's not).
 REFINE_TOL = 0.05

@@ -284,7 +284,7 @@ def run_key(ev: Evaluator) -> str:
     p = ev.params
     h.update(repr((p.rbf, p.nb, p.pop_size, p.seed, p.weights, p.se_penalty, p.thickness_tol,
                    p.base_tol, p.t_factor, p.estimate, ev.objective_name, p.layer_budget,
-                   p.vo_tol, p.init_spread)).encode())  # fmt: skip
+                   p.vo_tol, p.init_spread, p.heat_refine)).encode())  # fmt: skip
     return h.hexdigest()
 
 

@@ -18,6 +18,7 @@ __all__ = [
     "H_MIN",
     "H_MAX",
     "T_FACTOR",
+    "HEAT_REFINE",
     "MAX_LAYERS",
     "check",
     "check_choice",
@@ -29,6 +30,7 @@ OVERHANG_DEG = 135.0  # deg, theta_B: printing direction vs outward normal (pape
 H_MIN = 0.1  # mm, thinnest printable layer (paper §3.1.3)
 H_MAX = 0.9  # mm, thickest printable layer (paper §3.1.3)
 T_FACTOR = 2.0  # heat step t = (T_FACTOR * mean edge)^2 (field.py explains the choice)
+HEAT_REFINE = 30  # most refinement steps of the heat direction (field.REFINE_MAX; 0: one solve)
 MAX_LAYERS = 20_000  # refuse to slice into more layers unless raised explicitly
 
 

@@ -56,6 +56,7 @@ class SliceParams:
     layer_height: float = P.LAYER_HEIGHT  # dF, nominal layer height, mm
     base_tol: float = P.BASE_TOL  # base vertices: surface vertices within this of the platform
     t_factor: float = P.T_FACTOR  # heat time step t = (t_factor * mean edge)^2 (see field.py)
+    heat_refine: int = P.HEAT_REFINE  # refinement steps of the heat direction (0: one solve)
     max_layers: int = P.MAX_LAYERS  # refuse a slicing into more layers than this
     solver: str = "auto"  # linear solver of the field (curvelab.field.SOLVERS)
 
@@ -64,6 +65,7 @@ class SliceParams:
         P.check("layer-height", self.layer_height, gt=0, unit="mm")
         P.check("base-tol", self.base_tol, ge=0, unit="mm")
         P.check("t-factor", self.t_factor, gt=0, le=1e3)
+        P.check("heat-refine", self.heat_refine, ge=0, le=1000, integer=True)
         P.check("max-layers", self.max_layers, ge=1, integer=True)
         from curvelab.field import SOLVERS
 
@@ -113,7 +115,10 @@ def field_for(mesh: TetMesh, params: SliceParams, base: np.ndarray | None = None
         base = find_base(mesh, params.base_tol)
     if params.method == "planar":
         return planar_field(mesh, base)
-    solver = FieldSolver(mesh, base, t_factor=params.t_factor, solver=params.solver, one_off=True)
+    solver = FieldSolver(
+        mesh, base, t_factor=params.t_factor, solver=params.solver, one_off=True,
+        refine=params.heat_refine,
+    )  # fmt: skip
     return solver.field()
 
 
@@ -188,6 +193,7 @@ def rbf_params(slice_params, *, nb=None, pop=None, gens=None, seed: int = 0):
         seed=seed,
         base_tol=slice_params.base_tol,
         t_factor=slice_params.t_factor,
+        heat_refine=slice_params.heat_refine,
         **{k: v for k, v in budget.items() if v is not None},
     )
 

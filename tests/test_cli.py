@@ -137,6 +137,7 @@ def test_bad_model_files_exit_2_with_one_line_and_no_output(kind, tmp_path, caps
         (["--up", "sideways"], "up"),
         (["--scale", "-2"], "scale"),
         (["--t-factor", "0"], "t-factor"),
+        (["--heat-refine", "-1"], "heat-refine"),
     ],
 )
 def test_bad_options_exit_2(slab, tmp_path, capsys, args, needle):
@@ -145,6 +146,27 @@ def test_bad_options_exit_2(slab, tmp_path, capsys, args, needle):
     err = capsys.readouterr().err.strip()
     assert err.startswith("curvelab: error:") and needle in err, err
     assert not out.exists()
+
+
+def test_heat_refine_zero_is_the_single_heat_solve(tmp_path):
+    # --heat-refine 0: the field of the heat step's own direction; the default refines it
+    from curvelab.field import FieldSolver
+    from curvelab.tetmesh import TetMesh, find_base
+
+    V, T = box_mesh(3, 3, 12, size=(10, 10, 40), jitter=0.2)
+    write_tet(tmp_path / "bar.tet", V, T)
+    phi = {}
+    for k in ("0", "30"):
+        out = tmp_path / f"run{k}"
+        argv = ["slice", str(tmp_path / "bar.tet"), "--heat-refine", k, "--out", str(out)]
+        assert main(argv) == 0
+        phi[k] = load_run(out)[1].phi
+    mesh = TetMesh(V, T)
+    single = FieldSolver(mesh, find_base(mesh, 0.5), refine=0).field().phi
+    np.testing.assert_allclose(phi["0"], single, atol=1e-9)
+    assert np.abs(phi["30"] - phi["0"]).max() > 1e-3
+    # the refined field is the nearer to the height (the exact distance from the base here)
+    assert np.abs(phi["30"] - V[:, 2]).max() < np.abs(phi["0"] - V[:, 2]).max()
 
 
 def test_unwritable_output_folder(slab, tmp_path, capsys):

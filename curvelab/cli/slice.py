@@ -21,7 +21,7 @@ __all__ = ["register", "add_slice_args", "slice_params_from_args"]
 
 
 def add_slice_args(p) -> None:
-    """``--method --layer-height --base-tol --t-factor --max-layers``."""
+    """``--method --layer-height --base-tol --t-factor --heat-refine --max-layers``."""
     p.add_argument(
         "--method",
         choices=("planar", "geodesic"),
@@ -48,6 +48,13 @@ def add_slice_args(p) -> None:
         help=f"heat step t = (t_factor * mean edge)^2 (default {P.T_FACTOR})",
     )
     p.add_argument(
+        "--heat-refine",
+        type=int,
+        default=P.HEAT_REFINE,
+        help="most refinement steps of the heat direction, H <- grad phi/|grad phi| "
+        f"(default {P.HEAT_REFINE}, until converged; 0: the single heat solve)",
+    )
+    p.add_argument(
         "--max-layers",
         type=int,
         default=P.MAX_LAYERS,
@@ -70,6 +77,7 @@ def slice_params_from_args(args):
         layer_height=args.layer_height,
         base_tol=args.base_tol,
         t_factor=args.t_factor,
+        heat_refine=args.heat_refine,
         max_layers=args.max_layers,
         solver=args.solver,
     )
