@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from curvelab.collision import Nozzle, PrintedPart, check_collisions, checked_points
+from curvelab.collision import V6_BODY, Nozzle, PrintedPart, check_collisions, checked_points
 from curvelab.io import load_model
 from curvelab.pipeline import SliceParams, slice_model
 from curvelab.remesh import remesh_layers
@@ -145,7 +145,7 @@ def main() -> None:
         holder_height=40.0,
         body=(),
     )
-    v6 = Nozzle()
+    v6 = Nozzle(body=V6_BODY)  # the hot end alone (Nozzle() adds the cell's extruder body)
 
     def run_old():
         return old.check_collisions(tp, old.PrintedPart(tp, up=mesh.up, floor=floor), old.Nozzle())

@@ -10,6 +10,7 @@ import pytest
 from conftest import make_toolpath
 from curvelab.collision import (
     COLLISION,
+    EXTRUDER_BODY,
     GOUGE,
     V6_BODY,
     Nozzle,
@@ -110,14 +111,16 @@ def test_nozzle_solid_analytic():
 def test_default_nozzle_is_the_documented_v6():
     nz = Nozzle()
     names = nz.part_names
-    assert names == ("tip", "cone", "hex", "heater block", "heat break", "heat sink")
-    assert nz.body == V6_BODY
+    hot_end = ("tip", "cone", "hex", "heater block", "heat break", "heat sink")
+    assert names == hot_end + ("extruder body",)
+    assert nz.body == V6_BODY + (EXTRUDER_BODY,)  # the default robot cell's body on top
+    assert EXTRUDER_BODY == ("extruder body", 70.0, 120.0)
     # the heater block is the cylinder through the corners of a 16 x 20 mm block
     assert 2 * nz.radius(np.array([nz.parts()[3][1] + 1.0]))[0] == pytest.approx(
         2 * math.hypot(8, 10), abs=0.1
     )
-    assert nz.height == pytest.approx(2 + 3 + 11.5 + 2.5 + 26)
-    assert (nz.part_kinds() == [GOUGE, GOUGE] + [COLLISION] * 4).all()
+    assert nz.height == pytest.approx(2 + 3 + 11.5 + 2.5 + 26 + 120)
+    assert (nz.part_kinds() == [GOUGE, GOUGE] + [COLLISION] * 5).all()
     with pytest.raises(InputError, match=r"body\[0\] diameter"):
         Nozzle(body=(("block", -1.0, 2.0),))
     with pytest.raises(InputError, match="body: stage 0"):
