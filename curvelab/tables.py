@@ -16,8 +16,10 @@ Modes:
 
 * ``quick`` (tests): each model scaled by 0.3, its surface decimated to ~1000 triangles and
   re-tetrahedralised (~3000 tets), layers 0.8 mm apart and measured as sliced (no remeshing),
-  a GA of 8 x 3 per N_B range, 6 designs re-scored by the (cheap, unremeshed) full metric. It
-  exercises the whole path quickly; its numbers are not results.
+  a GA of 16 x 6 per N_B range, 24 designs re-scored by the (cheap, unremeshed) full metric
+  (8 x 3 and 6 sufficed for the single-solve heat field; against the refined geodesic field the
+  choice found no better design on the 2-genus part below 24 re-scored). It exercises the whole
+  path in about a minute; its numbers are not results.
 * ``full`` (the real run): the models as stored (3holes at ~60k tets), remeshed layers,
   NSGA-II 40 x 25 per N_B range, 96 designs sliced and 24 re-scored by the full metric
   (:func:`curvelab.choice.choose_by_full_metric`; the geodesic field when none is at least
@@ -155,7 +157,7 @@ def data_root(data=None) -> Path:
 
 def table_config(quick: bool, **kw) -> TableConfig:
     if quick:
-        base = TableConfig(quick=True, pop_size=8, n_gen=3, rerank=6, screen=0, layer_height=0.8)
+        base = TableConfig(quick=True, pop_size=16, n_gen=6, rerank=24, screen=0, layer_height=0.8)
     else:
         base = TableConfig(quick=False, pop_size=40, n_gen=25, rerank=24)
     return replace(base, **kw)

@@ -402,7 +402,9 @@ def test_tables_quick_on_one_model(tmp_path, capsys):
     from curvelab.cli import main
 
     out = tmp_path / "tables"
-    assert main(["tables", "--quick", "--models", "genus2", "--out", str(out)]) == 0
+    small = ["--pop", "8", "--gens", "3", "--rerank", "6"]  # the orderings here need no budget
+    argv = ["tables", "--quick", "--models", "genus2", *small, "--out", str(out)]
+    assert main(argv) == 0
     md = (out / "tables.md").read_text()
     assert "## Table 1 (quick mode)" in md and "## Table 2 (quick mode)" in md
     assert md in capsys.readouterr().out
@@ -415,6 +417,10 @@ def test_tables_quick_on_one_model(tmp_path, capsys):
     nb = [int(r[f"rbf N_B {a}-{b}"]["N_B"]) for a, b in ((2, 3), (4, 6), (8, 10))]
     assert 2 <= nb[0] <= 3 and 4 <= nb[1] <= 6 and 8 <= nb[2] <= 10
     assert json.loads((out / "tables.json").read_text())["mode"] == "quick"
+    capsys.readouterr()
+    bad = tmp_path / "bad"
+    assert main(["tables", "--quick", "--models", "genus2", "--pop", "0", "--out", str(bad)]) == 2
+    assert "--pop" in capsys.readouterr().err and not bad.exists()
 
 
 def test_optimize_rbf_returns_design_field_and_result(part):

@@ -107,6 +107,11 @@ def register(sub) -> None:
     )
     p.add_argument("--models", default="kitten,genus2,genus3", help="comma-separated names")
     p.add_argument("--workers", type=int, default=1, help="processes for the GA (default 1)")
+    p.add_argument("--pop", type=int, default=None, help="GA population (default: the mode's)")
+    p.add_argument("--gens", type=int, default=None, help="GA generations (default: the mode's)")
+    p.add_argument(
+        "--rerank", type=int, default=None, help="designs re-scored by the full metric per range"
+    )
     p.add_argument(
         "--data",
         default=None,
@@ -259,7 +264,12 @@ def cmd_tables(args) -> int:
     where = {"kind": "tables", "overwrite": args.overwrite}
     if args.out:
         check_output(args.out, **where)
-    result = run_tables(names, quick=args.quick, workers=args.workers, data=args.data)
+    budget = {"pop_size": args.pop, "n_gen": args.gens, "rerank": args.rerank}
+    for flag, v in (("--pop", args.pop), ("--gens", args.gens), ("--rerank", args.rerank)):
+        if v is not None and v < (0 if flag == "--rerank" else 1):
+            raise InputError(f"{flag}: must be >= {0 if flag == '--rerank' else 1}, got {v}")
+    budget = {k: v for k, v in budget.items() if v is not None}
+    result = run_tables(names, quick=args.quick, workers=args.workers, data=args.data, **budget)
     md = to_markdown(result)
     if args.out:
         with atomic_dir(args.out, **where) as tmp:
