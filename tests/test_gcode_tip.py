@@ -315,6 +315,28 @@ def test_c_is_unwound_during_travels(mode):
     write_program(tp, replace(prof_u, machine=replace(prof.machine, limits=tuple(lim))))
 
 
+def test_a_run_winding_several_turns_starts_centred_in_the_c_limits():
+    # one printing run of 4.5 loops (C winds 1620 deg while printing, no travel to unwind at)
+    # under C limits of +-4 turns: from C = 0 it would leave them, started 2 turns back it fits
+    per_turn, loops = 36, 4.5
+    f = np.radians(np.linspace(0, 360 * loops, int(per_turn * loops), endpoint=False))
+    P = np.c_[20 * np.cos(f), 20 * np.sin(f), 1.0 + f / (2 * math.pi)]
+    t = math.radians(30)
+    N = np.c_[math.sin(t) * np.cos(f), math.sin(t) * np.sin(f), np.full(len(f), math.cos(t))]
+    travel = np.zeros(len(f), bool)
+    travel[0] = True
+    tp = _tp(P, N, travel)
+    prof = replace(_profile(), c_unwind="rotate", c_unwind_turns=2.0)
+    lim = list(prof.machine.limits)
+    lim[4] = (-1440.0, 1440.0)
+    prof = replace(prof, machine=replace(prof.machine, limits=tuple(lim)))
+    text, s = write_program(tp, prof)
+    assert s["c_unwinds"] == 0 and verify_program(text, tp, prof)["ok"]
+    moves = [line.split(";")[0] for line in text.splitlines() if line.startswith(("G0 ", "G1 "))]
+    C = [float(w[1:]) for m in moves for w in m.split() if w.startswith("C")]
+    assert -1440 <= min(C) and max(C) <= 1440 and max(C) - min(C) > 1500
+
+
 # ----------------------------------------------------------------------------------------------
 # Profiles
 

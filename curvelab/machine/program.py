@@ -107,15 +107,25 @@ def tip_deviation(
     return dev, turn
 
 
-def _unwind(C: np.ndarray, travel: np.ndarray, turns: float) -> np.ndarray:
+def _unwind(C: np.ndarray, travel: np.ndarray, turns: float, limits=None) -> np.ndarray:
     """Multiples of 360 deg added to C from each travel on, so that |C| stays within
-    ``turns`` turns at every travel (C unwinds while the nozzle is not printing)."""
+    ``turns`` turns at every travel (C unwinds while the nozzle is not printing).
+
+    With ``limits`` (C's travel, deg), a printing run that would still leave them from the
+    unwound start (a run can wind several turns: every loop around a hole is one, and a nozzle
+    near vertical adds more) starts instead at the whole turn that centres it in the limits."""
     off = np.zeros(len(C))
     shift = 0.0
-    for i in np.flatnonzero(travel):
+    starts = np.flatnonzero(travel)
+    ends = np.r_[starts[1:], len(C)]
+    for i, j in zip(starts, ends, strict=True):
         c = C[i] + shift
         if abs(c) > 360.0 * turns:
             shift -= 360.0 * round(c / 360.0)
+        if limits is not None:
+            lo, hi = C[i:j].min() + shift, C[i:j].max() + shift
+            if lo < limits[0] or hi > limits[1]:
+                shift += 360.0 * round((0.5 * (limits[0] + limits[1]) - 0.5 * (lo + hi)) / 360.0)
         off[i:] = shift
     return off
 
@@ -343,7 +353,7 @@ def _program_poses(tp, profile, machine, up, floor):
     E = np.asarray(tp.extrusion, dtype=float)
     reset, unwinds = None, 0
     if profile.c_unwind != "none":
-        off = _unwind(M[:, 4], travel, profile.c_unwind_turns)
+        off = _unwind(M[:, 4], travel, profile.c_unwind_turns, machine.limits[4])
         jumps = 1 + np.flatnonzero(np.diff(off) != 0)
         unwinds = len(jumps)
         if profile.c_unwind == "reset":
