@@ -265,48 +265,26 @@ class _Cholmod:
         return x
 
 
-def _openblas_threads():
-    """``(get, set)`` for the number of threads of numpy's OpenBLAS, or None where it cannot be
-    found (another BLAS, or a numpy built differently)."""
-    import ctypes
-    import glob
-    import os
-
-    libs = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
-    for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas*.so*"))):
-        try:
-            lib = ctypes.CDLL(path)  # already loaded by numpy: the same handle
-        except OSError:
-            continue
-        for suffix in ("64_", ""):
-            get = getattr(lib, f"scipy_openblas_get_num_threads{suffix}", None)
-            put = getattr(lib, f"scipy_openblas_set_num_threads{suffix}", None)
-            if get is not None and put is not None:
-                put.argtypes = [ctypes.c_int]
-                return get, put
-    return None
-
-
 @contextmanager
 def _one_blas_thread():
-    """Run the block with numpy's BLAS on one thread.
+    """Run the block with OpenBLAS on one thread (then as it was).
 
     pyamg's setup (Arnoldi eigenvalue estimates) and CG (dot products, norms) call BLAS on
     vectors of ~1e5 entries between sparse kernels; OpenBLAS's threads then spin against the
     sparse work. Measured at 620k tets on the 2-core machine (setup + heat + one field, fresh
     processes A B A B): 13.8 / 14.1 s CPU with the default threads, 6.3 / 6.2 s with one.
     """
-    ctl = _openblas_threads()
-    if ctl is None:
-        yield
-        return
-    get, put = ctl
-    before = get()
-    put(1)
+    from curvelab.executors import _blas_libraries  # every OpenBLAS loaded (numpy's, scipy's)
+
+    libs = _blas_libraries()
+    before = [int(get()) for _, get, _ in libs]
+    for _, _, put in libs:
+        put(1)
     try:
         yield
     finally:
-        put(before)
+        for (_, _, put), n in zip(libs, before, strict=True):
+            put(n)
 
 
 class _AMG:

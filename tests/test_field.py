@@ -300,22 +300,24 @@ def test_heat_step_uses_the_tetmesh_mean_edge_length():
 
 
 def test_amg_runs_blas_on_one_thread_and_restores_it():
-    from curvelab.field import _one_blas_thread, _openblas_threads
+    from curvelab.executors import _blas_libraries, blas_threads
+    from curvelab.field import _one_blas_thread
 
-    ctl = _openblas_threads()
-    if ctl is None:  # another BLAS: the block runs unchanged
+    libs = _blas_libraries()
+    if not libs:  # another BLAS: the block runs unchanged
         with _one_blas_thread():
             pass
         return
-    get, put = ctl
-    before = get()
-    put(2)
+    before = blas_threads()
+    for _, _, put in libs:
+        put(2)
     try:
         with _one_blas_thread():
-            assert get() == 1
-        assert get() == 2
+            assert blas_threads() == [1] * len(libs)
+        assert blas_threads() == [2] * len(libs)
         with pytest.raises(RuntimeError), _one_blas_thread():
             raise RuntimeError
-        assert get() == 2
+        assert blas_threads() == [2] * len(libs)
     finally:
-        put(before)
+        for (_, _, put), n in zip(libs, before, strict=True):
+            put(n)
