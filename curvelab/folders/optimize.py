@@ -123,7 +123,8 @@ def write_optimize_folder(folder, run, *, model_path, workers: int = 1, dask=Non
 
     folder, mesh, params = Path(folder), run.mesh, run.params
     fields = {"method": "rbf", "layer_height": params.rbf.layer_height,
-              "base_tol": params.base_tol, "t_factor": params.t_factor}  # fmt: skip
+              "base_tol": params.base_tol, "t_factor": params.t_factor,
+              "heat_refine": params.heat_refine}  # fmt: skip
     slice_result = SliceResult(
         mesh=mesh, field=run.field, layers=run.layers, params=_RunParams(**fields),
         timings={"optimize_s": run.seconds_optimize},
@@ -157,3 +158,4 @@ class _RunParams:
     layer_height: float  # mm
     base_tol: float  # mm
     t_factor: float
+    heat_refine: int  # refinement steps of the heat direction (0: the single heat solve)
