@@ -17,9 +17,10 @@ Modes:
 * ``quick`` (tests): each model scaled by 0.3, its surface decimated to ~1000 triangles and
   re-tetrahedralised (~3000 tets), layers 0.8 mm apart and measured as sliced (no remeshing),
   a GA of 16 x 6 per N_B range, 24 designs re-scored by the (cheap, unremeshed) full metric
-  (8 x 3 and 6 sufficed for the single-solve heat field; against the refined geodesic field the
-  choice found no better design on the 2-genus part below 24 re-scored). It exercises the whole
-  path in about a minute; its numbers are not results.
+  (8 x 3 and 6 sufficed for the single-solve heat field; against the refined geodesic field
+  smaller budgets missed one of the nine orderings: the 2-genus part at 12 x 5 / 8, 16 x 6 / 8,
+  16 x 8 / 12 and 24 x 8 / 8, the kitten's V_O at 16 x 6 / 12). It exercises the whole path in
+  about a minute; its numbers are not results.
 * ``full`` (the real run): the models as stored (3holes at ~60k tets), remeshed layers,
   NSGA-II 40 x 25 per N_B range, 96 designs sliced and 24 re-scored by the full metric
   (:func:`curvelab.choice.choose_by_full_metric`; the geodesic field when none is at least
