@@ -815,11 +815,12 @@ def test_every_public_name_is_importable_from_the_package():
     assert names == set(M.__all__)
 
 
-def test_ball_pairs_are_sorted_stably_by_vertex():
-    # the fast (16-bit radix) sort must give the permutation of a stable sort on int64 keys
+def test_ball_pairs_and_fit_sums_match_the_plain_formulation():
+    # the fast (16-bit radix) sort must give the permutation of a stable sort on int64 keys, and
+    # the column-wise normal equations the sums of each vertex's own design matrix
     from scipy.spatial import cKDTree
 
-    from curvelab.metrics.curvature import _ball_pairs
+    from curvelab.metrics.curvature import _ball_pairs, _normal_equations, _tangent_frames
 
     rng = np.random.default_rng(0)
     V = rng.uniform(0, 10, (400, 3))
@@ -833,6 +834,20 @@ def test_ball_pairs_are_sorted_stably_by_vertex():
     np.testing.assert_array_equal(i, ri[o])
     np.testing.assert_array_equal(j, rj[o])
     assert len(i) > 1000
+
+    V[:, 2] = 0.3 * np.sin(V[:, 0]) * np.cos(0.7 * V[:, 1])  # curved, tilted normals
+    N = rng.normal(size=V.shape) * 0.2 + [0.3, -0.2, 1.0]
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    Nn, t1, t2, _ = _tangent_frames(N)
+    sums, cnt, scale = _normal_equations(V, i, j, Nn, t1, t2)
+    iu, ju = np.triu_indices(5)
+    for v in rng.choice(len(V), 25, replace=False):
+        D = V[j[i == v]] - V[v]
+        assert cnt[v] == len(D) and np.isclose(scale[v], np.linalg.norm(D, axis=1).mean())
+        u, w_, t = (D @ x[v] / scale[v] for x in (t1, t2, Nn))
+        A = np.stack([u * u, u * w_, w_ * w_, u, w_], axis=1)
+        want = np.concatenate([(A.T @ A)[iu, ju], A.T @ t])
+        np.testing.assert_allclose(sums[v], want, rtol=1e-11, atol=1e-12)
 
 
 def test_chunks_cover_the_layers_in_order():

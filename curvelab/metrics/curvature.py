@@ -45,10 +45,15 @@ def _ball_pairs(V: np.ndarray, N: np.ndarray, F: np.ndarray, radius: float):
     if len(P) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     comp = igl.vertex_components(F) if len(F) else np.zeros(len(V), np.int64)
-    keep = (comp[P[:, 0]] == comp[P[:, 1]]) & (np.einsum("ij,ij->i", N[P[:, 0]], N[P[:, 1]]) > 0)
-    P = P[keep]
-    i = np.concatenate([P[:, 0], P[:, 1]])
-    j = np.concatenate([P[:, 1], P[:, 0]])
+    a, b = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
+    Nx, Ny, Nz = (np.ascontiguousarray(N[:, k]) for k in range(3))
+    dot = Nx[a] * Nx[b]
+    dot += Nz[a] * Nz[b]  # (x + z) + y: np.einsum's order, so the same pairs as before
+    dot += Ny[a] * Ny[b]
+    keep = (comp[a] == comp[b]) & (dot > 0)
+    a, b = a[keep], b[keep]
+    i = np.concatenate([a, b])
+    j = np.concatenate([b, a])
     # a stable sort by i; on 16-bit keys numpy's stable sort is a radix sort (~15x faster than
     # its merge sort on int64), and the permutation is the same
     o = np.argsort(i.astype(np.uint16) if len(V) <= 65536 else i, kind="stable")
@@ -68,30 +73,44 @@ def _tangent_frames(N: np.ndarray):
 
 
 _IU, _JU = np.triu_indices(5)
+# products of the linear columns (u, v: 3, 4) that are the quadratic columns (uu, uv, vv: 0-2)
+_SQUARES = {(3, 3): 0, (3, 4): 1, (4, 4): 2}
+
+
+def _dot3(Dx, Dy, Dz, T, i):
+    """``D . T[i]`` per pair from the coordinate columns of ``D``; summed as ``(x + z) + y``,
+    the order ``np.einsum("ij,ij->i", ...)`` gave before (the fits are bitwise unchanged)."""
+    out = T[:, 0][i] * Dx
+    out += T[:, 2][i] * Dz
+    out += T[:, 1][i] * Dy
+    return out
 
 
 def _normal_equations(V, i, j, Nn, t1, t2):
     """Sums of the least-squares normal equations of every vertex's height-function fit.
 
     ``i`` must be sorted (each vertex's pairs contiguous, as both pair builders give them), so
-    that per-pair copies of per-vertex data are ``np.repeat`` runs and the sums ``reduceat``
-    runs. Returns ``sums (n, 20)`` (15 upper-triangle entries of A^T A, then A^T b), the pair
-    count and the mean neighbour distance (the scale of u, v, w) per vertex.
+    that the sums are ``reduceat`` runs. Returns ``sums (n, 20)`` (15 upper-triangle entries of
+    A^T A, then A^T b), the pair count and the mean neighbour distance (the scale of u, v, w) per
+    vertex. Per pair the work is done on coordinate columns (one pass per product, no (p,3)
+    temporaries): the same operations in the same order as a row-wise formulation.
     """
     n = len(V)
     cnt = np.bincount(i, minlength=n)
-    D = V[j] - np.repeat(V, cnt, axis=0)
-    dist = np.linalg.norm(D, axis=1)
+    Vx, Vy, Vz = (np.ascontiguousarray(V[:, k]) for k in range(3))
+    Dx, Dy, Dz = Vx[j] - Vx[i], Vy[j] - Vy[i], Vz[j] - Vz[i]
+    dist = np.sqrt(Dx * Dx + Dy * Dy + Dz * Dz)
     scale = np.bincount(i, weights=dist, minlength=n) / np.maximum(cnt, 1)
     scale = np.where(scale > 0, scale, 1.0)
-    s = np.repeat(scale, cnt)
-    u = np.einsum("ij,ij->i", D, np.repeat(t1, cnt, axis=0)) / s
-    v = np.einsum("ij,ij->i", D, np.repeat(t2, cnt, axis=0)) / s
-    w = np.einsum("ij,ij->i", D, np.repeat(Nn, cnt, axis=0)) / s
+    s = scale[i]
+    u, v, w = (_dot3(Dx, Dy, Dz, T, i) / s for T in (t1, t2, Nn))
     cols = (u * u, u * v, v * v, u, v)  # design columns; target w
     prod = np.empty((len(_IU) + 5, len(i)))
     for k, (a, b) in enumerate(zip(_IU, _JU, strict=True)):
-        np.multiply(cols[a], cols[b], out=prod[k])
+        if (a, b) in _SQUARES:  # u*u, u*v, v*v are columns 0-2 already
+            prod[k] = cols[_SQUARES[a, b]]
+        else:
+            np.multiply(cols[a], cols[b], out=prod[k])
     for a in range(5):
         np.multiply(cols[a], w, out=prod[len(_IU) + a])
     has = cnt > 0
