@@ -170,12 +170,11 @@ def _field_parts(mesh: TetMesh, field_or_phi):
 
 def _vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """A third of the incident triangle areas per vertex, mm^2."""
-    A = np.zeros(len(V))
-    if len(F):
-        a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-        for k in range(3):
-            np.add.at(A, F[:, k], a / 3.0)
-    return A
+    if not len(F):
+        return np.zeros(len(V))
+    a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    # corner 0 of every face, then corner 1, then 2: the order of three np.add.at passes
+    return np.bincount(F.T.ravel(), weights=np.tile(a / 3.0, 3), minlength=len(V))
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,6 +187,7 @@ class _Part:
     risk: np.ndarray
     ok: np.ndarray
     n_islands: int
+    area: float  # mm^2 of the measured layer (0 without faces)
     t_remesh: float
     t_curv: float
 
@@ -217,7 +217,7 @@ def _layer_part(layer: Layer, params: MetricParams) -> _Part:
     )
     S = shape_index(k1, k2, planar_tol=params.planar_tol)
     C = curvedness(k1, k2, length=params.curvature_length)
-    area = lay.area
+    area = lay.area if len(lay.F) else 0.0
     is_deg = why is not None or len(lay.F) < MIN_FACES or not area > 0
     if not is_deg and not ok.any():
         is_deg, note = True, "no curvature fit at any vertex"
@@ -229,7 +229,8 @@ def _layer_part(layer: Layer, params: MetricParams) -> _Part:
     if islands is None:
         islands = face_islands(np.asarray(lay.F, dtype=np.int64))
     n_isl = int(islands.max()) + 1 if len(islands) else 0
-    return _Part(lay, is_deg, note, S, C, R, ok, n_isl, t_remesh, time.process_time() - t)
+    t_curv = time.process_time() - t
+    return _Part(lay, is_deg, note, S, C, R, ok, n_isl, float(area), t_remesh, t_curv)
 
 
 def _chunk(layers: list, params: MetricParams):
@@ -330,7 +331,7 @@ def _layer_row(part: _Part, hv: float, params: MetricParams) -> LayerRow:
     return LayerRow(
         index=int(lay.index),
         value=float(lay.value),
-        area=float(lay.area) if len(F) else 0.0,
+        area=part.area,
         n_vertices=int(len(lay.V)),
         n_faces=int(len(F)),
         n_islands=part.n_islands,
