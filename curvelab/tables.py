@@ -26,11 +26,14 @@ Modes:
   (:func:`curvelab.choice.choose_by_full_metric`; the geodesic field when none is at least
   as good, so an RBF row is never worse than the geodesic one on VE and thickness).
 
-Table 2 runs the N_B ranges in increasing order and seeds each larger range with the best design
-of the smaller one, padded with extra centres whose values are the smaller design's weight at
-those points (nearly the same field), so a larger N_B starts from what a smaller one found; in
-full mode that padded design also competes in the final full-metric choice, so a larger range
-reports at worst (nearly) what the smaller one found. Table 1's RBF column is the 8–10 run.
+Table 2 runs the N_B ranges in increasing order, nested: each larger range is seeded with the
+design chosen for the smaller one, padded with centres whose kernel weights are zero (their
+values are the smaller design's interpolant there, never clipped: :func:`pad_design`), which is
+the same field. The padded design competes in the range's full-metric choice (rerank > 0, both
+modes), which takes the best by :func:`curvelab.choice.full_rank_key`, so a larger range never
+reports a worse objective than the smaller one (tier, then ``W1 VE / VE_geo + W2 V_U /
+V_U_geo``): Table 2 prints the objective per range and whether it is monotone. Table 1's RBF
+column is the 8–10 run.
 """
 
 from __future__ import annotations
@@ -223,8 +226,10 @@ def pad_design(ev, design, k: int, rng: np.random.Generator):
     """``design`` with ``k - N_B`` extra centres at random tet centroids whose values are the
     design's own interpolant there (unclamped), so the field does not change: the old
     interpolant lies in the span of the new kernels and meets the new interpolation conditions,
-    so by uniqueness it is the new interpolant (seeding larger N_B runs). Values are clipped to
-    the GA's bounds only where the interpolant leaves them."""
+    so by uniqueness it is the new interpolant (each new centre's kernel weight is zero; seeding
+    larger N_B runs). The new centres are drawn among the tets where the interpolant lies within
+    the GA's value bounds (a value clipped to them would change the field), and off the design's
+    own centres; only when too few such tets exist do the others fill up, clipped."""
     from curvelab.rbf import RBFDesign, weight_field
 
     extra = k - design.n_centres
@@ -232,7 +237,10 @@ def pad_design(ev, design, k: int, rng: np.random.Generator):
         return design
     rbf = replace(ev.params.rbf, nb_max=max(k, ev.params.rbf.nb_max))
     R = weight_field(ev.mesh, replace(design, scale=1.0), rbf, check_inside=False, raw=True)
-    tets = rng.choice(ev.mesh.n_tets, size=extra, replace=False)
+    inside = (R >= rbf.r_min) & (R <= rbf.r_max)
+    inside[ev._tree.query(design.centres)[1]] = False  # not on a centre already
+    order = rng.permutation(ev.mesh.n_tets)
+    tets = np.concatenate([order[inside[order]], order[~inside[order]]])[:extra]
     eps = design.eps
     if isinstance(eps, np.ndarray):  # new centres get the median width
         eps = np.concatenate([eps, np.full(extra, float(np.median(eps)))])
@@ -274,7 +282,7 @@ def _row(model: str, method: str, s, extra: dict | None = None, lm=None) -> dict
 def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None, data=None) -> dict:
     """Table 1 and Table 2 rows of one model (full-metric numbers); ``data`` as for
     :func:`data_root`."""
-    from curvelab.choice import choose_by_full_metric
+    from curvelab.choice import choose_by_full_metric, full_rank_key
     from curvelab.design import Evaluator, OptimizeParams, full_metrics
     from curvelab.estimate import EstimateParams
     from curvelab.field import planar_field
@@ -319,17 +327,20 @@ def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None, data=None) ->
             s, lm, _ = full_metrics(ev, ev.field_of(res.X[res.best]), workers=cfg.workers)
             chosen = res.designs[res.best]
         prev = chosen
+        tier, total = full_rank_key(s, s_geo, params)
         log.info("tables: %s N_B %d-%d: %s", spec.name, lo, hi, s)
         rows2.append(
             _row(spec.label, f"rbf N_B {lo}-{hi}", s,
-                 {"N_B": prev.n_centres, "evals": res.n_evals,
-                  "run_s": round(time.perf_counter() - t, 1)}, lm=lm)
+                 {"N_B": prev.n_centres, "evals": res.n_evals, "objective": float(total),
+                  "tier": int(tier), "run_s": round(time.perf_counter() - t, 1)}, lm=lm)
         )  # fmt: skip
         best_rbf = (s, prev, res, lm)
     s, design, res, lm = best_rbf
     rows1.append(_row(spec.label, "rbf", s, {"N_B": design.n_centres}, lm=lm))
+    keys = [(r["tier"], r["objective"]) for r in rows2 if "objective" in r]
     return {
         "model": spec.label,
+        "table2_monotone": all(b <= a for a, b in zip(keys, keys[1:], strict=False)),
         "tets": mesh.n_tets,
         "vertices": mesh.n_vertices,
         "table1": rows1,
@@ -398,6 +409,14 @@ def _table1_rows(m: dict) -> list[list]:
     return rows
 
 
+def _objective(row: dict) -> str:
+    """Table 2's objective cell: ``W1 VE / VE_geo + W2 V_U / V_U_geo`` (the full-metric choice's
+    rank within its tier), with a mark where the design is not acceptable (tier 2)."""
+    if "objective" not in row:
+        return "-"
+    return f"{row['objective']:.3f}" + (" (not acceptable)" if row.get("tier") == 2 else "")
+
+
 def to_markdown(result: dict) -> str:
     """Table 1 (side by side with the paper's) and Table 2 as Markdown (full-metric numbers)."""
     from curvelab.folders._common import markdown_table
@@ -407,11 +426,15 @@ def to_markdown(result: dict) -> str:
              "V_U / geo", "VE / geo", "paper V_O", "paper V_U", "paper VE", "paper V_O / geo",
              "paper V_U / geo", "paper VE / geo"]  # fmt: skip
     rows1 = [row for m in result["models"] for row in _table1_rows(m)]
-    head2 = ["model"] + [f"N_B {lo}-{hi} {q}" for lo, hi in NB_RANGES for q in ("V_O", "V_U", "VE")]
+    head2 = ["model"] + [f"N_B {lo}-{hi} {q}" for lo, hi in NB_RANGES
+                         for q in ("V_O", "V_U", "VE", "objective")] + ["monotone"]  # fmt: skip
     rows2 = [
-        [m["model"]] + [v for row in m["table2"] for v in (row["V_O"], row["V_U"], _fmt(row["VE"]))]
+        [m["model"]]
+        + [v for row in m["table2"]
+           for v in (row["V_O"], row["V_U"], _fmt(row["VE"]), _objective(row))]
+        + [{True: "yes", False: "no"}.get(m.get("table2_monotone"), "-")]
         for m in result["models"]
-    ]
+    ]  # fmt: skip
     mode = result["mode"]
     return (
         f"## Table 1 ({mode} mode): V_O, V_U, VE (mm^3) by method\n\n"

@@ -396,14 +396,17 @@ def test_layer_budget_keeps_the_geodesic_height_and_the_design_reproduces_it(ev,
 
 def test_tables_quick_on_one_model(tmp_path, capsys):
     """`curvelab tables --quick`: both tables as Markdown and CSV, numbers from the full metric;
-    even on a coarse mesh the geodesic field beats planar slicing on V_O and VE."""
+    even on a coarse mesh the geodesic field beats planar slicing on V_O and VE, and Table 2
+    (nested N_B ranges) never reports a worse full-metric objective for a larger range."""
     import csv
 
     from curvelab.cli import main
 
     out = tmp_path / "tables"
     small = ["--pop", "8", "--gens", "3", "--rerank", "6"]  # the orderings here need no budget
-    argv = ["tables", "--quick", "--models", "genus2", *small, "--out", str(out)]
+    # genus3: at this budget an unseeded 4-6 run returns the geodesic field (objective 2.0)
+    # after the 2-3 run found 1.99, so the monotone check below fails without nesting
+    argv = ["tables", "--quick", "--models", "genus3", *small, "--out", str(out)]
     assert main(argv) == 0
     md = (out / "tables.md").read_text()
     assert "## Table 1 (quick mode)" in md and "## Table 2 (quick mode)" in md
@@ -416,7 +419,13 @@ def test_tables_quick_on_one_model(tmp_path, capsys):
     assert float(r["geodesic"]["VE"]) < float(r["planar"]["VE"])
     nb = [int(r[f"rbf N_B {a}-{b}"]["N_B"]) for a, b in ((2, 3), (4, 6), (8, 10))]
     assert 2 <= nb[0] <= 3 and 4 <= nb[1] <= 6 and 8 <= nb[2] <= 10
-    assert json.loads((out / "tables.json").read_text())["mode"] == "quick"
+    data = json.loads((out / "tables.json").read_text())
+    assert data["mode"] == "quick"
+    # Table 2 nested: a larger N_B range never reports a worse full-metric objective
+    t2 = data["models"][0]["table2"]
+    keys = [(row["tier"], row["objective"]) for row in t2]
+    assert keys == sorted(keys, reverse=True) and data["models"][0]["table2_monotone"]
+    assert "| yes |" in md
     capsys.readouterr()
     bad = tmp_path / "bad"
     assert main(["tables", "--quick", "--models", "genus2", "--pop", "0", "--out", str(bad)]) == 2
@@ -531,22 +540,28 @@ def test_tables_data_root_from_argument_or_environment(tmp_path, monkeypatch, ca
 
 def test_padding_a_design_with_more_centres_keeps_its_field(ev, part):
     """Table 2 seeds a larger N_B range with the smaller one's design plus centres valued at its
-    own interpolant: by uniqueness of the interpolant the weight is unchanged."""
+    own interpolant: by uniqueness of the interpolant the weight is unchanged, also where the
+    interpolant leaves the value bounds (no new centre is put there: its value would be
+    clipped and the field would change)."""
     from dataclasses import replace
 
     from curvelab.rbf import weight_field
     from curvelab.tables import pad_design
 
-    rng = np.random.default_rng(4)
-    x = rng.uniform(ev.xl, ev.xu)
-    x[ev.value_genes] = rng.uniform(-0.2, 0.2, len(ev.value_genes))  # no clamping anywhere
-    d = replace(ev.decode(x), scale=1.0)
-    big = pad_design(ev, d, d.n_centres + 3, rng)
-    assert big.n_centres == d.n_centres + 3
     rbf = RBFParams(nb_max=10)
-    R0 = weight_field(part, d, rbf, check_inside=False)
-    R1 = weight_field(part, big, rbf, check_inside=False)
-    np.testing.assert_allclose(R1, R0, rtol=1e-8, atol=1e-10)
+    for seed, spread in ((4, 0.2), (4, 1.0)):
+        rng = np.random.default_rng(seed)
+        x = rng.uniform(ev.xl, ev.xu)
+        x[ev.value_genes] = rng.uniform(-spread, spread, len(ev.value_genes))
+        d = replace(ev.decode(x), scale=1.0)
+        raw = weight_field(part, d, rbf, check_inside=False, raw=True)
+        out = np.mean((raw < rbf.r_min) | (raw > rbf.r_max))
+        assert (out == 0) if spread < 1 else (out > 0.3)  # the second case has clamped regions
+        big = pad_design(ev, d, d.n_centres + 3, rng)
+        assert big.n_centres == d.n_centres + 3
+        R0 = weight_field(part, d, rbf, check_inside=False)
+        R1 = weight_field(part, big, rbf, check_inside=False)
+        np.testing.assert_allclose(R1, R0, rtol=1e-8, atol=1e-10)
 
 
 def test_surrogate_check_reports_rank_agreement():
