@@ -8,9 +8,9 @@ machine the wall time follows the load).
 
 ``--baseline DIR`` names a checkout of the code before (``git worktree add /tmp/metric_base
 51e579b``): the same layers (sliced once here, handed over in a temporary .npz) are evaluated
-by that checkout in a child process and by this one in turns (A B A B, ``--repeats`` pairs), and
-the medians, their ratio and both sets of totals are printed side by side, with the largest
-per-layer difference of every table column.
+by that checkout and by this one, each in a fresh child process, in turns (A B A B, ``--repeats``
+pairs), and the medians (total and per stage), their ratio and both sets of totals are printed
+side by side, with the largest per-layer difference of every table column.
 
 Run: ``.venv/bin/python bench/bench_metrics.py [--model M] [--methods geodesic,planar]
 [--baseline /tmp/metric_base] [--repeats 3]``; ``rbf`` is a seeded random RBF design (8 centres,
@@ -36,7 +36,8 @@ from curvelab.metrics import MetricParams, evaluate_layers
 from curvelab.pipeline import SliceParams, layers_of, slice_model
 from curvelab.tetmesh import TetMesh
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
 TOTALS = ("V_O", "V_U", "VE_mm3", "S_E", "n_thickness_violations", "n_vertices", "n_degenerate")
 
 # The child: evaluates the stored layers with whichever curvelab is first on sys.path and prints
@@ -115,12 +116,13 @@ def _row_differences(a: list[dict], b: list[dict]) -> str:
     return ", ".join(out) or "every row identical"
 
 
-def _split(r: dict) -> str:
-    t = r["timings"]
-    return (
-        f"remesh {t['remesh']:.2f}, curvature {t['curvature']:.2f}, volume {t['volume']:.2f}, "
-        f"overhang {t['overhang']:.2f}"
-    )
+def _split(runs: list[dict]) -> str:
+    """Median CPU seconds of each stage over ``runs``."""
+    med = {
+        k: statistics.median(r["timings"][k] for r in runs)
+        for k in ("remesh", "curvature", "volume", "overhang")
+    }
+    return ", ".join(f"{k} {v:.2f}" for k, v in med.items())
 
 
 def _random_rbf_field(mesh, seed: int, n_centres: int = 8):
@@ -157,14 +159,16 @@ def bench_method(mesh, method: str, args) -> None:
         if args.baseline:
             _store(npz, mesh, field, layers)
         for _ in range(args.repeats):
-            if args.baseline:
+            if args.baseline:  # both in a fresh child process, in turns: the same start
                 old.append(_baseline(args.baseline, npz))
-            new.append(_here(mesh, field, layers))
+                new.append(_baseline(str(ROOT), npz))
+            else:
+                new.append(_here(mesh, field, layers))
     cpu_new = statistics.median(r["cpu"] for r in new)
-    print(f"new: CPU {cpu_new:.2f} s (median of {len(new)}; {_split(new[-1])})")
+    print(f"new: CPU {cpu_new:.2f} s (median of {len(new)}; {_split(new)})")
     if old:
         cpu_old = statistics.median(r["cpu"] for r in old)
-        print(f"old: CPU {cpu_old:.2f} s (median of {len(old)}; {_split(old[-1])})")
+        print(f"old: CPU {cpu_old:.2f} s (median of {len(old)}; {_split(old)})")
         print(f"ratio new / old {cpu_new / cpu_old:.2f} (speed-up {cpu_old / cpu_new:.2f}x)")
     for key in TOTALS:
         a = new[-1]["totals"][key]
