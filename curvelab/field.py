@@ -37,6 +37,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from curvelab.errors import InputError
+from curvelab.meshops import _TET_EDGES, mesh_edge_ids, tet_edge_ids
 from curvelab.params import BASE_TOL, HEAT_REFINE, T_FACTOR
 from curvelab.tetmesh import TetMesh, find_base
 
@@ -136,12 +137,68 @@ def _weighted_transpose(G: sp.csr_matrix, w: np.ndarray) -> sp.csr_matrix:
     return Gw.T.tocsr()
 
 
-def _stiffness(g: np.ndarray, vol: np.ndarray, T: np.ndarray, n: int) -> sp.csc_matrix:
-    """Cotangent stiffness ``L = G^T W G (n, n)`` assembled from the 4x4 element matrices."""
-    K = np.einsum("mik,mjk->mij", g, g) * vol[:, None, None]  # (m,4,4)
-    rows = np.repeat(T, 4, axis=1).reshape(-1)
-    cols = np.tile(T, (1, 4)).reshape(-1)
-    return sp.csc_matrix((K.reshape(-1), (rows, cols)), shape=(n, n))
+def _stiffness(g: np.ndarray, vol: np.ndarray, T: np.ndarray, n: int, edges=None) -> sp.csc_matrix:
+    """Cotangent stiffness ``L = G^T W G (n, n)`` assembled from the element matrices.
+
+    ``edges``: the mesh's :func:`~curvelab.meshops.tet_edge_ids` (computed when missing). Each
+    tet adds ``vol g_i . g_j`` to its six edges and ``vol |g_i|^2`` to its four vertices (two
+    bincounts); the matrix is then laid out directly on the edge pattern (:func:`_edge_matrix`)
+    instead of sorting 16 COO entries per tet: at 620k tets 1.6 -> 0.5 s CPU and ~250 MB fewer
+    fresh pages (which cost ~7 s/GB of system time on the shared VM).
+    """
+    off, diag = _edge_sums(g, vol, T, n, edges)
+    E = (tet_edge_ids(T) if edges is None else edges)[0]
+    return _edge_matrix(E, off, diag, n)[0]
+
+
+def _edge_sums(g, vol, T, n, edges=None) -> tuple[np.ndarray, np.ndarray]:
+    """Summed element entries: ``off (e,)`` per mesh edge and ``diag (n,)`` per vertex."""
+    E, TE = tet_edge_ids(T) if edges is None else edges
+    pair = np.empty((len(T), 6))
+    for k, (i, j) in enumerate(_TET_EDGES):
+        pair[:, k] = np.einsum("mk,mk->m", g[:, i], g[:, j])
+    pair *= vol[:, None]
+    off = np.bincount(TE.ravel(), pair.ravel(), minlength=len(E))
+    del pair
+    diag = np.einsum("mik,mik->mi", g, g)
+    diag *= vol[:, None]
+    return off, np.bincount(T.ravel(), diag.ravel(), minlength=n)
+
+
+def _edge_matrix(
+    E: np.ndarray, off: np.ndarray, diag: np.ndarray, n: int
+) -> tuple[sp.csc_matrix, np.ndarray]:
+    """The symmetric ``(n, n)`` matrix with ``off[e]`` at ``E[e]`` and its mirror and ``diag``
+    on the diagonal, in canonical form (sorted indices, no duplicates; CSR and CSC arrays are
+    the same for a symmetric matrix), and the positions of the diagonal entries in ``data``.
+    ``E`` as :func:`~curvelab.meshops.tet_edge_ids` gives it: ``E[:,0] < E[:,1]``, rows in
+    lexicographic order (an edge with equal ends is dropped: its entries are the diagonal's)."""
+    keep = E[:, 0] != E[:, 1]
+    if not keep.all():
+        E, off = E[keep], off[keep]
+    a, b = E[:, 0], E[:, 1]
+    nu = np.bincount(a, minlength=n)  # entries right of the diagonal in each row
+    nl = np.bincount(b, minlength=n)  # left of it
+    itype = np.int32 if len(E) * 2 + n < 2**31 - 1 else np.int64
+    indptr = np.zeros(n + 1, dtype=itype)
+    np.cumsum(nl + nu + 1, out=indptr[1:])
+    indices = np.empty(int(indptr[-1]), dtype=itype)
+    data = np.empty(int(indptr[-1]))
+    dpos = indptr[:-1] + nl
+    indices[dpos] = np.arange(n)
+    data[dpos] = diag
+    rank = np.arange(len(E))
+    up = dpos[a] + 1 + rank - (np.cumsum(nu) - nu)[a]  # E's order is row a's column order
+    indices[up] = b
+    data[up] = off
+    o = np.argsort(b, kind="stable")  # the mirrored entries by row b, then column a
+    bo = b[o]
+    lo = indptr[bo] + rank - (np.cumsum(nl) - nl)[bo]
+    indices[lo] = a[o]
+    data[lo] = off[o]
+    M = sp.csc_matrix((data, indices, indptr), shape=(n, n))
+    M.has_canonical_format = True
+    return M, dpos
 
 
 def _mean_edge_length_of_pattern(V: np.ndarray, L: sp.csc_matrix) -> float:
@@ -287,6 +344,15 @@ def _one_blas_thread():
             put(n)
 
 
+#: Strength threshold of the AMG aggregation. pyamg's default 0 aggregates the kitten's 109k
+#: interior vertices into 4.1k (26x; 41 CG iterations to 1e-12), 0.05 into a finer coarse level
+#: (operator complexity 1.11 -> 1.26, 30 iterations). With one forward Gauss-Seidel sweep before
+#: and one backward after (the V-cycle stays symmetric; pyamg's default: a symmetric sweep of
+#: two each) and every level in CSR (pyamg leaves the coarse ones in BSR with 1x1 blocks, whose
+#: Gauss-Seidel kernel is ~2x slower): one cold 1e-12 solve at 620k tets 1.36 -> 0.79 s CPU.
+AMG_THETA = 0.05
+
+
 class _AMG:
     """Smoothed-aggregation AMG as a CG preconditioner (pyamg), relative residual ``tol``."""
 
@@ -294,7 +360,19 @@ class _AMG:
         import pyamg
 
         with _one_blas_thread():
-            self._ml = pyamg.smoothed_aggregation_solver(sp.csr_matrix(A), symmetry="symmetric")
+            ml = pyamg.smoothed_aggregation_solver(
+                sp.csr_matrix(A),
+                symmetry="symmetric",
+                strength=("symmetric", {"theta": AMG_THETA}),
+                presmoother=("gauss_seidel", {"sweep": "forward"}),
+                postsmoother=("gauss_seidel", {"sweep": "backward"}),
+            )
+        for level in ml.levels:
+            for name in ("A", "P", "R"):
+                M = getattr(level, name, None)
+                if M is not None and M.format != "csr":
+                    setattr(level, name, sp.csr_matrix(M))
+        self._ml = ml
         self._tol = tol
 
     def solve(
@@ -397,18 +475,30 @@ class FieldSolver:
         self.G = _gradient_matrix(g, T, n)
         self._Wv = np.repeat(self.vol, 3)
         self.GtW = _weighted_transpose(self.G, self._Wv)  # div X = GtW @ X.ravel()
-        self.L = _stiffness(g, self.vol, T, n)
+        edges = mesh_edge_ids(mesh)  # shared with the layers' edge crossings
+        off, diag = _edge_sums(g, self.vol, T, n, edges)
+        del g
+        self.L, self._diag_pos = _edge_matrix(edges[0], off, diag, n)
         self.mass = np.bincount(T.ravel(), np.repeat(self.vol / 4.0, 4), minlength=n)
         self.interior = np.setdiff1d(np.arange(n), base)
+        # the interior block L[interior][:, interior] laid out from its own edges (no slicing)
+        inner = np.full(n, -1, dtype=np.int64)
+        inner[self.interior] = np.arange(len(self.interior))
+        Ei = inner[edges[0]]
+        both = (Ei >= 0).all(axis=1)
+        A, _ = _edge_matrix(Ei[both], off[both], diag[self.interior], len(self.interior))
+        del off, diag, Ei, both, inner
         self._heat_lu = None
-        self._poisson_lu = _factor_spd(self.L[self.interior][:, self.interior], self.solver)
+        self._poisson_lu = _factor_spd(A, self.solver)
+        del A
         self._H = None
         self._h = None
+        self._phi_refined = None  # interior values of the last refinement step (AMG start)
 
     # -- heat step ---------------------------------------------------------------------------
     def _mean_edge(self) -> float:
         if self._h is None:
-            self._h = _mean_edge_length_of_pattern(self.mesh.V, self.L)
+            self._h = float(self.mesh.mean_edge_length)  # over the same edges as L's pattern
         return self._h
 
     @property
@@ -418,9 +508,13 @@ class FieldSolver:
 
     def heat(self) -> np.ndarray:
         """Heat after one implicit step from the base, ``(M + t L) u = delta_base``; ``(n,)``."""
-        if self._heat_lu is None:
-            A = (sp.diags(self.mass) + self.t * self.L).tocsc()
+        if self._heat_lu is None:  # M + t L on L's pattern (the mass on its diagonal)
+            data = self.t * self.L.data
+            data[self._diag_pos] += self.mass
+            A = sp.csc_matrix((data, self.L.indices, self.L.indptr), shape=self.L.shape)
+            A.has_canonical_format = True
             self._heat_lu = _factor_spd(A, self.solver)
+            del A, data
         delta = np.zeros(self.mesh.n_vertices)
         delta[self.base] = self.mass[self.base]
         return self._heat_lu.solve(delta)
@@ -458,6 +552,8 @@ class FieldSolver:
                 break
             phi = _anderson(xs, fs, phi, step)
         self.refine_steps = steps
+        if isinstance(self._poisson_lu, _AMG):
+            self._phi_refined = phi  # the geodesic field's solve starts here
         return _unit_rows(self.gradient(self._full(phi)))
 
     # -- Poisson step ------------------------------------------------------------------------
@@ -476,11 +572,14 @@ class FieldSolver:
         """
         return self._full(self._poisson_interior(X))
 
-    def _poisson_interior(self, X: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
-        """The Poisson field's interior values; ``x0``: a start for the iterative solver."""
+    def _poisson_interior(
+        self, X: np.ndarray, x0: np.ndarray | None = None, tol: float | None = REFINE_CG_TOL
+    ) -> np.ndarray:
+        """The Poisson field's interior values; ``x0``: a start for the iterative solver,
+        which then stops at the relative residual ``tol`` (None: its own, 1e-12)."""
         b = self.divergence(X)[self.interior]
-        if x0 is not None and isinstance(self._poisson_lu, _AMG):  # a refinement step
-            return self._poisson_lu.solve(b, x0=x0, tol=REFINE_CG_TOL)
+        if x0 is not None and isinstance(self._poisson_lu, _AMG):  # a warm start
+            return self._poisson_lu.solve(b, x0=x0, tol=tol)
         return self._poisson_lu.solve(b)
 
     def _full(self, phi_interior: np.ndarray) -> np.ndarray:
@@ -505,7 +604,8 @@ class FieldSolver:
                 raise InputError(f"weight: expected shape ({self.mesh.n_tets},), got {R.shape}")
             if not np.all(np.isfinite(R)) or R.min() <= 0:
                 raise InputError("weight: must be finite and > 0 in every tet")
-        phi = self.poisson(H * R[:, None])
+        x0 = self._phi_refined if weight is None else None
+        phi = self._full(self._poisson_interior(H * R[:, None], x0=x0, tol=None))
         return Field(
             phi=phi,
             H=H,

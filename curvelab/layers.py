@@ -12,7 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from curvelab.errors import InputError
-from curvelab.meshops import boundary_loops, tet_gradient, vertex_normals
+from curvelab.meshops import (
+    boundary_loops,
+    mesh_edge_ids,
+    tet_edge_ids,
+    tet_gradient,
+    vertex_normals,
+)
 
 __all__ = ["Layer"]
 
@@ -111,13 +117,7 @@ def layer_values(phi: np.ndarray, layer_height: float, first: float | None = Non
     return first + layer_height * np.arange(n)
 
 
-def _tet_edge_ids(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Global edge list ``(e,2)`` (rows sorted, ``E[:,0] < E[:,1]``) and the per-tet edge ids
-    ``(m,6)`` (order of ``_EDGES``)."""
-    a, b = T[:, _EDGES[:, 0]], T[:, _EDGES[:, 1]]
-    n = int(T.max()) + 1
-    key, inv = np.unique((np.minimum(a, b) * n + np.maximum(a, b)).ravel(), return_inverse=True)
-    return np.stack(np.divmod(key, n), axis=1), inv.reshape(-1, 6)
+_tet_edge_ids = tet_edge_ids  # the per-tet edge ids in the order of ``_EDGES``
 
 
 def _edge_points(V, E, phi, values):
@@ -292,9 +292,7 @@ def slice_field(mesh, phi: np.ndarray, values, *, grad=None, thickness=True, pro
     values = np.asarray(values, dtype=float)
     if values.ndim != 1 or np.any(np.diff(values) <= 0):
         raise InputError("values: iso-values must be a strictly increasing 1-D sequence")
-    if "tet_edge_ids" not in mesh._cache:
-        mesh._cache["tet_edge_ids"] = _tet_edge_ids(mesh.T)
-    E, TE = mesh._cache["tet_edge_ids"]
+    E, TE = mesh_edge_ids(mesh)
     raw = _march(mesh.V, mesh.T, phi, values, TE=TE, grad=grad, E=E)
     layers = []
     it = range(len(values)) if progress is None else progress(range(len(values)), desc="layers")

@@ -257,6 +257,26 @@ def boundary_faces(T: np.ndarray, *, with_tets: bool = False):
     return F[one]
 
 
+_TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+
+
+def tet_edge_ids(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Global edge list ``(e,2)`` (rows sorted, ``E[:,0] < E[:,1]``, in key order) and the
+    per-tet edge ids ``(m,6)`` (edges 01 02 03 12 13 23 of each tet)."""
+    a, b = T[:, _TET_EDGES[:, 0]], T[:, _TET_EDGES[:, 1]]
+    n = int(T.max()) + 1 if len(T) else 0
+    key, inv = np.unique((np.minimum(a, b) * n + np.maximum(a, b)).ravel(), return_inverse=True)
+    return np.stack(np.divmod(key, n), axis=1), inv.reshape(-1, 6)
+
+
+def mesh_edge_ids(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`tet_edge_ids` of a :class:`~curvelab.tetmesh.TetMesh`, computed once per mesh
+    (the field's stiffness and the layers' edge crossings share it)."""
+    if "tet_edge_ids" not in mesh._cache:
+        mesh._cache["tet_edge_ids"] = tet_edge_ids(np.asarray(mesh.T))
+    return mesh._cache["tet_edge_ids"]
+
+
 def tet_gradient(V: np.ndarray, T: np.ndarray, phi: np.ndarray, tets=None) -> np.ndarray:
     """Per-tet gradient ``(m,3)`` of the piecewise-linear vertex function ``phi (n,)``.
 
