@@ -204,6 +204,10 @@ def test_divergence_operator_is_the_broadcast_product_bit_for_bit():
     assert got.shape == ref.shape and got.nnz == ref.nnz > 0
     for a, b in ((got.indptr, ref.indptr), (got.indices, ref.indices), (got.data, ref.data)):
         assert np.array_equal(a, b)
+    # FieldSolver.divergence: the transposed product of the row-scaled G, the same bits
+    X = np.random.default_rng(3).normal(size=(len(T), 3))
+    div = FieldSolver(TetMesh(V, T), [0]).divergence(X)
+    assert np.array_equal(div, ref @ X.reshape(-1))
 
 
 @pytest.mark.parametrize("solver", available_solvers())
