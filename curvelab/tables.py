@@ -74,6 +74,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 DATA_ENV = "CURVELAB_DATA"  # environment variable naming the folder of the table models
 NB_RANGES = ((2, 3), (4, 6), (8, 10))  # paper Table 2
+MONOTONE_RTOL = 1e-9  # Table 2's objective may grow by this fraction (round-off) and be monotone
 #: The paper's Table 1 (its own meshes): per model and method (V_O, V_U, VE mm^3); planar V_U
 #: is not given. Nintendo is not available to this project (DESIGN.md "Data").
 PAPER_TABLE1 = {
@@ -338,9 +339,12 @@ def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None, data=None) ->
     s, design, res, lm = best_rbf
     rows1.append(_row(spec.label, "rbf", s, {"N_B": design.n_centres}, lm=lm))
     keys = [(r["tier"], r["objective"]) for r in rows2 if "objective" in r]
+    # a larger range's seed is the same field, measured again: equal to round-off (~1e-16)
+    monotone = all(b[0] < a[0] or (b[0] == a[0] and b[1] <= a[1] * (1 + MONOTONE_RTOL))
+                   for a, b in zip(keys, keys[1:], strict=False))  # fmt: skip
     return {
         "model": spec.label,
-        "table2_monotone": all(b <= a for a, b in zip(keys, keys[1:], strict=False)),
+        "table2_monotone": monotone,
         "tets": mesh.n_tets,
         "vertices": mesh.n_vertices,
         "table1": rows1,

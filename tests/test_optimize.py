@@ -142,8 +142,8 @@ def test_nan_genes_are_rejected_not_raised(ev):
 def test_nan_field_is_rejected(ev, monkeypatch):
     rng = np.random.default_rng(2)
     x = rng.uniform(ev.xl, ev.xu)
-    orig = ev.solver.poisson
-    monkeypatch.setattr(ev.solver, "poisson", lambda X: orig(X) * np.nan)
+    orig = ev.solver._poisson_interior  # the solve FieldSolver.field uses
+    monkeypatch.setattr(ev.solver, "_poisson_interior", lambda *a, **k: orig(*a, **k) * np.nan)
     F, G, s = ev.evaluate(x)
     assert not s.finite and np.all(F >= 1e11)
 
@@ -348,6 +348,8 @@ def test_cli_optimize_writes_a_run_and_resumes(tmp_path, part):
     stage = (out / "fullstage.csv").read_text().splitlines()
     assert stage[0].startswith("gen,full_evals,sliced_evals") and len(stage) >= 2
     assert s["optimize"]["rerank_alone"]["message"] and "moved_by_full_stage" in s["optimize"]
+    resp = s["optimize"]["thickness_response"]  # None exactly when the geodesic field is kept
+    assert (resp is None) == fallback and (fallback or 0 < resp["slope"] < 1.5)
     hist = (out / "history.csv").read_text().splitlines()
     assert hist[0].split(",")[-4:] == ["rej_V_O", "rej_thickness", "rej_layers", "rej_failed"]
     # resume a finished run with more generations: it continues from generation 2
@@ -387,6 +389,21 @@ def test_layer_budget_keeps_the_geodesic_height_and_the_design_reproduces_it(ev,
     assert d.scale != 1.0
     g = ev.field_of(RBFDesign.from_json(d.to_json()))  # a design file alone gives the field
     np.testing.assert_allclose(g.phi, f.phi, rtol=1e-9, atol=1e-9 * f.phi.max())
+    # the thickness response: the budget's uniform scale is no shape change; the Poisson step
+    # keeps most of a smooth weight's change and little of per-tet noise; a field whose
+    # gradient is R times the geodesic one realises all of it
+    from curvelab.design import thickness_response
+    from curvelab.field import Field
+
+    smooth = thickness_response(ev, f)
+    assert 0.4 < smooth["slope"] < 1.0 and smooth["r2"] > 0.5
+    noise = np.exp(rng.normal(0.0, 0.2, part.n_tets))
+    assert thickness_response(ev, ev.solver.field(noise, method="rbf"))["slope"] < 0.2
+    geo = ev.geodesic
+    exact = Field(phi=geo.phi, H=geo.H, grad=geo.grad * 3 * noise[:, None], method="rbf",
+                  base=geo.base, weight=3 * noise)  # fmt: skip
+    assert thickness_response(ev, exact)["slope"] == pytest.approx(1.0, rel=1e-9)
+    assert np.isnan(thickness_response(ev, geo)["slope"])
     free = Evaluator(part, OptimizeParams(**SMALL, layer_budget=None))
     assert free.decode(x).scale == 1.0
     assert free.field_of(x).phi.max() != pytest.approx(ev.geodesic.phi.max(), rel=1e-3)
@@ -423,8 +440,10 @@ def test_tables_quick_on_one_model(tmp_path, capsys):
     assert data["mode"] == "quick"
     # Table 2 nested: a larger N_B range never reports a worse full-metric objective
     t2 = data["models"][0]["table2"]
-    keys = [(row["tier"], row["objective"]) for row in t2]
-    assert keys == sorted(keys, reverse=True) and data["models"][0]["table2_monotone"]
+    keys = [(row["tier"], row["objective"]) for row in t2]  # the same field: equal to 1e-9
+    assert all(b[0] < a[0] or (b[0] == a[0] and b[1] <= a[1] * (1 + 1e-9))
+               for a, b in zip(keys, keys[1:], strict=False))  # fmt: skip
+    assert data["models"][0]["table2_monotone"]
     assert "| yes |" in md
     capsys.readouterr()
     bad = tmp_path / "bad"
