@@ -94,6 +94,7 @@ __all__ = [
     "CONSTRAINTS",
     "LAYER_BUDGETS",
     "vo_allowed",
+    "thickness_response",
 ]
 
 log = logging.getLogger(__name__)
@@ -609,3 +610,37 @@ def vo_allowed(vo_geodesic: float, vo_tol: float) -> float:
     """The largest V_O a design may have: the geodesic count plus ``vo_tol`` of it, at least
     :data:`VO_SLACK` vertices more."""
     return vo_geodesic + max(vo_tol * vo_geodesic, VO_SLACK)
+
+
+def thickness_response(ev: Evaluator, fld: Field) -> dict:
+    """How much of the intended change of layer thickness a weighted field realises.
+
+    A weight ``R`` asks for the local thickness divided by ``R`` (intended change of log
+    thickness ``-log R``); the Poisson step keeps only the gradient part of ``R H``, so the
+    realised change is ``-log(|grad phi| / |grad phi_geo|)``. Both are centred on their
+    volume-weighted means (a uniform factor, such as the layer budget's scale, changes the
+    layer count, not the shape), then the realised change is regressed on the intended one.
+
+    Returns
+    -------
+    dict with ``slope`` (1: all of the intended change is realised; NaN for a uniform weight),
+    ``r2`` (the share of the realised change the intended one explains), ``rms_intended`` and
+    ``rms_realised`` (volume-weighted RMS of the centred changes)
+    """
+    w = ev.geometry.vol / ev.geometry.vol_total
+    g0 = np.linalg.norm(ev.geodesic.grad, axis=1)
+    g1 = np.linalg.norm(np.asarray(fld.grad, dtype=float), axis=1)
+    R = np.asarray(fld.weight, dtype=float).reshape(-1)
+    ok = (g0 > 0) & (g1 > 0) & (R > 0)
+    if not ok.any():
+        return {"slope": float("nan"), "r2": float("nan"), "rms_intended": float("nan"),
+                "rms_realised": float("nan")}  # fmt: skip
+    w = w[ok] / w[ok].sum()
+    a, b = -np.log(R[ok]), -np.log(g1[ok] / g0[ok])
+    a, b = a - w @ a, b - w @ b
+    va, vb, cab = float(w @ a**2), float(w @ b**2), float(w @ (a * b))
+    tiny = 1e-12
+    slope = cab / va if va > tiny else float("nan")
+    r2 = cab**2 / (va * vb) if va > tiny and vb > tiny else float("nan")
+    return {"slope": slope, "r2": r2, "rms_intended": float(np.sqrt(va)),
+            "rms_realised": float(np.sqrt(vb))}  # fmt: skip

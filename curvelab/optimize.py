@@ -77,6 +77,7 @@ from curvelab.design import (
     OptimizeParams,
     full_metrics,
     full_scores,
+    thickness_response,
     vo_allowed,
 )
 from curvelab.errors import InputError
@@ -526,6 +527,8 @@ class OptimizeRun:
     refine : RefineParams of the full-metric stage
     seconds_refine : float, s, wall time of the full-metric stage
     moved : dict, how far the stage moved the choice from the re-rank's (:func:`_moved`)
+    response : dict, the chosen field's realised against intended change of layer thickness
+        (:func:`~curvelab.design.thickness_response`; None for the geodesic field)
     """
 
     mesh: TetMesh
@@ -538,6 +541,7 @@ class OptimizeRun:
     refine: RefineParams | None = None
     seconds_refine: float = 0.0
     moved: dict | None = None
+    response: dict | None = None
 
     @property
     def design(self) -> RBFDesign:
@@ -598,6 +602,14 @@ def _fine_state(ev: Evaluator, checkpoint, resume) -> Checkpoint | None:
             "parameters"
         )
     return state
+
+
+def _response(ev: Evaluator, choice) -> dict | None:
+    """The chosen field's thickness response (:func:`~curvelab.design.thickness_response`),
+    None when the geodesic field is returned or the field was not made."""
+    if choice.fallback or choice.field is None:
+        return None
+    return thickness_response(ev, choice.field)
 
 
 def optimize_model(
@@ -677,7 +689,7 @@ def optimize_model(
         if refine.full_evals <= 0:
             return OptimizeRun(mesh=mesh, params=ev.params, result=result, choice=first,
                                seconds_optimize=seconds, rerank=k, resumed=bool(resume),
-                               refine=refine)  # fmt: skip
+                               refine=refine, response=_response(ev, first))  # fmt: skip
         t1 = time.perf_counter()
 
         def on_gen(rows):
@@ -689,7 +701,8 @@ def optimize_model(
         return OptimizeRun(mesh=mesh, params=ev.params, result=result, choice=choice,
                            seconds_optimize=seconds, rerank=k, resumed=bool(resume),
                            refine=refine, seconds_refine=time.perf_counter() - t1,
-                           moved=_moved(ev, first, choice))  # fmt: skip
+                           moved=_moved(ev, first, choice),
+                           response=_response(ev, choice))  # fmt: skip
     finally:
         executor.close()
 
