@@ -53,7 +53,8 @@ log = logging.getLogger(__name__)
 MIN_FACES = 8
 #: Remesher rounds: two bring 90 % of the edges within [0.6, 1.45] x target on the kitten's
 #: layers and the vertex count to within 2 % of five rounds, at 40 % of their cost. The
-#: yardstick moves with them: kitten geodesic V_U 10,242 / 9,207 / 8,831 at 1 / 2 / 3 rounds.
+#: yardstick moves with them: kitten (refined) geodesic field at 0.5 mm, V_U 2,191 / 1,905 /
+#: 1,844 and 205k / 239k / 243k vertices at 1 / 2 / 3 rounds (each round ~2 s CPU there).
 ITERATIONS = 2
 #: Interior edges with a larger dihedral angle (degrees) are kept as creases.
 FEATURE_DEG = 60.0

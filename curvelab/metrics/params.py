@@ -20,12 +20,13 @@ class MetricParams:
     ----------
     remesh : bool
         Remesh layers isotropically before curvature (DESIGN "Remeshing"). False measures the
-        layers as sliced (about 3x faster) and counts H_K as the number of vertices an
+        layers as sliced (about 4.5x less CPU) and counts H_K as the number of vertices an
         isotropic mesh at ``target_edge`` would have in the high-risk area
         (area / (sqrt(3)/2 e^2)), so that it still does not depend on mesh density. It is
         not the same yardstick: the fit at the sliced vertices (the kinks of the marching-tets
-        surface, ~1.5 mm apart) sees more curvature; on the kitten's geodesic layers V_U is
-        19,528 against 9,207 remeshed, S_E 179 against 118 (VE 931 against 929 mm^3).
+        surface, ~1.5 mm apart) sees more curvature; on the kitten's (refined) geodesic layers
+        at 0.5 mm V_U is 5,636 against 1,905 remeshed, S_E 110 against 52, thickness
+        violations 202 against 102 (VE 1350.7 against 1349.7 mm^3; CPU 2.0 against 9.2 s).
     target_edge : float
         Remeshing target edge length, mm (DESIGN: the nozzle diameter, 1 mm).
     remesh_iterations : int
