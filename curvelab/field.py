@@ -250,11 +250,14 @@ REFINE_MAX = HEAT_REFINE
 #: The refinement stops once a step would move no vertex's field by more than this many mean
 #: edge lengths (0.02 takes 13-30 steps and lowers the deficits by ~0.1-0.3 h, Yoga's not).
 REFINE_TOL = 0.05
-#: CG's relative residual in a refinement step with ``"amg"`` (started from the last iterate;
-#: the field itself is then solved to 1e-12). A step only has to resolve a REFINE_TOL move.
-#: Measured at 574k tets (kitten, one-off field, 11 steps): 21.5 s CPU with 1e-8, 13.2 s with
-#: 1e-6 (7.8 s without refinement), the field within 2e-5 mm of the 1e-8 one.
-REFINE_CG_TOL = 1e-6
+#: CG's relative residual in a refinement step with ``"amg"`` (started from the last iterate,
+#: the first from the height above the base; the field itself is then solved to 1e-12). A step
+#: only has to resolve a REFINE_TOL move. Measured at 620k tets (kitten, one-off field, 11
+#: steps, one process, CPU of the refinement and the field): first solve cold at 1e-12 and the
+#: steps at 1e-6 7.86 s; from the height 6.43 s (phi within 1.5e-6 mm); steps at 1e-5 5.80 s
+#: (within 5.2e-4 mm = 0.0004 mean edges), 1e-4 5.14 s (6.0e-3 mm). The heat solve keeps its
+#: 1e-12: at 1e-8 the field moves 0.24 mm, at 1e-6 12 mm (its far end is ~1e-13 of its peak).
+REFINE_CG_TOL = 1e-5
 
 
 def available_solvers() -> tuple[str, ...]:
@@ -548,13 +551,13 @@ class FieldSolver:
     def _refined(self, H: np.ndarray) -> np.ndarray:
         """The refinement loop of :meth:`heat_direction`; sets ``refine_steps``."""
         tol = self.refine_tol * self._mean_edge()
-        phi = self._poisson_interior(H)
+        phi = self._poisson_interior(H, x0=self._refine_start(), tol=REFINE_CG_TOL)
         xs, fs = [], []  # the last iterates and their steps (Anderson acceleration)
         steps = 0
         while steps < self.refine:
             H = _unit_rows(self.gradient(self._full(phi)))
             steps += 1
-            step = self._poisson_interior(H, x0=phi) - phi
+            step = self._poisson_interior(H, x0=phi, tol=REFINE_CG_TOL) - phi
             if len(step) == 0 or float(np.abs(step).max()) <= tol:
                 phi = phi + step
                 break
@@ -563,6 +566,13 @@ class FieldSolver:
         if isinstance(self._poisson_lu, _AMG):
             self._phi_refined = phi  # the geodesic field's solve starts here
         return _unit_rows(self.gradient(self._full(phi)))
+
+    def _refine_start(self) -> np.ndarray | None:
+        """AMG's start for the refinement's first field: the height above the platform (the
+        distance's lower bound; a factorisation needs none)."""
+        if not isinstance(self._poisson_lu, _AMG):
+            return None
+        return self.mesh.height[self.interior] - float(self.mesh.height[self.base].mean())
 
     # -- Poisson step ------------------------------------------------------------------------
     def gradient(self, f: np.ndarray) -> np.ndarray:
@@ -590,7 +600,7 @@ class FieldSolver:
         return self._full(self._poisson_interior(X))
 
     def _poisson_interior(
-        self, X: np.ndarray, x0: np.ndarray | None = None, tol: float | None = REFINE_CG_TOL
+        self, X: np.ndarray, x0: np.ndarray | None = None, tol: float | None = None
     ) -> np.ndarray:
         """The Poisson field's interior values; ``x0``: a start for the iterative solver,
         which then stops at the relative residual ``tol`` (None: its own, 1e-12)."""
@@ -622,7 +632,7 @@ class FieldSolver:
             if not np.all(np.isfinite(R)) or R.min() <= 0:
                 raise InputError("weight: must be finite and > 0 in every tet")
         x0 = self._phi_refined if weight is None else None
-        phi = self._full(self._poisson_interior(H * R[:, None], x0=x0, tol=None))
+        phi = self._full(self._poisson_interior(H * R[:, None], x0=x0))
         return Field(
             phi=phi,
             H=H,

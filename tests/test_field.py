@@ -281,8 +281,8 @@ def test_kitten_field_is_the_same_with_every_solver(kitten):
     ref = FieldSolver(kitten, base, solver="superlu").field().phi
     # direct solvers: round-off; AMG-CG: its 1e-12 residual does not resolve the heat far from
     # the base (~1e-13 of its peak), so the direction there moves, and its refinement steps
-    # stop at a 1e-6 residual: within 2e-6 of the 96 mm field
-    tol = {"cholmod": 1e-10, "superlu": 0.0, "amg": 2e-6}
+    # stop at a 1e-5 residual (REFINE_CG_TOL): measured 1.55e-6 of the 94 mm field
+    tol = {"cholmod": 1e-10, "superlu": 0.0, "amg": 4e-6}
     for solver in available_solvers():
         phi = FieldSolver(kitten, base, solver=solver).field().phi
         assert np.abs(phi - ref).max() <= tol[solver] * np.abs(ref).max(), solver
