@@ -12,9 +12,13 @@ by that checkout and by this one, each in a fresh child process, in turns (A B A
 pairs), and the medians (total and per stage), their ratio and both sets of totals are printed
 side by side, with the largest per-layer difference of every table column.
 
+``--remesher`` instead splits the remesher's cost: a call's fixed overhead, CPU per output vertex,
+and whether remeshing several layers in one pymeshlab call (layers ``--batch-stride`` apart,
+so that no vertex can reproject onto a neighbour) is cheaper and gives the same layers.
+
 Run: ``.venv/bin/python bench/bench_metrics.py [--model M] [--methods geodesic,planar]
-[--baseline /tmp/metric_base] [--repeats 3]``; ``rbf`` is a seeded random RBF design (8 centres,
-weights 0.7-1.3), not an optimised one.
+[--baseline /tmp/metric_base] [--repeats 3] [--remesher]``; ``rbf`` is a seeded random RBF
+design (8 centres, weights 0.7-1.3), not an optimised one.
 """
 
 from __future__ import annotations
@@ -186,6 +190,86 @@ def bench_method(mesh, method: str, args) -> None:
     )
 
 
+def _remesh_tagged(V, F, tag_v, tag_f, args):
+    """The metric's pymeshlab call sequence (curvelab.remesh._pymeshlab_remesh) on one mesh whose
+    vertices and faces carry a layer tag (vertex / face quality, kept through splits and
+    collapses); returns V, F and both tags of the result."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(
+        pymeshlab.Mesh(vertex_matrix=V, face_matrix=F, v_scalar_array=tag_v, f_scalar_array=tag_f)
+    )
+    ms.meshing_remove_duplicate_vertices()
+    ms.meshing_remove_null_faces()
+    ms.meshing_remove_unreferenced_vertices()
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=int(args.iterations), targetlen=pymeshlab.PureValue(1.0), featuredeg=60.0,
+        checksurfdist=False, reprojectflag=True,
+    )  # fmt: skip
+    ms.meshing_remove_unreferenced_vertices()
+    m = ms.current_mesh()
+    return (
+        np.array(m.vertex_matrix()), np.array(m.face_matrix()),
+        np.array(m.vertex_scalar_array()), np.array(m.face_scalar_array()),
+    )  # fmt: skip
+
+
+def bench_remesher(layers, args) -> None:
+    """Where the remesher's time goes: per-call overhead (a 4-triangle patch), CPU per output
+    vertex (least squares over the layers), and layers ``--batch-stride`` apart remeshed in one
+    call (tagged, split back) against one call per layer: CPU and how many layers come back
+    identical (same vertices, same faces, same order)."""
+    from curvelab.remesh import _pymeshlab_remesh, canonical_layer, remesh_status
+
+    it = int(args.iterations)
+    tiny_v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0], [2, 1, 0]], float)
+    tiny_f = np.array([[0, 1, 2], [1, 3, 2], [1, 4, 3], [4, 5, 3]])
+    c = time.process_time()
+    for _ in range(200):
+        _pymeshlab_remesh(0.3 * tiny_v, tiny_f, 1.0, it, 60.0)
+    per_call = (time.process_time() - c) / 200
+    lays = [canonical_layer(lay, loops=False) for lay in layers]
+    lays = [lay for lay in lays if remesh_status(lay, 1.0) is None]
+    cpu, n_out, sep = [], [], []
+    for lay in lays:
+        c = time.process_time()
+        sep.append(_pymeshlab_remesh(lay.V, lay.F, 1.0, it, 60.0))
+        cpu.append(time.process_time() - c)
+        n_out.append(len(sep[-1][0]))
+    fit = np.linalg.lstsq(np.c_[np.ones(len(cpu)), n_out], np.array(cpu), rcond=None)[0]
+    print(
+        f"remesher ({it} rounds, {len(lays)} layers): {sum(cpu):.2f} s CPU for {sum(n_out)} "
+        f"output vertices ({1e6 * sum(cpu) / sum(n_out):.1f} us each); fit {1e3 * fit[0]:.2f} ms "
+        f"per call + {1e6 * fit[1]:.1f} us per vertex; a 4-triangle call {1e3 * per_call:.2f} ms"
+    )
+    stride = int(args.batch_stride)
+    c = time.process_time()
+    same = 0
+    for start in range(stride):
+        group = list(range(start, len(lays), stride))
+        if not group:
+            continue
+        offs = np.cumsum([0] + [len(lays[k].V) for k in group])
+        V2, F2, tv, tf = _remesh_tagged(
+            np.concatenate([lays[k].V for k in group]),
+            np.concatenate([lays[k].F + o for k, o in zip(group, offs, strict=False)]),
+            np.concatenate([np.full(len(lays[k].V), float(k)) for k in group]),
+            np.concatenate([np.full(len(lays[k].F), float(k)) for k in group]),
+            args,
+        )
+        for k in group:
+            vi, fi = np.flatnonzero(tv == k), np.flatnonzero(tf == k)
+            new_id = np.full(len(V2), -1)
+            new_id[vi] = np.arange(len(vi))
+            a, b = sep[k]
+            same += int(np.array_equal(a, V2[vi]) and np.array_equal(b, new_id[F2[fi]]))
+    print(
+        f"  batched (layers {stride} apart in one call): {time.process_time() - c:.2f} s CPU "
+        f"against {sum(cpu):.2f} s one call per layer; {same} of {len(lays)} layers identical"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default=str(SHARED / "kitten_tet.mesh"))
@@ -198,13 +282,19 @@ def main() -> None:
     ap.add_argument("--baseline", default=None, help="checkout of the old code (A B A B)")
     ap.add_argument("--target-s", type=float, default=2.0, help="CPU seconds per field")
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--remesher", action="store_true", help="the remesher's cost split (see below)")
+    ap.add_argument("--iterations", type=int, default=2, help="remesher rounds (--remesher)")
+    ap.add_argument("--batch-stride", type=int, default=10, help="--remesher: layers k, k+s, ...")
     args = ap.parse_args()
 
     tt = args.target_tets if Path(args.model).suffix in (".off", ".stl", ".obj", ".ply") else None
     mesh = load_model(args.model, up=args.up, scale=args.scale, target_tets=tt)
     print(f"{Path(args.model).name} x{args.scale:g}: {mesh.n_tets} tets, one worker")
     for method in args.methods.split(","):
-        bench_method(mesh, method.strip(), args)
+        if args.remesher:
+            bench_remesher(_slice(mesh, method.strip(), args)[1], args)
+        else:
+            bench_method(mesh, method.strip(), args)
 
 
 if __name__ == "__main__":
