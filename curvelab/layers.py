@@ -173,11 +173,20 @@ def _edge_points(V, E, phi, values):
     return P, p_start, k_lo, c_start, pos, s_pos
 
 
-def _march(V, T, phi, values, TE=None, grad=None, E=None):
+#: (tet, layer) pairs cut per pass of :func:`_march`: the layers are marched in groups of about
+#: this many pairs, so its temporaries (~200 bytes a pair) stay small and are reused from group
+#: to group. All at once, the 620k-tet kitten's 188 layers grew the process by 450 MB in 8 s
+#: of fresh pages (a fresh page costs far more than its arithmetic on the shared VM).
+MARCH_PAIRS = 400_000
+
+
+def _march(V, T, phi, values, TE=None, grad=None, E=None, pairs=MARCH_PAIRS):
     """All iso-surfaces at once. Returns per-layer (P, F, face_tet) lists.
 
     Points come from the mesh edges, once per crossing (:func:`_edge_points`); each cut tet
     gives its one or two triangles by the case table, their corners looked up by edge id.
+    The layers are cut in groups of about ``pairs`` (tet, layer) pairs (the same faces in the
+    same order as one pass).
     """
     values = np.asarray(values, dtype=float)
     if TE is None or E is None:
@@ -186,18 +195,45 @@ def _march(V, T, phi, values, TE=None, grad=None, E=None):
     pt = phi[T]
     lo = np.searchsorted(values, pt.min(axis=1), side="right")  # first k with value > min
     hi = np.searchsorted(values, pt.max(axis=1), side="right")  # k with value <= max are < hi
+    # only faces with snapped corners can repeat: a face of two cut tets lying on the value
+    snap = np.zeros(len(P), bool)
+    snap[s_pos] = True
+    L = len(values)
+    per_layer = np.cumsum(np.bincount(lo, minlength=L + 1) - np.bincount(hi, minlength=L + 1))
+    cum = np.cumsum(per_layer[:L])
+    cuts = [0]
+    while cuts[-1] < L:  # each group: at least one layer, else up to ``pairs`` pairs
+        done = cum[cuts[-1] - 1] if cuts[-1] else 0
+        nxt = int(np.searchsorted(cum, done + max(int(pairs), 1), side="right"))
+        cuts.append(min(max(nxt, cuts[-1] + 1), L))
+    cut = (P, p_start, k_lo, c_start, pos, snap, T, TE, V, phi, pt, values, grad)
+    out = []
+    for k0, k1 in zip(cuts[:-1], cuts[1:], strict=True):
+        sel = np.flatnonzero((lo < k1) & (hi > k0))
+        out += _march_group(cut, sel, np.maximum(lo[sel], k0), np.minimum(hi[sel], k1), k0, k1)
+    return out
+
+
+def _march_group(cut, sel, lo, hi, k0, k1):
+    """The faces of layers ``k0 .. k1-1`` from the tets ``sel`` (cut by layers ``lo .. hi-1``);
+    ``cut``: :func:`_march`'s crossings and mesh arrays."""
+    P, p_start, k_lo, c_start, pos, snap, T, TE, V, phi, pt, values, grad = cut
     count = hi - lo
-    tet = np.repeat(np.arange(len(T)), count)
+    tet = np.repeat(sel, count)
     k = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(len(tet))
     above = pt[tet] >= values[k][:, None]
     case = above @ (1 << np.arange(4))
+    del above
     tris = _CASE_TRIS[case]  # (p,2,3) local edge ids, -1 for none
     pair_idx, slot = np.nonzero(tris[:, :, 0] >= 0)
     le = tris[pair_idx, slot]  # (f,3) local edge ids
+    del tris, slot
     ft = tet[pair_idx]
     fk = k[pair_idx]
+    del tet, k, pair_idx
     e = TE.reshape(-1)[ft[:, None] * 6 + le]
     inv = pos[(c_start - k_lo)[e] + fk[:, None]]
+    del e, le
     # drop triangles collapsed by snapping
     ok = (inv[:, 0] != inv[:, 1]) & (inv[:, 1] != inv[:, 2]) & (inv[:, 0] != inv[:, 2])
     if not ok.all():
@@ -205,24 +241,23 @@ def _march(V, T, phi, values, TE=None, grad=None, E=None):
     # orient along grad phi: the sign of (b - a) x (c - a) . g
     C = P[inv]  # (f,3,3) corners
     u, w = C[:, 1] - C[:, 0], C[:, 2] - C[:, 0]
+    del C
     g = grad[ft] if grad is not None else tet_gradient(V, T, phi, ft)
     dot = (u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]) * g[:, 0]
     dot += (u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]) * g[:, 1]
     dot += (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]) * g[:, 2]
+    del u, w, g
     flip = dot < 0
     inv[flip] = inv[flip][:, [0, 2, 1]]
     # split into layers (faces in tet order within a layer)
     idx_type = np.int16 if len(values) < 2**15 else np.int64
-    order = np.argsort(fk.astype(idx_type), kind="stable")
+    order = np.argsort((fk - k0).astype(idx_type), kind="stable")
     inv, ft = inv[order], ft[order]
-    f_start = np.concatenate([[0], np.cumsum(np.bincount(fk, minlength=len(values)))])
-    # only faces with snapped corners can repeat: a face of two cut tets lying on the value
-    snap = np.zeros(len(P), bool)
-    snap[s_pos] = True
+    f_start = np.concatenate([[0], np.cumsum(np.bincount(fk - k0, minlength=k1 - k0))])
     out = []
-    for j in range(len(values)):
-        Fj = inv[f_start[j] : f_start[j + 1]] - p_start[j]
-        tj = ft[f_start[j] : f_start[j + 1]]
+    for j in range(k0, k1):
+        Fj = inv[f_start[j - k0] : f_start[j - k0 + 1]] - p_start[j]
+        tj = ft[f_start[j - k0] : f_start[j - k0 + 1]]
         if snap[p_start[j] : p_start[j + 1]].any():
             Fj, tj = _dedupe_faces(Fj, tj)
         out.append((P[p_start[j] : p_start[j + 1]], Fj, tj))

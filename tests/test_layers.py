@@ -185,7 +185,7 @@ def test_vectorised_march_matches_one_tet_at_a_time(kind):
     G, _ = gradient_operator(V, T)
     grad = (G @ phi).reshape(-1, 3)
     values = layer_values(phi, 0.25)
-    raw = _march(V, T, phi, values, grad=grad)
+    raw = _march(V, T, phi, values, grad=grad, pairs=10**9)
     snapped, faces = 0, 0
     for value, (P, F, _) in zip(values, raw, strict=True):
         assert len(np.unique(np.round(P, 9), axis=0)) == len(P), "a point welded twice"
@@ -201,3 +201,8 @@ def test_vectorised_march_matches_one_tet_at_a_time(kind):
         faces += int(on_vertex[F].all(axis=1).sum())
     assert (snapped > 50) == (kind != "smooth")
     assert (faces > 10) == (kind == "ridge")
+    # marched in groups of a few (tet, layer) pairs: the same arrays as in one pass
+    for pairs in (1, 37):
+        for (P, F, t), (P2, F2, t2) in zip(raw, _march(V, T, phi, values, grad=grad, pairs=pairs),
+                                           strict=True):  # fmt: skip
+            assert np.array_equal(P, P2) and np.array_equal(F, F2) and np.array_equal(t, t2)
