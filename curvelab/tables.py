@@ -240,8 +240,14 @@ def pad_design(ev, design, k: int, rng: np.random.Generator):
     R = weight_field(ev.mesh, replace(design, scale=1.0), rbf, check_inside=False, raw=True)
     inside = (R >= rbf.r_min) & (R <= rbf.r_max)
     inside[ev._tree.query(design.centres)[1]] = False  # not on a centre already
-    order = rng.permutation(ev.mesh.n_tets)
-    tets = np.concatenate([order[inside[order]], order[~inside[order]]])[:extra]
+    tets = rng.choice(ev.mesh.n_tets, size=extra, replace=False)
+    bad = ~inside[tets]
+    if bad.any():  # redrawn among the tets left inside the bounds (the random stream is the
+        # same as before this check whenever nothing needs redrawing)
+        free = np.flatnonzero(inside)
+        free = free[~np.isin(free, tets)]
+        n = min(int(bad.sum()), len(free))
+        tets[np.flatnonzero(bad)[:n]] = rng.choice(free, size=n, replace=False)
     eps = design.eps
     if isinstance(eps, np.ndarray):  # new centres get the median width
         eps = np.concatenate([eps, np.full(extra, float(np.median(eps)))])
