@@ -151,8 +151,10 @@ def _stiffness(g: np.ndarray, vol: np.ndarray, T: np.ndarray, n: int, edges=None
     ``edges``: the mesh's :func:`~curvelab.meshops.tet_edge_ids` (computed when missing). Each
     tet adds ``vol g_i . g_j`` to its six edges and ``vol |g_i|^2`` to its four vertices (two
     bincounts); the matrix is then laid out directly on the edge pattern (:func:`_edge_matrix`)
-    instead of sorting 16 COO entries per tet: at 620k tets 1.6 -> 0.5 s CPU and ~250 MB fewer
-    fresh pages (which cost ~7 s/GB of system time on the shared VM).
+    instead of 16 COO entries per tet converted to CSC. At 620k tets the old assembly took 5.8 s
+    (cProfile: 1.6 s its own, 3.5 s the conversion, mostly fresh pages: on the shared VM a
+    process's first GiB of fresh pages took 7.4 s of system time in a test), the sums and the
+    layout 0.23 s CPU, plus 0.3 s for the edge ids the layers used to compute anyway.
     """
     off, diag = _edge_sums(g, vol, T, n, edges)
     E = (tet_edge_ids(T) if edges is None else edges)[0]
