@@ -423,3 +423,43 @@ def test_a_cell_sunk_under_the_platform_is_so_at_every_tilt_in_it():
     axes = np.stack([np.sin(th0), np.zeros(k), np.cos(th0)], axis=1)
     low = _lowest(nz, height[:, None] * up, axes, up)
     assert np.array_equal(_sunk(nz, height, th0, th0, 0.1), low < -0.1)
+
+
+def test_held_points_of_a_too_fast_turn_share_it_as_far_as_they_stay_free():
+    from curvelab.repair import _relax
+
+    tp = wall_then_floor(60.0)
+    n = len(tp)
+    floor = np.flatnonzero(tp.layer == 100)
+    kw = {"platform": False, "tilt_limit_deg": 90.0}
+    part = PrintedPart(tp, platform=False)
+    lean_in = repair_orientation(tp, SLIM, relax=False, **kw).directions[floor]
+    # the floor held in two halves that turn ~40 deg against each other in one 0.5 mm move:
+    # leaning 20 deg away from the wall, then into it as far as it is free
+    D = tp.directions.copy()
+    h = len(floor) // 2
+    a = math.radians(20.0)
+    D[floor[:h]] = [math.sin(a), 0.0, math.cos(a)]
+    D[floor[h:]] = lean_in[h:]
+    held = np.zeros(n, bool)
+    held[floor] = True
+    S = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(tp.points, axis=0), axis=1))]
+    params = {"cap": 60.0, "step": 5.0, "tilt": math.radians(90.0), "over": math.radians(135.0)}
+    pr = ~tp.travel[1:]
+    tr0 = turn_per_mm(tp.points, D)
+    assert tr0[floor[h - 1]] > 60 and (tr0[pr] > 10 * (1 + 1e-6)).sum() == 1
+    out = D.copy()
+    moved = _relax(
+        part, SLIM, tp, tp.directions, out, held, held, np.ones(n, bool), S, math.radians(10.0),
+        np.array([0, 0, 1.0]), np.full((n, 3), np.nan), params, 0.1, tp.thickness, 10.0,
+    )  # fmt: skip
+    # the points either side of the move share the turn within the bound, and stay free
+    assert len(moved) and set(moved) <= set(floor[h - 8 : h + 8])
+    tr = turn_per_mm(tp.points, out)
+    assert tr[pr].max() <= 10 * (1 + 1e-6)
+    again = check_collisions(tp_with(tp, out), part, SLIM, points=floor)
+    assert again.hits == 0
+
+
+def tp_with(tp, D):
+    return Toolpath(**{**{k: getattr(tp, k) for k in tp.__dataclass_fields__}, "directions": D})

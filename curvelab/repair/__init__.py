@@ -93,6 +93,8 @@ MAX_TURN_DEG_PER_MM = 10.0  # largest change of direction per mm of path, deg/mm
 PROOF_LEVELS = 10  # cell refinements of the proof search: ~11 deg cells down to ~0.02 deg
 REFINE_STEPS = 5  # bisections of a found direction towards its target (5 deg / 32)
 CONFLICT_ROUNDS = 8  # searches of a run of repaired points that turn too fast against each other
+RELAX_ROUNDS = 6  # rounds that move held points of too-fast moves along their free set
+RELAX_WINDOW = 8  # held points this many moves either side of a too-fast move move with it
 
 
 @dataclass(frozen=True, eq=False)
@@ -324,6 +326,53 @@ def _refine(part, nozzle, tp, pts, found, target, up, outward, params, tol, lowe
     return lo
 
 
+def _relax(part, nozzle, tp, D0, D, movable, held, tested, S, rate, up, outward, params, tol,
+           lower, bound, window=RELAX_WINDOW):  # fmt: skip
+    """Held points of printing moves that turn faster than ``bound`` (deg/mm), and the held
+    points within ``window`` moves of them (``movable`` only: the turn spreads along the path),
+    moved, in place in ``D``, towards the directions the path smoothing gives them when they
+    are let go (:func:`_smooth_path` from their present directions, only the other held points
+    held): the whole way where that is free and admissible, else as far along the great circle
+    as :func:`_refine` finds it free. Points whose direction breaks the overhang rule (waived)
+    keep it. Returns the points moved."""
+    n = len(D)
+    tr = turn_per_mm(np.asarray(tp.points, float), D)
+    over = np.flatnonzero((tr > bound * (1 + 1e-6)) & ~np.asarray(tp.travel[1:], bool))
+    # the held points within ``window`` points of such a move share the turn
+    ends = np.unique((over[:, None] + np.arange(-window + 1, window + 1)[None, :]).ravel())
+    ends = ends[(ends >= 0) & (ends < n)]
+    ends = ends[movable[ends] & tested[ends]]
+    if not len(ends):
+        return ends
+    rel = held.copy()
+    rel[ends] = False
+    start = D0.copy()
+    start[ends] = D[ends]  # from where they are: turned no more than their neighbours ask
+    cand = _smooth_path(start, D, rel, np.diff(S), rate)[ends]
+    cur = D[ends]
+    adm_now = _admissible(cur[:, None, :], up, outward[ends], params["tilt"], params["over"])[:, 0]
+    keep = adm_now & (_angle(cand, cur) > 1e-9)
+    ends, cand, cur = ends[keep], cand[keep], cur[keep]
+    if not len(ends):
+        return ends
+    ok = _admissible(cand[:, None, :], up, outward[ends], params["tilt"], params["over"])[:, 0]
+    a = np.flatnonzero(ok)
+    free = np.zeros(len(ends), bool)
+    if len(a):
+        pts = ends[a]
+        free[a], _ = _free(part, nozzle, tp.points[pts], cand[a], pts, lower[pts], tol)
+    new = np.where(free[:, None], cand, cur)
+    rest = np.flatnonzero(~free)
+    if len(rest):
+        new[rest] = _refine(
+            part, nozzle, tp, ends[rest], cur[rest], cand[rest], up, outward[ends[rest]], params,
+            tol, lower[ends[rest]], REFINE_STEPS,
+        )  # fmt: skip
+    moved = _angle(new, cur) > 1e-9
+    D[ends[moved]] = new[moved]
+    return ends[moved]
+
+
 def _pedestal_need(part, nozzle, tp, pts, centre, up, outward, params, tol, lower, waive=None):
     """Per point, the least depth (mm) the nozzle reaches below the platform over the sampled
     admissible directions that meet no printed bead; NaN where all of them meet one.
@@ -461,6 +510,7 @@ def repair_orientation(
     smooth: str = "path",
     overhang_fallback: bool = True,
     proof_levels: int = PROOF_LEVELS,
+    relax: bool = True,
 ) -> RepairResult:
     """Give every colliding point the free admissible direction nearest its Eq. 12 direction,
     bend the path towards it within a turn-rate bound, and repeat (see the module docstring).
@@ -495,6 +545,10 @@ def repair_orientation(
     proof_levels : int, refinements of the search over the whole admissible set for points
         the cap leaves without a free direction (cells of ~11 deg halved per level;
         :data:`PROOF_LEVELS` ends at ~0.02 deg)
+    relax : bool, once the rounds settle, move the repaired points of moves that still turn
+        faster than the bound towards the directions the smoothing asks of them, as far as
+        they stay free and admissible (:func:`_relax`; up to :data:`RELAX_ROUNDS` times, each
+        followed by a round of smoothing and checking)
 
     Returns
     -------
@@ -552,19 +606,25 @@ def repair_orientation(
     if overhang_fallback:
         waive[has_out] = _angle(D0[has_out], OUT[has_out]) >= params["over"]
 
-    def inadmissible(idx, D):
+    def inadmissible(idx, D, D_prev=None):
         ok = _admissible(D[idx][:, None, :], up, OUT[idx], params["tilt"], params["over"])[:, 0]
         was = _admissible(D0[idx][:, None, :], up, OUT[idx], params["tilt"], params["over"])[:, 0]
+        if D_prev is not None:  # after a relaxation: nor those it made break it again
+            was |= _admissible(D_prev[idx][:, None, :], up, OUT[idx], params["tilt"],
+                               params["over"])[:, 0]  # fmt: skip
         return idx[~ok & was]  # only points the repair made break a rule
 
     D = D0.copy()
     fixed = np.zeros(n, bool)
     infeasible = np.zeros(n, bool)
     unproved = np.zeros(n, bool)  # no free direction found, none proved absent
+    on_platform = np.zeros(n, bool)  # proved infeasible with the platform's help
     bad = np.flatnonzero(before.hit & tested)
     targets = D0[bad]
     again = np.zeros(0, np.int64)  # repaired points searched again (they had a free direction)
     searched = np.zeros(n, np.int64)  # times each point was searched again for a fast turn
+    relax_left = RELAX_ROUNDS if relax else 0
+    relaxing = False  # the round before relaxed held points
     it = 0
     converged = False
     for it in range(1, max_iter + 1):  # noqa: B007 (reported)
@@ -580,7 +640,7 @@ def repair_orientation(
             hard = np.flatnonzero(none & ~keep)
             if len(hard):
                 h = bad[hard]
-                wide, proof = _prove(
+                wide, proof, plat = _prove(
                     part, nozzle, tp, h, targets[hard], up, OUT[h], params, tolerance,
                     lower_all[h], waive[h], proof_levels,
                 )  # fmt: skip
@@ -588,6 +648,7 @@ def repair_orientation(
                 found[hard[ok]] = wide[ok]
                 none[hard[ok]] = False
                 infeasible[h[proof]] = True
+                on_platform[h[proof]] = plat[proof]
                 unproved[h[~ok & ~proof]] = True
             got = bad[~none]
             found[~none] = _refine(
@@ -603,13 +664,13 @@ def repair_orientation(
         else:
             D_new = _smooth(D0, D, held, S, rate)
         moved = np.flatnonzero(_angle(D_new, D) > 1e-9)
-        D = D_new
+        D_prev, D = D, D_new
         # what moved is checked again: points that now collide or break a rule come next
         chk = moved[tested[moved] & ~fixed[moved]]
         new_bad = np.zeros(0, np.int64)
         if len(chk):
             free, _ = _free(part, nozzle, tp.points[chk], D[chk], chk, lower_all[chk], tolerance)
-            new_bad = np.union1d(chk[~free], inadmissible(chk, D))
+            new_bad = np.union1d(chk[~free], inadmissible(chk, D, D_prev if relaxing else None))
         # repaired neighbours that turn too fast: their run of repaired points is searched
         # again, each nearest the mean direction of its neighbours in the run
         tr = turn_per_mm(tp.points, D)
@@ -620,8 +681,23 @@ def repair_orientation(
         conflict, conflict_target = conflict[fresh], conflict_target[fresh]
         searched[conflict] += 1
         if len(new_bad) == 0 and len(conflict) == 0:
-            converged = True
-            break
+            # held points of moves still too fast are moved towards what the smoothing asks
+            # of them, as far as they stay free and keep the rules; the path is smoothed and
+            # checked again around them in the next round
+            relaxed = np.zeros(0, np.int64)
+            if relax_left > 0:
+                relax_left -= 1
+                relaxed = _relax(
+                    part, nozzle, tp, D0, D, held & ~infeasible & ~unproved, held, tested, S,
+                    rate, up, OUT, params, tolerance, lower_all, max_turn_deg_per_mm,
+                )  # fmt: skip
+            if not len(relaxed):
+                converged = True
+                break
+            bad, targets, again = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64)
+            relaxing = True
+            continue
+        relaxing = False
         fixed[conflict] = False
         again = conflict
         bad = np.r_[new_bad, conflict]
@@ -653,14 +729,18 @@ def repair_orientation(
     inf = np.flatnonzero(infeasible & after.hit)
     # what blocks the infeasible points: the platform, the overhang rule or the part
     # (sampled over the whole sphere within the tilt limit, as the proof searched it)
+    # (a point whose proof never leant on the platform meets a bead in every admissible
+    # direction: no pedestal frees it; one whose rule is waived or absent has the proof's
+    # admissible set without the rule as well: nothing is free there)
     diag = {**params, "cap": 180.0}
     pedestal = np.full(len(inf), np.nan)
-    if part.platform:
-        pedestal = _pedestal_need(
-            part, nozzle, tp, inf, N[inf], up, OUT[inf], diag, tolerance, lower_all[inf],
-            waive[inf],
+    lean = np.flatnonzero(on_platform[inf])
+    if part.platform and len(lean):
+        p_ = inf[lean]
+        pedestal[lean] = _pedestal_need(
+            part, nozzle, tp, p_, N[p_], up, OUT[p_], diag, tolerance, lower_all[p_], waive[p_],
         )  # fmt: skip
-    rest = np.flatnonzero(~np.isfinite(pedestal))
+    rest = np.flatnonzero(~np.isfinite(pedestal) & has_out[inf] & ~waive[inf])
     no_rule = {**diag, "over": math.pi + 1e-9}
     free_no_rule = _search(
         part, nozzle, tp, inf[rest], N[inf[rest]], D0[inf[rest]], up, OUT[inf[rest]], no_rule,

@@ -293,8 +293,10 @@ FINER_LEVELS = 2  # levels added for the points the first passes leave undecided
 
 def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive, levels):
     """Search the whole admissible set of each point for a free direction, or prove there is
-    none: ``(found (k,3), proved (k,))``; ``found`` NaN where no free direction was found,
-    ``proved`` True where none exists (:func:`_prove_pass`).
+    none: ``(found (k,3), proved (k,), platform (k,))``; ``found`` NaN where no free direction
+    was found, ``proved`` True where none exists (:func:`_prove_pass`), ``platform`` True
+    where a cell's proof leant on the platform (False: every admissible direction meets a
+    printed bead, whatever the platform).
 
     Three passes, each on the points the ones before left undecided: the cells of a level in
     four groups (the bead points found in one group's tests cover cells of the next), then
@@ -310,20 +312,21 @@ def _prove(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive
         return _prove_pass(part, nozzle, tp, pts[sel], target[sel], up, outward[sel], params,
                            tol, lower[sel], waive[sel], lv, groups, beads)  # fmt: skip
 
-    found, proved = run(np.arange(len(pts)), levels, 4)
+    found, proved, plat = run(np.arange(len(pts)), levels, 4)
     for lv, groups in ((levels, 1), (levels + FINER_LEVELS, 4)):
         left = np.flatnonzero(~proved & np.isnan(found[:, 0]))
         if not len(left):
             break
-        found[left], proved[left] = run(left, lv, groups)
-    return found, proved
+        found[left], proved[left], plat[left] = run(left, lv, groups)
+    return found, proved, plat
 
 
 def _prove_pass(part, nozzle, tp, pts, target, up, outward, params, tol, lower, waive, levels,
                 groups, beads):  # fmt: skip
     """Search the whole admissible set of each point for a free direction, or prove there is
-    none: ``(found (k,3), proved (k,))``; ``found`` NaN where no free direction was found,
-    ``proved`` True where none exists.
+    none: ``(found (k,3), proved (k,), platform (k,))``; ``found`` NaN where no free direction
+    was found, ``proved`` True where none exists, ``platform`` True where a cell was proved
+    blocked by the platform's margin and not by the beads' alone.
 
     The sphere of directions is cut into the cells of a cube map (8 per face edge, each
     split in four per level, ``levels`` levels). Cells wholly outside the admissible set go;
@@ -341,8 +344,9 @@ def _prove_pass(part, nozzle, tp, pts, target, up, outward, params, tol, lower, 
     k = len(pts)
     found = np.full((k, 3), np.nan)
     proved = np.zeros(k, bool)
+    plat = np.zeros(k, bool)  # a cell's proof leant on the platform
     if k == 0:
-        return found, proved
+        return found, proved, plat
     tips_all = np.asarray(tp.points, float)[pts]
     tilt, over = params["tilt"], params["over"]
     rule = np.isfinite(outward[:, 0]) & ~np.asarray(waive, bool)
@@ -383,6 +387,7 @@ def _prove_pass(part, nozzle, tp, pts, target, up, outward, params, tol, lower, 
         adm = _admissible(t[:, None, :], up, np.where(r_q[:, None], o, np.nan), tilt, over)[:, 0]
         reach_c = R + _angle(c, t)  # every direction of the cell lies this near t
         margin = np.zeros(len(t))
+        beads_only = np.zeros(len(t))  # the margin from the beads alone
         if part.platform:
             low = _lowest(nozzle, tips_all[q], t, part.up) - part.floor
             margin = np.where(low < -tol, (-tol - low) / reach, 0.0)
@@ -405,9 +410,8 @@ def _prove_pass(part, nozzle, tp, pts, target, up, outward, params, tol, lower, 
             if not len(s):
                 continue
             qs = q[s]
-            margin[s] = np.maximum(
-                margin[s], _margin(nozzle, tips_all[qs], t[s], wit[qs], lower[qs], tol)
-            )
+            beads_only[s] = _margin(nozzle, tips_all[qs], t[s], wit[qs], lower[qs], tol)
+            margin[s] = np.maximum(margin[s], beads_only[s])
             # the part is asked where what is known does not cover the cell: it may be free,
             # or hold a bead point deeper inside
             ask = s[(margin[s] < reach_c[s] * (1 + 1e-9)) & adm[s]]
@@ -421,6 +425,7 @@ def _prove_pass(part, nozzle, tp, pts, target, up, outward, params, tol, lower, 
             wh = w[p >= 0]
             mh, xh = beads.deepest(nozzle, wh, pts[qh], tips_all[qh], t[hit], lower[qh], tol)
             margin[hit] = np.maximum(margin[hit], mh)
+            beads_only[hit] = np.maximum(beads_only[hit], mh)
             _remember(wit, n_seen, qh, xh)  # the deepest kept
             # free of beads; and of the platform where no margin came from it
             free[ask[(p < 0) & (margin[ask] <= 0)]] = True
@@ -433,7 +438,9 @@ def _prove_pass(part, nozzle, tp, pts, target, up, outward, params, tol, lower, 
             win = fi[cost <= best[q[fi]]]
             found[q[win]] = t[win]
             open_[q[fi]] = False
-        rest = open_[q] & ~(margin >= reach_c * (1 + 1e-9))
+        covered = margin >= reach_c * (1 + 1e-9)
+        plat[q[covered & ~(beads_only >= reach_c * (1 + 1e-9))]] = True
+        rest = open_[q] & ~covered
         log.debug("proof level %d: %d cells, %d asked, %d free, %d left", level, len(t), n_ask,
                   len(fi), int(rest.sum()))  # fmt: skip
         if level == levels - 1:
@@ -449,4 +456,4 @@ def _prove_pass(part, nozzle, tp, pts, target, up, outward, params, tol, lower, 
         if not len(q):
             break
     proved = open_ & ~left
-    return found, proved
+    return found, proved, plat
