@@ -231,17 +231,20 @@ def _mean_edge_length_of_pattern(V: np.ndarray, L: sp.csc_matrix) -> float:
 #: bench/bench_scale.py); a solve 3.7 vs 2.3 ms at 55k, 83 vs 43 ms at 281k. ``"amg"`` (pyamg
 #: smoothed aggregation + CG, 1e-12 residual) grows about linearly and wins a one-off field at
 #: 600k tets (18 s vs 61 s for CHOLMOD, 0.8 vs 2.1 GB) but every further field costs a whole
-#: CG solve (4.6 s vs 0.13 s), so it is never picked automatically.
+#: CG solve (4.6 s vs 0.13 s), so ``"auto"``
+#: picks it for a one-off field only.
 SOLVERS = ("cholmod", "superlu", "amg")
 #: Vertex count from which ``solver="auto"`` factorises with CHOLMOD (between the measured 23k,
 #: where SuperLU factorises faster, and 52k, where it is 1.8x slower and 2.7x larger).
 CHOLMOD_MIN_VERTICES = 35_000
 #: Vertex count from which ``solver="auto"`` uses AMG for a *one-off* field (``one_off=True``:
-#: one heat and one Poisson solve, as ``curvelab slice`` does). Measured (bench/bench_scale.py,
-#: fresh process per solver, setup + heat + one field): at 52k vertices (281k tets) CHOLMOD
-#: 12.6 s vs AMG 13.7 s (loaded machine), at 113k (620k tets) 54 s vs 5.3 s (idle), phi within
-#: 4e-4 mm; the crossing lies just above the first, so AMG from 60k.
-AMG_ONE_OFF_MIN_VERTICES = 60_000
+#: one heat solve, the refinement and the field, as ``curvelab slice`` does). Measured with
+#: today's AMG (:data:`AMG_THETA`), fresh process per solver, ``FieldSolver(...).field()`` CPU,
+#: the kitten, two runs each, load ~5: 97k tets (23k vertices) SuperLU 0.85 / 0.93 s vs AMG
+#: 1.20 / 1.26 s; 160k (33k) SuperLU 4.55 / 4.40, CHOLMOD 3.45 / 3.72, AMG 2.67 / 2.23 s (peak
+#: 477 / 290 / 204 MB); 281k (53k) CHOLMOD 10.9 / 11.8 vs AMG 3.3 / 4.7 s (538 vs 303 MB); phi
+#: within 3.5e-4 mm of the direct solvers'. The crossing lies between the first two: from 28k.
+AMG_ONE_OFF_MIN_VERTICES = 28_000
 #: Most refinement steps of the heat direction (module notes). Without acceleration the steps
 #: shrink about as 1/k; measured on the shared models (fraction of vertices more than 1 mm
 #: below their height / largest deficit in mean edges h, after 0, 10, 20, 30 plain steps): peer
@@ -281,12 +284,11 @@ def _pick_solver(solver: str, n_vertices: int = 0, one_off: bool = False) -> str
     if solver not in ("auto",) + SOLVERS:
         raise InputError(f"solver: expected one of auto, {', '.join(SOLVERS)}, got {solver!r}")
     if solver == "auto":
+        if one_off and n_vertices >= AMG_ONE_OFF_MIN_VERTICES and "amg" in available_solvers():
+            return "amg"  # no factorisation to amortise: CG grows about linearly
         if n_vertices < CHOLMOD_MIN_VERTICES:
             return "superlu"
-        have = available_solvers()
-        if one_off and n_vertices >= AMG_ONE_OFF_MIN_VERTICES and "amg" in have:
-            return "amg"  # no factorisation to amortise: CG grows about linearly
-        return "cholmod" if "cholmod" in have else "superlu"
+        return "cholmod" if "cholmod" in available_solvers() else "superlu"
     have = available_solvers()
     if solver not in have:
         raise InputError(f"solver: {solver!r} needs a package that is not installed")

@@ -245,14 +245,19 @@ def test_solver_choice_is_checked():
 
 
 def test_a_one_off_field_on_a_large_mesh_takes_amg():
-    from curvelab.field import AMG_ONE_OFF_MIN_VERTICES, _pick_solver
+    from curvelab.field import AMG_ONE_OFF_MIN_VERTICES, CHOLMOD_MIN_VERTICES, _pick_solver
 
     have = available_solvers()
-    factor = "cholmod" if "cholmod" in have else "superlu"
     n = AMG_ONE_OFF_MIN_VERTICES
+    factor = "cholmod" if "cholmod" in have and n >= CHOLMOD_MIN_VERTICES else "superlu"
     assert _pick_solver("auto", n, one_off=True) == ("amg" if "amg" in have else factor)
     assert _pick_solver("auto", n) == factor  # many fields (the GA): the factorisation pays
-    assert _pick_solver("auto", n - 1, one_off=True) == factor
+    big = max(n, CHOLMOD_MIN_VERTICES)
+    assert _pick_solver("auto", big) == ("cholmod" if "cholmod" in have else "superlu")
+    assert _pick_solver("auto", big, one_off=True) == (
+        "amg" if "amg" in have else _pick_solver("auto", big)
+    )
+    assert _pick_solver("auto", n - 1, one_off=True) == "superlu"  # SuperLU's range below
     assert _pick_solver("superlu", n, one_off=True) == "superlu"  # an explicit choice stands
 
 
