@@ -56,18 +56,37 @@ def face_normals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     if len(F) == 0:
         return np.zeros((0, 3)), np.zeros(0)
-    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    c = cross_rows(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     d = np.linalg.norm(c, axis=1)
     N = np.divide(c, d[:, None], out=np.zeros_like(c), where=d[:, None] > 0)
     return N, 0.5 * d
 
 
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two ``(k,3)`` float64 arrays: the same values as ``np.cross``
+    (each component ``a_i b_j - a_j b_i``, rounded the same way) without its dtype-promoting
+    copies, which cost more than the products on large arrays."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out = np.empty((len(a), 3), dtype=np.result_type(a, b))
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals ``(k,3)``; vertices with no area get ``(0,0,0)``."""
-    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]) if len(F) else np.zeros((0, 3))
-    N = np.zeros((len(V), 3))
-    for i in range(3):
-        np.add.at(N, F[:, i], c)
+    if len(F) == 0:
+        return np.zeros((len(V), 3))
+    c = cross_rows(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    # corner 0 of every face, then corner 1, then corner 2: the order of three np.add.at passes,
+    # so the same sums bit for bit (bincount: ~2x faster)
+    corners = F.T.ravel()
+    N = np.stack(
+        [np.bincount(corners, weights=np.tile(c[:, k], 3), minlength=len(V)) for k in range(3)],
+        axis=1,
+    )
     d = np.linalg.norm(N, axis=1)
     return np.divide(N, d[:, None], out=np.zeros_like(N), where=d[:, None] > 0)
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from curvelab.errors import InputError
-from curvelab.meshops import boundary_faces
+from curvelab.meshops import boundary_faces, cross_rows
 
 # Relative tolerances for degenerate elements: a triangle is degenerate when its area is at most
 # _REL_TOL * d^2 and a tet when |volume| <= _REL_TOL * d^3, d the bounding-box diagonal.  Far
@@ -301,7 +301,7 @@ class TetMesh:
 def tet_volumes(V: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Signed volumes ``(b-a) x (c-a) . (d-a) / 6`` of each tet, ``(m,)``."""
     a, b, c, d = (V[T[:, i]] for i in range(4))
-    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
+    return np.einsum("ij,ij->i", cross_rows(b - a, c - a), d - a) / 6.0
 
 
 # The six edges of a tet.

@@ -8,6 +8,7 @@ from curvelab.meshops import (
     boundary_faces,
     boundary_loops,
     boundary_vertices,
+    cross_rows,
     face_islands,
     face_normals,
     islands,
@@ -84,6 +85,23 @@ def test_normals_of_a_flat_grid():
     assert np.allclose(vertex_normals(V, F), [0, 0, 1])
     Vx = np.r_[V, [[9.0, 9.0, 9.0]]]  # an unused vertex gets a zero normal
     assert np.allclose(vertex_normals(Vx, F)[-1], 0.0)
+
+
+def test_cross_rows_and_vertex_normals_match_numpy_bit_for_bit():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(500, 3)), rng.normal(size=(500, 3)) * 1e3
+    assert np.array_equal(cross_rows(a, b), np.cross(a, b))
+    V = rng.normal(size=(60, 3))
+    F = rng.integers(0, 50, size=(200, 3))  # vertices 50..59 unused
+    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N = np.zeros((len(V), 3))
+    for i in range(3):  # the corner order the bincount must keep
+        np.add.at(N, F[:, i], c)
+    d = np.linalg.norm(N, axis=1)
+    want = np.divide(N, d[:, None], out=np.zeros_like(N), where=d[:, None] > 0)
+    assert np.array_equal(vertex_normals(V, F), want)
+    assert np.all(vertex_normals(V, F)[50:] == 0.0)
+    assert vertex_normals(V, F[:0]).shape == (60, 3)
 
 
 def cube_tets():
