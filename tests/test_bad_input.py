@@ -108,6 +108,12 @@ def test_wrong_format_garbage_stl(tmp_path):
     _fails(p, "not an STL file")
 
 
+def test_ascii_stl_with_no_facets(tmp_path):
+    p = tmp_path / "hollow.stl"
+    p.write_text("solid x\nendsolid x\n")
+    _fails(p, "no points")
+
+
 def test_wrong_format_off_header(tmp_path):
     p = tmp_path / "bad.off"
     p.write_text("PLY\n3 1 0\n")

@@ -311,6 +311,8 @@ def _index_block(data, k: int, what: str, src: str) -> np.ndarray:
 
 def _points(mesh, src: str) -> np.ndarray:
     V = np.asarray(mesh.points)
+    if V.size == 0:
+        raise InputError("no points: the file holds no mesh", src)
     if V.ndim == 2 and V.shape[1] == 2:
         raise InputError("points are 2-D; a tetrahedral mesh needs x y z", src)
     if V.ndim != 2 or V.shape[1] != 3 or V.dtype.kind not in "iuf":
