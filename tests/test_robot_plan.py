@@ -440,6 +440,12 @@ def test_cell_file_errors(tmp_path):
     f.write_text("[extruder]\ndigital_out = 9\n")
     with pytest.raises(InputError, match="digital_out"):
         load_cell(f)
+    f.write_text('[obstacles]\nbody_radius = "35"\n')  # quoted: a string, not a number
+    with pytest.raises(InputError, match="c.toml: body_radius: expected a number, got '35'"):
+        load_cell(f)
+    f.write_text("[obstacles]\nclearance = true\n")  # TOML's true is not 1 mm
+    with pytest.raises(InputError, match="obstacles.clearance: not a number"):
+        load_cell(f)
 
 
 def test_cell_file_units(tmp_path):

@@ -209,6 +209,12 @@ class Cell:
     planning: PlanOptions = field(default_factory=PlanOptions)
 
     def __post_init__(self):
+        for f in fields(self):  # a quoted number in the file is a string: say so, by key
+            v = getattr(self, f.name)
+            if f.type in ("float", "int") and (
+                isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating)
+            ):
+                raise InputError(f"{f.name}: expected a number, got {v!r}")
         if self.robot not in ROBOT_MODELS:
             raise InputError(f"robot.model: expected one of {ROBOT_MODELS}, got {self.robot!r}")
         set_ = object.__setattr__
@@ -370,6 +376,9 @@ _PLANNING_DEG = {"psi_min", "psi_max"}
 def _convert(value, conv):
     if isinstance(value, str):
         return value
+    items = value if isinstance(value, list) else [value]
+    if any(isinstance(x, bool) for x in items):
+        raise TypeError("true/false is not a number")
     out = conv(np.asarray(value, dtype=float))
     return tuple(float(x) for x in out) if out.ndim else float(out)
 
