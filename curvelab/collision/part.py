@@ -44,7 +44,8 @@ def sample_triangles(V: np.ndarray, F: np.ndarray, spacing: float):
 
 _MARGIN = 1e-3  # mm, slack of the float32 pruning tests (coordinates up to ~1000 mm)
 _PROOF_EVERY = 3  # tree levels between proof tests (speed only)
-_CHUNK = 2048  # queries per tree walk in PrintedPart.hits (bounds the memory)
+_CHUNK = 1024  # queries per tree walk in PrintedPart.hits (bounds the memory: walks of 2048
+# queries deep inside the part spent as much time in page faults as in the walk)
 
 
 class PrintedPart:

@@ -13,7 +13,7 @@ from curvelab.repair.directions import _admissible, _angle, _clamp, _rank, _unit
 
 log = logging.getLogger("curvelab.repair")
 
-_CHUNK = 1 << 16  # points per block in _margin_rows (bounds the memory)
+_CHUNK = 4096  # points per block in _depth (bounds the memory; larger blocks page-fault)
 _EPS = 1e-6  # mm, the margin of the certain-containment test over ``tolerance``
 
 
