@@ -24,7 +24,10 @@ points that changed are checked again; those that now collide or break a rule ar
 turn (nearest the smoothed direction, which their neighbours ask for), as are runs of repaired
 points that turn too fast against each other (nearest the mean direction of their neighbours
 in the run, which is tried first). This repeats until no point changes or ``max_iter``
-rounds.
+rounds. Then the held points of moves still over the bound, and those within a few moves of
+them, are let go and smoothed from where they stand; each takes its smoothed direction where
+that is free and admissible, or the farthest free one towards it (:func:`_relax`), and the
+rounds resume (checking what moved), up to :data:`RELAX_ROUNDS` times.
 
 A colliding point whose cap holds no free admissible direction is searched over the whole
 admissible set (:func:`_prove`): the sphere of directions in cells, each tested at one
