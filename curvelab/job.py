@@ -418,8 +418,10 @@ def run_job(spec: JobSpec, out, *, overwrite: bool = False, progress=None, on_st
     out = check_output_path(out)
     keys = stage_keys(spec)
     old = _old_keys(out) if out.is_dir() else {}
+    failed = None  # (stage, exception) of a stage that stopped after earlier ones finished
     with atomic_dir(out, kind=KIND, inputs=[spec.model, spec.cell], overwrite=overwrite) as tmp:
         st = _State(tmp=tmp, spec=spec, progress=progress)
+        done = []
         for stage in STAGES:
             if stage not in keys:
                 continue
@@ -428,18 +430,54 @@ def run_job(spec: JobSpec, out, *, overwrite: bool = False, progress=None, on_st
                 st.reused.append(stage)
                 status = "reused"
             else:
-                _RUNNERS[stage](st)
+                try:
+                    _RUNNERS[stage](st)
+                except (InputError, KeyboardInterrupt) as exc:
+                    if not done:
+                        raise
+                    # Keep the finished stages (a toolpath can take minutes): the folder is
+                    # written with them alone, and the next run with the same spec reuses them.
+                    _drop_outputs(tmp, stage)
+                    failed = (stage, exc)
+                    break
                 status = "done"
+            done.append(stage)
             st.timings[stage] = time.perf_counter() - t0
             if on_stage is not None:
                 on_stage(stage, status, st.timings[stage])
         numbers = _numbers(tmp)
+        if failed is not None:
+            numbers["stopped_at"] = f"{failed[0]}: {_reason(failed[1])}"
         pictures = [p for p in ("layers.png", "toolpath.png") if (tmp / p).is_file()]
         atomic_write(
             tmp / "report.md",
             report_markdown(numbers, reused=st.reused, timings=st.timings, pictures=pictures),
         )
-        job = {**stamp(KIND, FORMAT), "model": str(Path(spec.model).resolve()), "stages": keys}
+        stages = {s: keys[s] for s in done}
+        job = {**stamp(KIND, FORMAT), "model": str(Path(spec.model).resolve()), "stages": stages}
         job |= {"spec": _describe(spec), "numbers": numbers, "reused": st.reused}
         atomic_write(tmp / "job.json", json.dumps(job, indent=2, default=to_json))
+    if failed is not None:
+        stage, exc = failed
+        if isinstance(exc, KeyboardInterrupt):
+            raise exc
+        kept = ", ".join(s for s in STAGES if s in stages)
+        raise InputError(
+            f"{exc} (stage {stage}; {out} keeps {kept}, which the same plan reuses)"
+        ) from None
     return numbers
+
+
+def _reason(exc: BaseException) -> str:
+    return "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
+
+
+def _drop_outputs(tmp: Path, stage: str) -> None:
+    """Remove what a stopped stage left half-written in the job's temporary folder."""
+    names = _OUTPUTS[stage]
+    for name in (names,) if isinstance(names, str) else names:
+        p = tmp / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()

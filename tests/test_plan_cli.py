@@ -107,6 +107,35 @@ def test_a_refused_program_leaves_no_toolpath_folder(part, tmp_path, monkeypatch
     assert not out.exists() and not g.exists()
 
 
+def test_a_stage_that_fails_keeps_the_finished_ones_for_the_next_run(
+    part, tmp_path, monkeypatch, capsys
+):
+    from curvelab import pipeline
+    from curvelab.errors import InputError
+
+    real = pipeline.gcode_program
+
+    def refuse(*a, **k):
+        raise InputError("machine limits: 3 moves outside B [-120, 120] (simulated)")
+
+    monkeypatch.setattr(pipeline, "gcode_program", refuse)
+    out = tmp_path / "job"
+    assert plan(part, out, "--method", "planar") == 2
+    err = capsys.readouterr().err
+    assert "outside B" in err and "keeps run, metrics, toolpath" in err
+    assert err.strip().count("\n") == 3  # three stage lines, then the one-line error
+    job = json.loads((out / "job.json").read_text())
+    assert set(job["stages"]) == {"run", "metrics", "toolpath"}  # not gcode, not pictures
+    assert not (out / "print.gcode").exists() and not (out / "gcode.json").exists()
+    assert "stopped_at" in job["numbers"] and "outside B" in (out / "report.md").read_text()
+    monkeypatch.setattr(pipeline, "gcode_program", real)
+    assert plan(part, out, "--method", "planar") == 0
+    err = capsys.readouterr().err
+    assert "[run] reused" in err and "[toolpath] reused" in err and "[gcode] done" in err
+    assert (out / "print.gcode").is_file()
+    assert "stopped_at" not in json.loads((out / "job.json").read_text())["numbers"]
+
+
 def test_toolpath_repair_reports_in_the_summary(part, tmp_path):
     run, out = tmp_path / "run", tmp_path / "tp"
     assert main(["slice", str(part), "--method", "planar", "--out", str(run)]) == 0
