@@ -18,9 +18,10 @@ import numpy as np
 from curvelab.errors import InputError
 from curvelab.meshops import boundary_faces, cross_rows
 
-# Relative tolerances for degenerate elements: a triangle is degenerate when its area is at most
-# _REL_TOL * d^2 and a tet when |volume| <= _REL_TOL * d^3, d the bounding-box diagonal.  Far
-# above double-precision round-off (~1e-16 d^k), far below any printable element.
+# Relative tolerance for degenerate elements: a triangle is degenerate when its area is at most
+# _REL_TOL * d^2 and a tet when |volume| <= _REL_TOL * d * l^2 (l its longest edge: flat), d the
+# bounding-box diagonal. Far above double-precision round-off (~1e-16 d), far below any
+# printable element.
 _REL_TOL = 1e-12
 _TETGEN_LOCK = threading.Lock()  # without fork, TetGen runs here and changes the working folder
 
@@ -782,12 +783,28 @@ def _first_of_each_vertex_set(T: np.ndarray) -> np.ndarray:
     return keep
 
 
+def _flat_tets(V, T, vol, diag) -> np.ndarray:
+    """Tets whose fourth vertex lies within round-off of the others' plane:
+    ``|vol| <= _REL_TOL * d * l^2``, ``l`` the tet's longest edge, ``d`` the bounding-box
+    diagonal (coordinates of size ``d`` carry ~1e-16 d of round-off). Scaled by the tet's own
+    size, so a finely graded mesh's small, well-shaped tets are not flat (a TetGen mesh of a
+    54 mm supertoroid has tets of 4e-8 mm^3, 7e-4 of its median: below 1e-12 d^3)."""
+    bad = np.abs(vol) <= _REL_TOL * diag**3  # a superset: l <= d
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        P = V[T[idx]]  # (k,4,3)
+        l2 = np.max([((P[:, i] - P[:, j]) ** 2).sum(1) for i, j in _TET_EDGES], axis=0)
+        bad[idx] = np.abs(vol[idx]) <= _REL_TOL * diag * l2
+    return bad
+
+
 def validate(V, T, *, source: str = "", return_map: bool = False):
     """Check and repair a tetrahedral mesh so that it meets the :class:`TetMesh` contract.
 
     Errors (raise :class:`InputError`, one line: source, what, how many, first index):
     wrong shapes or dtypes, empty mesh, non-finite coordinates, indices out of range,
-    zero-volume tets (``|vol| <= 1e-12 * d^3``, d the bounding-box diagonal).
+    zero-volume tets (``|vol| <= 1e-12 * d * l^2``, d the bounding-box diagonal, l the tet's
+    longest edge: flat to round-off).
 
     Repairs and notes (returned as ``findings``, the mesh stays usable): inverted tets are
     re-oriented (two vertices swapped), duplicate tets (same vertex set) removed, unused
@@ -843,7 +860,7 @@ def validate(V, T, *, source: str = "", return_map: bool = False):
     findings: list[str] = []
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
     vol = tet_volumes(V, T)
-    bad = np.abs(vol) <= _REL_TOL * diag**3
+    bad = _flat_tets(V, T, vol, diag)
     if bad.all():
         raise InputError(
             f"T: all {len(T)} tetrahedra have zero volume (a flat or collapsed mesh)", src

@@ -242,6 +242,22 @@ def test_some_tets_zero_volume(tmp_path):
     assert msg == f"{p}: T: 2 tetrahedra have zero volume (first: 7)"
 
 
+def test_small_well_shaped_tets_are_not_zero_volume(tmp_path):
+    """Flat means flat to round-off for the tet's own size, not small: a 5 um tet (2e-8 mm^3,
+    below 1e-12 d^3) on a 20 mm part is kept; a big tet 1e-12 mm thick is refused."""
+    from curvelab.tetmesh import validate
+
+    V, T = box_mesh(2, 2, 2, size=(20.0, 20.0, 20.0))
+    tiny = np.array([[30, 0, 0], [30.005, 0, 0], [30, 0.005, 0], [30, 0, 0.005]])
+    V2, T2 = np.r_[V, tiny], np.r_[T, [np.arange(4) + len(V)]]
+    _, T3, notes = validate(V2, T2)
+    assert len(T3) == len(T2) and any("components" in n for n in notes)
+    flat = np.array([[30, 0, 0], [40, 0, 0], [30, 10, 0], [35, 5, 1e-12]])
+    V4, T4 = np.r_[V, flat], np.r_[T, [np.arange(4) + len(V)]]
+    with pytest.raises(InputError, match=f"T: 1 tetrahedra have zero volume \\(first: {len(T)}\\)"):
+        validate(V4, T4)
+
+
 # 12. open surface ---------------------------------------------------------------------------
 
 
