@@ -407,8 +407,9 @@ def check_surface(Vs, Fs, *, source: str = "") -> tuple[np.ndarray, np.ndarray]:
     if bad.any():
         raise InputError(
             f"surface: {int(bad.sum())} triangles have zero area "
-            f"(first: triangle {int(np.flatnonzero(bad)[0])}); remove degenerate faces, "
-            "e.g. with pymeshlab's meshing_remove_null_faces",
+            f"(first: triangle {int(np.flatnonzero(bad)[0])}); merge near-coincident vertices, "
+            "then remove degenerate faces (pymeshlab: meshing_merge_close_vertices, "
+            "meshing_remove_null_faces)",
             src,
         )
     E = np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
