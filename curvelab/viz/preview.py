@@ -11,6 +11,7 @@ print up layer by layer (toolpath) or in equal chunks of moves (G-code).
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,15 @@ def _tilt(directions, up) -> np.ndarray:
     return np.degrees(np.arccos(c))
 
 
+def _csv_columns(path: Path, cols) -> np.ndarray:
+    """``(rows, len(cols))`` floats of a CSV with a header line; a header alone gives 0 rows
+    (no collisions: not worth numpy's "no data" warning on the user's terminal)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+        a = np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, ndmin=2)
+    return a.reshape(-1, len(cols))
+
+
 def _from_toolpath_folder(folder: Path, up) -> dict:
     from curvelab.folders.toolpath import read_toolpath, toolpath_up
 
@@ -40,13 +50,12 @@ def _from_toolpath_folder(folder: Path, up) -> dict:
     marks = {}
     coll = folder / "collisions.csv"
     if coll.is_file():
-        rows = np.loadtxt(coll, delimiter=",", skiprows=1, usecols=(0,), ndmin=1)
+        rows = _csv_columns(coll, (0,)).ravel()
         idx = rows.astype(np.int64)
         marks["collision"] = tp.points[idx[(idx >= 0) & (idx < len(tp))]]
     over = folder / "overhang.csv"
     if over.is_file():
-        pts = np.loadtxt(over, delimiter=",", skiprows=1, usecols=(1, 2, 3), ndmin=2)
-        marks["overhang"] = pts.reshape(-1, 3)
+        marks["overhang"] = _csv_columns(over, (1, 2, 3)).reshape(-1, 3)
     return {
         "points": tp.points,
         "travel": np.asarray(tp.travel, bool),
