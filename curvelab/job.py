@@ -361,6 +361,8 @@ def _numbers(tmp: Path) -> dict:
     if (tmp / "metrics.json").is_file():
         tot = json.loads((tmp / "metrics.json").read_text())["totals"]
         out |= {k: tot[k] for k in ("V_O", "V_U", "VE_mm3", "S_E", "n_thickness_violations")}
+    if not (tmp / "toolpath" / "summary.json").is_file():  # the job stopped before it
+        return out
     tp = json.loads((tmp / "toolpath" / "summary.json").read_text())
     coll = tp.get("collision")
     out |= {

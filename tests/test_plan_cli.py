@@ -136,6 +136,20 @@ def test_a_stage_that_fails_keeps_the_finished_ones_for_the_next_run(
     assert "stopped_at" not in json.loads((out / "job.json").read_text())["numbers"]
 
 
+def test_an_interrupted_toolpath_keeps_the_layers_and_metrics(part, tmp_path, monkeypatch):
+    from curvelab import pipeline
+
+    def interrupt(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "plan_toolpath", interrupt)
+    out = tmp_path / "job"
+    assert plan(part, out, "--method", "planar") == 130  # the command line's "interrupted"
+    assert set(json.loads((out / "job.json").read_text())["stages"]) == {"run", "metrics"}
+    assert not (out / "toolpath").exists()
+    assert "interrupted" in (out / "report.md").read_text()
+
+
 def test_toolpath_repair_reports_in_the_summary(part, tmp_path):
     run, out = tmp_path / "run", tmp_path / "tp"
     assert main(["slice", str(part), "--method", "planar", "--out", str(run)]) == 0
