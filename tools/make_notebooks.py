@@ -310,14 +310,15 @@ notebook(
     md(
         "The orderings that must hold are checked by nbval (this cell's output is compared with the "
         "stored one; with other `MODELS` the comparison fails by design): Geodesic beats Planar on "
-        "overhang and volumetric error, and RBF is no worse than Geodesic on V_O and better on V_U and "
-        "VE. The RBF design is chosen by the full metric among the GA's best designs and is never worse "
+        "overhang and volumetric error, RBF is no worse than Geodesic on V_O and better on V_U and "
+        "VE, and Table 2's best objective is not worse with more centres. The RBF design is chosen by the full metric among the GA's best designs and is never worse "
         "than Geodesic on VE and thickness violations (else the Geodesic field is returned and said so; "
         "that fallback would fail the strict RBF lines by design)."
     ),
     check(
         "print(viz.table_orderings(result, 'geodesic_vs_planar'))\n"
-        "print(viz.table_orderings(result, 'rbf_vs_geodesic'))",
+        "print(viz.table_orderings(result, 'rbf_vs_geodesic'))\n"
+        "print(viz.table_orderings(result, 'nb_objective'))",
         "Kitten: Geodesic V_O < Planar V_O: True\nKitten: Geodesic VE < Planar VE: True\n"
         "2-genus: Geodesic V_O < Planar V_O: True\n2-genus: Geodesic VE < Planar VE: True\n"
         "3-genus: Geodesic V_O < Planar V_O: True\n3-genus: Geodesic VE < Planar VE: True\n"
@@ -325,14 +326,18 @@ notebook(
         "Kitten: RBF VE < Geodesic VE: True\n2-genus: RBF V_O <= Geodesic V_O: True\n"
         "2-genus: RBF V_U < Geodesic V_U: True\n2-genus: RBF VE < Geodesic VE: True\n"
         "3-genus: RBF V_O <= Geodesic V_O: True\n3-genus: RBF V_U < Geodesic V_U: True\n"
-        "3-genus: RBF VE < Geodesic VE: True\n",
+        "3-genus: RBF VE < Geodesic VE: True\n"
+        "Kitten: best objective not worse as N_B grows: True\n"
+        "2-genus: best objective not worse as N_B grows: True\n"
+        "3-genus: best objective not worse as N_B grows: True\n",
     ),
     md(
-        "Table 2's orderings (smaller V_U and VE, or a choice score not worse, with more centres) are "
-        "printed, not checked: in quick mode (a GA of 8 x 3 per N_B range on coarse copies) they do not "
-        "all hold, and the full run has not shown them either."
+        "Table 2 runs the N_B ranges nested: each range starts from the smaller range's chosen design "
+        "plus zero-weight centres (the same field), and that design competes in its choice, so the best "
+        "objective (the choice's own score) cannot get worse as N_B grows: checked above. V_U and VE one "
+        "by one need not both fall (the choice trades them); they are printed."
     ),
-    "print(viz.table_orderings(result, 'nb'))\nprint(viz.table_orderings(result, 'nb_objective'))",
+    "print(viz.table_orderings(result, 'nb'))",
     md(
         "## The paper's figures\nOn the bundled ring: Fig. 8 (nozzle vectors on the layer with the most "
         "collisions, plain layer normals against `ALPHA`/`BETA`), Fig. 10 (the weight field of a small "

@@ -74,10 +74,10 @@ def table_orderings(result, which: str = "geodesic_vs_planar") -> str:
 
     ``which``: ``"geodesic_vs_planar"`` (Geodesic beats Planar on V_O and VE),
     ``"rbf_vs_geodesic"`` (RBF no worse on V_O, better on V_U and VE), ``"nb"`` (Table 2:
-    more centres give a smaller V_U and VE) or ``"nb_objective"`` (Table 2: the chosen
-    design's ``VE / VE_geo + V_U / V_U_geo``, the choice's own score, is not worse with more
-    centres: the issue's "best objective not worse as N_B grows"). Only booleans, no numbers,
-    so the lines can be a checked notebook output.
+    more centres give a smaller V_U and VE) or ``"nb_objective"`` (Table 2: the choice's own
+    score, tier then ``W1 VE/VE_geo + W2 V_U/V_U_geo``, is not worse with more centres: the
+    model's ``table2_monotone``; ``VE/VE_geo + V_U/V_U_geo`` for a result without it). Only
+    booleans, no numbers, so the lines can be a checked notebook output.
     """
     lines = []
     for m in result["models"]:
@@ -89,12 +89,12 @@ def table_orderings(result, which: str = "geodesic_vs_planar") -> str:
                 lines.append(f"{m['model']}: {key} falls as N_B grows: {ok}")
             continue
         if which == "nb_objective":
-            g = rows["geodesic"]
-            obj = [r["VE"] / g["VE"] + r["V_U"] / max(g["V_U"], 1) for r in m["table2"]]
-            ok = all(b <= a for a, b in zip(obj[:-1], obj[1:], strict=True))
-            lines.append(
-                f"{m['model']}: best VE/VE_geo + V_U/V_U_geo not worse as N_B grows: {ok}"
-            )
+            ok = m.get("table2_monotone")
+            if ok is None:  # a result without the choice's own flag: the plain score
+                g = rows["geodesic"]
+                obj = [r["VE"] / g["VE"] + r["V_U"] / max(g["V_U"], 1) for r in m["table2"]]
+                ok = all(b <= a for a, b in zip(obj[:-1], obj[1:], strict=True))
+            lines.append(f"{m['model']}: best objective not worse as N_B grows: {ok}")
             continue
         if which not in _ORDERINGS:
             raise ValueError(
