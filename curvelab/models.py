@@ -29,7 +29,7 @@ isotropically (pymeshlab), projected back onto ``sdf = 0``, then cut by the plan
 triangles are split exactly at the plane, the points of the cut are moved onto the crease curve
 ``sdf(x, y, 0) = 0`` and the footprint is filled with a quality planar triangulation (Triangle,
 through ``igl.triangle``), so the base is one flat face bounded by a sharp crease. TetGen
-(:func:`curvelab.tetmesh.tetrahedralize`) fills the closed surface.
+(:func:`curvelab.mesher.tetrahedralize`) fills the closed surface.
 """
 
 from __future__ import annotations
@@ -42,7 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from curvelab.errors import InputError
-from curvelab.tetmesh import TetMesh, tetrahedralize
+from curvelab.mesher import tetrahedralize
+from curvelab.tetmesh import TetMesh
 
 __all__ = [
     "Shape",

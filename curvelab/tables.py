@@ -171,7 +171,8 @@ def table_config(quick: bool, **kw) -> TableConfig:
 def _decimated_tets(V, F, *, faces: int, tets: int, up, scale_rec: float, source: str):
     import pymeshlab
 
-    from curvelab.tetmesh import tetrahedralize, validate
+    from curvelab.mesher import tetrahedralize
+    from curvelab.tetmesh import validate
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(np.asarray(V, float), np.asarray(F, np.int32)))

@@ -12,18 +12,16 @@ from pathlib import Path
 import numpy as np
 
 from curvelab.errors import InputError
+from curvelab.mesher import MESHERS, tetrahedralize, tetrahedralize_robust
 from curvelab.tetmesh import (
     MAX_COORD_MM,
     MAX_TARGET_TETS,
-    MESHERS,
     MIN_EXTENT_MM,
     TetMesh,
     check_face_indices,
     check_scale,
     check_target_tets,
     parse_up,
-    tetrahedralize,
-    tetrahedralize_robust,
     validate,
 )
 
