@@ -179,6 +179,22 @@ def test_a_point_in_a_narrow_slot_is_infeasible_not_repaired():
     assert len(wide.infeasible) == 0 and wide.hits_after == 0
 
 
+def test_an_infeasible_point_beyond_the_tilt_limit_is_turned_onto_it():
+    """It collides whatever it takes, but the machine must reach it: the G-code refuses a
+    direction past its B travel (the slot's bottom leaning 150 deg from up, limit 120)."""
+    tp = slot(3.0)
+    bottom = np.flatnonzero(tp.layer == 100)
+    a = math.radians(150.0)
+    D = np.array(tp.directions, float)
+    D[bottom] = [math.sin(a), 0.0, math.cos(a)]
+    res = repair_orientation(tp_with(tp, D), Nozzle(), platform=False)
+    stuck = np.union1d(res.infeasible, res.unproved)
+    assert len(stuck) >= len(bottom) // 2 and set(stuck.tolist()) <= set(bottom.tolist())
+    tilt = np.degrees(_angle(res.directions, np.array([0, 0, 1.0])))
+    assert tilt[stuck].max() <= 120 + 1e-6 and tilt[stuck].min() >= 120 - 1e-6  # on the limit
+    assert np.allclose(res.directions[stuck, 1], 0.0)  # turned in its own plane, towards up
+
+
 def test_the_tilt_limit_is_respected():
     tp = wall_then_floor(60.0)
     res = repair_orientation(tp, SLIM, platform=False, tilt_limit_deg=50.0)

@@ -653,6 +653,14 @@ def repair_orientation(
                 infeasible[h[proof]] = True
                 on_platform[h[proof]] = plat[proof]
                 unproved[h[~ok & ~proof]] = True
+                # no free admissible direction: the point collides whichever it takes, but the
+                # machine must still reach it (a tilted torus's G-code was refused at B 164 deg):
+                # one beyond the tilt limit is turned onto the limit, towards up
+                stuck = h[~ok]
+                D[stuck] = _clamp(
+                    D[stuck], np.broadcast_to(up, (len(stuck), 3)),
+                    np.full(len(stuck), params["tilt"]),
+                )  # fmt: skip
             got = bad[~none]
             found[~none] = _refine(
                 part, nozzle, tp, got, found[~none], targets[~none], up, OUT[got], params,
