@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from curvelab.io import read_surface
-from curvelab.tetmesh import tet_volumes, tetrahedralize, tetrahedralize_robust
+from curvelab.mesher import tetrahedralize, tetrahedralize_robust
+from curvelab.tetmesh import tet_volumes
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 MODELS = (("kitten_nf20k.off", 46.0792), ("3holes_genus3.off", 100.0), ("eight_genus2.off", 100.0))

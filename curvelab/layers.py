@@ -13,6 +13,7 @@ import numpy as np
 
 from curvelab.errors import InputError
 from curvelab.meshops import (
+    _TET_EDGES,
     boundary_loops,
     mesh_edge_ids,
     tet_edge_ids,
@@ -68,7 +69,7 @@ class Layer:
 
 __all__ += ["layer_values", "extract_isosurface", "slice_field"]
 
-_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+_EDGES = _TET_EDGES  # the local edge ids of the case table and of tet_edge_ids
 _EDGE_ID = {tuple(e): i for i, e in enumerate(_EDGES.tolist())}
 
 
@@ -115,9 +116,6 @@ def layer_values(phi: np.ndarray, layer_height: float, first: float | None = Non
         raise InputError(f"first layer at {first} lies above the field's maximum {top:.4g}")
     n = int(np.floor((top - first) / layer_height + 1e-9)) + 1
     return first + layer_height * np.arange(n)
-
-
-_tet_edge_ids = tet_edge_ids  # the per-tet edge ids in the order of ``_EDGES``
 
 
 def _edge_points(V, E, phi, values):
@@ -190,7 +188,7 @@ def _march(V, T, phi, values, TE=None, grad=None, E=None, pairs=MARCH_PAIRS):
     """
     values = np.asarray(values, dtype=float)
     if TE is None or E is None:
-        E, TE = _tet_edge_ids(T)
+        E, TE = tet_edge_ids(T)
     P, p_start, k_lo, c_start, pos, s_pos = _edge_points(V, E, phi, values)
     pt = phi[T]
     lo = np.searchsorted(values, pt.min(axis=1), side="right")  # first k with value > min

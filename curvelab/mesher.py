@@ -1,7 +1,7 @@
 """Filling a closed triangle surface with tetrahedra: TetGen (conforming, the default; run in a
-forked child so a crash or a hang in the C++ cannot take the session down) and fTetWild
-(``pytetwild``, for broken surfaces). The meshes go through :func:`curvelab.tetmesh.validate`
-like any other input.
+forked child, so that a crash in it cannot take the caller down) and fTetWild (``pytetwild``,
+for broken surfaces). :func:`curvelab.io.load_model` validates what they give
+(:func:`curvelab.tetmesh.validate`) like any other input.
 """
 
 from __future__ import annotations

@@ -276,7 +276,7 @@ def boundary_faces(T: np.ndarray, *, with_tets: bool = False):
     return F[one]
 
 
-_TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+_TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])  # a tet's six edges
 
 
 def tet_edge_ids(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from curvelab.errors import InputError
-from curvelab.meshops import boundary_faces, cross_rows
+from curvelab.meshops import _TET_EDGES, boundary_faces, cross_rows
 
 # Relative tolerance for degenerate elements: a triangle is degenerate when its area is at most
 # _REL_TOL * d^2 and a tet when |volume| <= _REL_TOL * d * l^2 (l its longest edge: flat), d the
@@ -298,10 +298,6 @@ def tet_volumes(V: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Signed volumes ``(b-a) x (c-a) . (d-a) / 6`` of each tet, ``(m,)``."""
     a, b, c, d = (V[T[:, i]] for i in range(4))
     return np.einsum("ij,ij->i", cross_rows(b - a, c - a), d - a) / 6.0
-
-
-# The six edges of a tet.
-_TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 
 
 def tet_edges(T: np.ndarray) -> np.ndarray:
@@ -609,16 +605,3 @@ def validate(V, T, *, source: str = "", return_map: bool = False):
     if return_map:
         return V, T, findings, vmap
     return V, T, findings
-
-
-_MESHER_NAMES = ("MESHERS", "tetrahedralize", "tetrahedralize_robust")
-
-
-def __getattr__(name):
-    """The meshers live in :mod:`curvelab.mesher` (they use the checks above); their names stay
-    importable from here, loaded on first use (an import at the top would be circular)."""
-    if name in _MESHER_NAMES:
-        from curvelab import mesher
-
-        return getattr(mesher, name)
-    raise AttributeError(f"module 'curvelab.tetmesh' has no attribute {name!r}")

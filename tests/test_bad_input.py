@@ -568,7 +568,7 @@ def test_target_tets_limit(tmp_path):
 
 
 def test_max_volume_bounded_by_the_tet_limit():
-    from curvelab.tetmesh import tetrahedralize
+    from curvelab.mesher import tetrahedralize
 
     with pytest.raises(InputError, match=r"max_volume: 1e-09 would need about 1e\+09 tetrahedra"):
         tetrahedralize(CUBE_V, CUBE_F, max_volume=1e-9)

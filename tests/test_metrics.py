@@ -416,7 +416,7 @@ def test_overhang_sphere_area():
     # (within 2 %, measured 0.3 %: vertex areas straddle the 135 deg circle).
     import igl
 
-    from curvelab.tetmesh import tetrahedralize
+    from curvelab.mesher import tetrahedralize
 
     V, F = igl.icosphere(4) if hasattr(igl, "icosphere") else _icosphere(4)
     V = 10.0 * V / np.linalg.norm(V, axis=1, keepdims=True)

@@ -7,6 +7,7 @@ import pytest
 
 from conftest import CUBE_F, CUBE_V, box_mesh
 from curvelab.errors import InputError
+from curvelab.mesher import tetrahedralize
 from curvelab.tetmesh import (
     TetMesh,
     boundary_faces,
@@ -14,7 +15,6 @@ from curvelab.tetmesh import (
     find_base,
     parse_up,
     tet_volumes,
-    tetrahedralize,
     validate,
 )
 
@@ -263,7 +263,8 @@ def _two_cubes(offset):
 
 def test_ftetwild_fills_a_self_intersecting_surface_tetgen_refuses(tmp_path, monkeypatch):
     from curvelab.io import write_surface
-    from curvelab.tetmesh import tet_volumes, tetrahedralize, tetrahedralize_robust
+    from curvelab.mesher import tetrahedralize_robust
+    from curvelab.tetmesh import tet_volumes
 
     V, F = _two_cubes([5.0, 5.0, 5.0])  # overlapping: union volume 2000 - 125 mm^3
     with pytest.raises(InputError, match="--mesher ftetwild"):
@@ -285,7 +286,6 @@ def test_ftetwild_fills_a_self_intersecting_surface_tetgen_refuses(tmp_path, mon
 
 def test_broken_surface_errors_name_ftetwild():
     from conftest import CUBE_F, CUBE_V
-    from curvelab.tetmesh import tetrahedralize
 
     with pytest.raises(InputError, match="surface is open.*--mesher ftetwild"):
         tetrahedralize(CUBE_V, CUBE_F[:-1])

@@ -263,7 +263,8 @@ def test_writers_round_trip():
 
 
 def _frustum_mesh(r_bottom, r_top, height, n=24):
-    from curvelab.tetmesh import TetMesh, tetrahedralize
+    from curvelab.mesher import tetrahedralize
+    from curvelab.tetmesh import TetMesh
 
     t = np.arange(n) * 2 * np.pi / n
     bot = np.c_[r_bottom * np.cos(t), r_bottom * np.sin(t), np.zeros(n)]
