@@ -128,41 +128,22 @@ def _gradient_matrix(g: np.ndarray, T: np.ndarray, n: int) -> sp.csr_matrix:
 
 
 def _weighted_rows(G: sp.csr_matrix, w: np.ndarray) -> sp.csr_matrix:
-    """``diag(w) G`` in CSR form on ``G``'s own index arrays (shared, not copied); the entries
-    are the products of :func:`_weighted_transpose`, bit for bit."""
+    """``diag(w) G`` in CSR form on ``G``'s own index arrays (shared, not copied): each entry one
+    product, so its transpose holds the very arrays of ``G.T.multiply(w[None, :]).tocsr()``
+    (scipy's broadcasting path: 0.31 vs 0.019 s CPU at the kitten's 97k tets)."""
     data = np.repeat(w, np.diff(G.indptr))
     data *= G.data
     return sp.csr_matrix((data, G.indices, G.indptr), shape=G.shape)
 
 
-def _weighted_transpose(G: sp.csr_matrix, w: np.ndarray) -> sp.csr_matrix:
-    """``G^T diag(w)`` in CSR form: G's rows scaled by ``w``, then transposed. The same arrays,
-    bit for bit, as ``G.T.multiply(w[None, :]).tocsr()`` (each entry one product), which takes
-    16x as long on the kitten (0.31 vs 0.019 s CPU at 97k tets: scipy's broadcasting path)."""
-    Gw = sp.csr_matrix(
-        (G.data * np.repeat(w, np.diff(G.indptr)), G.indices, G.indptr), shape=G.shape
-    )
-    return Gw.T.tocsr()
-
-
-def _stiffness(g: np.ndarray, vol: np.ndarray, T: np.ndarray, n: int, edges=None) -> sp.csc_matrix:
-    """Cotangent stiffness ``L = G^T W G (n, n)`` assembled from the element matrices.
-
-    ``edges``: the mesh's :func:`~curvelab.meshops.tet_edge_ids` (computed when missing). Each
-    tet adds ``vol g_i . g_j`` to its six edges and ``vol |g_i|^2`` to its four vertices (two
-    bincounts); the matrix is then laid out directly on the edge pattern (:func:`_edge_matrix`)
-    instead of 16 COO entries per tet converted to CSC. At 620k tets the old assembly took 5.8 s
-    (cProfile: 1.6 s its own, 3.5 s the conversion, mostly fresh pages: on the shared VM a
-    process's first GiB of fresh pages took 7.4 s of system time in a test), the sums and the
-    layout 0.23 s CPU, plus 0.3 s for the edge ids the layers used to compute anyway.
-    """
-    off, diag = _edge_sums(g, vol, T, n, edges)
-    E = (tet_edge_ids(T) if edges is None else edges)[0]
-    return _edge_matrix(E, off, diag, n)[0]
-
-
 def _edge_sums(g, vol, T, n, edges=None) -> tuple[np.ndarray, np.ndarray]:
-    """Summed element entries: ``off (e,)`` per mesh edge and ``diag (n,)`` per vertex."""
+    """The cotangent stiffness ``L = G^T W G`` summed per entry: ``off (e,)`` per mesh edge
+    (``edges``: the mesh's :func:`~curvelab.meshops.tet_edge_ids`, computed when missing) and
+    ``diag (n,)`` per vertex. Each tet adds ``vol g_i . g_j`` to its six edges and ``vol |g_i|^2``
+    to its four vertices (two bincounts); :func:`_edge_matrix` lays the matrix out on the edge
+    pattern. At 620k tets, 16 COO entries per tet converted to CSC took 5.8 s (cProfile: 1.6 s
+    its own, 3.5 s the conversion, mostly fresh pages on the shared VM); the sums and the layout
+    take 0.23 s CPU, plus 0.3 s for the edge ids the layers use anyway."""
     E, TE = tet_edge_ids(T) if edges is None else edges
     pair = np.empty((len(T), 6))
     for k, (i, j) in enumerate(_TET_EDGES):
@@ -209,18 +190,6 @@ def _edge_matrix(
     M = sp.csc_matrix((data, indices, indptr), shape=(n, n))
     M.has_canonical_format = True
     return M, dpos
-
-
-def _mean_edge_length_of_pattern(V: np.ndarray, L: sp.csc_matrix) -> float:
-    """Mean edge length from the stiffness pattern: the entries above the diagonal of ``L``
-    are the unique edges (assembly keeps every vertex pair of a tet, zero cotan weights too),
-    so no sort is needed."""
-    col = np.repeat(np.arange(L.shape[1]), np.diff(L.indptr))
-    row = L.indices
-    up = row < col
-    if not up.any():
-        return 0.0
-    return float(np.linalg.norm(V[row[up]] - V[col[up]], axis=1).mean())
 
 
 #: Linear solvers for the two SPD systems. ``solver="auto"``: SciPy's SuperLU below

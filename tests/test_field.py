@@ -179,12 +179,9 @@ def test_the_heat_direction_alone_falls_below_height_on_the_kitten(kitten):
 
 def test_stiffness_is_the_product_of_the_operators():
     # L is assembled from element matrices; it must be G^T W G (its definition) to round-off
-    from curvelab.field import _barycentric_gradients, _stiffness
-
     V, T = box_mesh(3, 4, 5, jitter=0.3)
     G, vol = gradient_operator(V, T)
-    g, vol2 = _barycentric_gradients(V, T)
-    L = _stiffness(g, vol2, T, len(V))
+    L = FieldSolver(TetMesh(V, T), [0]).L
     W = sp.diags(np.repeat(vol, 3))
     ref = (G.T @ W @ G).toarray()
     np.testing.assert_allclose(L.toarray(), ref, atol=1e-13 * np.abs(ref).max())
@@ -194,13 +191,13 @@ def test_stiffness_is_the_product_of_the_operators():
 def test_divergence_operator_is_the_broadcast_product_bit_for_bit():
     # FieldSolver.GtW is built by scaling G's rows; it must hold the very arrays of
     # G^T diag(w) as scipy's broadcasting multiply gives them (the optimiser's fields rely on it)
-    from curvelab.field import _weighted_transpose
+    from curvelab.field import _weighted_rows
 
     V, T = box_mesh(4, 3, 5, jitter=0.3)
     G, vol = gradient_operator(V, T)
     w = np.repeat(vol, 3)
     ref = G.T.multiply(w[None, :]).tocsr()
-    got = _weighted_transpose(G, w)
+    got = _weighted_rows(G, w).T.tocsr()
     assert got.shape == ref.shape and got.nnz == ref.nnz > 0
     for a, b in ((got.indptr, ref.indptr), (got.indices, ref.indices), (got.data, ref.data)):
         assert np.array_equal(a, b)
@@ -294,14 +291,13 @@ def test_kitten_field_is_the_same_with_every_solver(kitten):
 
 
 def test_heat_step_uses_the_tetmesh_mean_edge_length():
-    # t is computed from the stiffness pattern (no sort); it must be the same mean edge length
-    from curvelab.field import _mean_edge_length_of_pattern
+    # t comes from the mesh's mean edge length (the same edges as L's pattern)
     from curvelab.tetmesh import mean_edge_length as reference
 
     for jitter in (0.0, 0.3):  # a regular box has edges of zero cotan weight: kept in L
         V, T = box_mesh(3, 4, 2, jitter=jitter)
         solver = FieldSolver(TetMesh(V, T), [0])
-        h = _mean_edge_length_of_pattern(V, solver.L)
+        h = solver._mean_edge()
         assert h == pytest.approx(reference(V, T), rel=1e-14)
     assert solver.t == pytest.approx(
         max(2.0 * reference(V, T), solver.mesh.bbox_diagonal() / 30.0) ** 2, rel=1e-13
