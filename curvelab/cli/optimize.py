@@ -264,11 +264,13 @@ def cmd_tables(args) -> int:
     where = {"kind": "tables", "overwrite": args.overwrite}
     if args.out:
         check_output(args.out, **where)
-    budget = {"pop_size": args.pop, "n_gen": args.gens, "rerank": args.rerank}
-    for flag, v in (("--pop", args.pop), ("--gens", args.gens), ("--rerank", args.rerank)):
-        if v is not None and v < (0 if flag == "--rerank" else 1):
-            raise InputError(f"{flag}: must be >= {0 if flag == '--rerank' else 1}, got {v}")
-    budget = {k: v for k, v in budget.items() if v is not None}
+    budget = {}
+    for key, flag, v, lo in (("pop_size", "--pop", args.pop, 1), ("n_gen", "--gens", args.gens, 1),
+                             ("rerank", "--rerank", args.rerank, 0)):  # fmt: skip
+        if v is not None:
+            if v < lo:
+                raise InputError(f"{flag}: must be >= {lo}, got {v}")
+            budget[key] = v
     result = run_tables(names, quick=args.quick, workers=args.workers, data=args.data, **budget)
     md = to_markdown(result)
     if args.out:

@@ -100,7 +100,7 @@ def _summary_extra(run, *, workers: int, dask) -> dict:
             "full_stage": asdict(run.refine) if run.refine is not None else None,
             "rerank_alone": _rerank_alone(run),
             "moved_by_full_stage": run.moved,
-            "thickness_response": getattr(run, "response", None),
+            "thickness_response": run.response,
             "surrogate": surrogate_check(run.choice.candidates),
             "N_B": run.design.n_centres,
         },

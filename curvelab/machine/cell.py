@@ -211,7 +211,7 @@ class Cell:
     def __post_init__(self):
         for f in fields(self):  # a quoted number in the file is a string: say so, by key
             v = getattr(self, f.name)
-            if f.type in ("float", "int") and (
+            if f.type in (float, int, "float", "int") and (
                 isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating)
             ):
                 raise InputError(f"{f.name}: expected a number, got {v!r}")

@@ -15,7 +15,7 @@ import numpy as np
 
 from curvelab.errors import InputError
 from curvelab.layers import Layer
-from curvelab.meshops import face_islands, tet_gradient
+from curvelab.meshops import face_islands, face_normals, tet_gradient
 from curvelab.metrics.curvature import curvedness, high_risk, principal_curvatures, shape_index
 from curvelab.metrics.overhang import Overhang, overhang
 from curvelab.metrics.params import MetricParams
@@ -172,7 +172,7 @@ def _vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """A third of the incident triangle areas per vertex, mm^2."""
     if not len(F):
         return np.zeros(len(V))
-    a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    a = face_normals(V, F)[1]
     # corner 0 of every face, then corner 1, then 2: the order of three np.add.at passes
     return np.bincount(F.T.ravel(), weights=np.tile(a / 3.0, 3), minlength=len(V))
 

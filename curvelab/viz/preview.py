@@ -55,7 +55,7 @@ def _from_toolpath_folder(folder: Path, up) -> dict:
         marks["collision"] = tp.points[idx[(idx >= 0) & (idx < len(tp))]]
     over = folder / "overhang.csv"
     if over.is_file():
-        marks["overhang"] = _csv_columns(over, (1, 2, 3)).reshape(-1, 3)
+        marks["overhang"] = _csv_columns(over, (1, 2, 3))
     return {
         "points": tp.points,
         "travel": np.asarray(tp.travel, bool),
