@@ -253,17 +253,23 @@ def _atomic_path(path) -> Iterator[Path]:
         raise
 
 
-def atomic_write(path, data: bytes | str) -> Path:
+def atomic_write(path, data: bytes | str | list[bytes]) -> Path:
     """Write ``data`` to ``path`` through a temporary file and :func:`os.replace`.
 
-    ``str`` is written as UTF-8. The folder must exist. Returns ``Path(path)``.
+    ``str`` is written as UTF-8; a list of byte pieces is written piece by piece (a large file
+    is then never held twice). The folder must exist. Returns ``Path(path)``.
     Raises :class:`InputError` when the folder does not exist or cannot be written.
     """
+    _bytes = bytes | bytearray | memoryview
     if isinstance(data, str):
-        data = data.encode("utf-8")
-    elif not isinstance(data, bytes | bytearray | memoryview):
-        raise InputError(f"atomic_write: data must be bytes or str, got {type(data).__name__}")
+        data = [data.encode("utf-8")]
+    elif isinstance(data, _bytes):
+        data = [data]
+    elif not (isinstance(data, list) and all(isinstance(d, _bytes) for d in data)):
+        raise InputError(
+            f"atomic_write: data must be bytes, str or a list of bytes, got {type(data).__name__}"
+        )
     with _atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            f.write(data)
+            f.writelines(data)
     return Path(path)

@@ -1,6 +1,7 @@
 """The command line: run folders, one-line errors with exit status 2, nothing partial left."""
 
 import json
+import platform
 
 import numpy as np
 import pytest
@@ -271,3 +272,11 @@ def test_up_minus_z_as_the_help_writes_it(tmp_path, capsys):
     argv = ["slice", str(tmp_path / "m.tet"), "--up", "-z", "--method", "planar"]
     assert main([*argv, "--out", str(tmp_path / "r")]) == 0
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["model"]["up"] == [0, 0, -1]
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_command_line_keeps_freed_buffers_for_reuse():
+    # glibc takes both settings; it refuses (returns 0 for) an mmap threshold above 32 MB
+    from curvelab.cli import _reuse_freed_memory
+
+    assert _reuse_freed_memory() is True

@@ -332,8 +332,12 @@ def test_atomic_write_replaces_and_leaves_nothing_else(tmp_path):
     assert p.read_bytes() == b"new"
     assert [x.name for x in tmp_path.iterdir()] == ["s.json"]
     assert oct(p.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
-    with pytest.raises(InputError, match="bytes or str"):
-        atomic_write(p, 3)
+    atomic_write(p, [b"ne", memoryview(b"west")])  # pieces are written in order
+    assert p.read_bytes() == b"newest"
+    for bad in (3, [b"a", "b"]):
+        with pytest.raises(InputError, match="bytes, str or a list of bytes"):
+            atomic_write(p, bad)
+    assert p.read_bytes() == b"newest"
 
 
 def _umask():

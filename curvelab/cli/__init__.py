@@ -47,7 +47,28 @@ def _terminate(signum, frame):
     raise SystemExit(128 + signum)
 
 
+def _reuse_freed_memory() -> bool:
+    """Ask glibc to keep freed buffers up to 32 MB (and 1 GB of free heap top) for reuse.
+
+    By default a freed numpy buffer over 128 KB goes back to the kernel and the next one is
+    faulted in again page by page; a 600k-tet slice spends 4-9 s of its ~20 s in the kernel
+    that way on the 2-core VM. With the buffers reused the median went 19.9 -> 17.8 s (3 runs
+    each, same machine). A no-op where glibc's ``mallopt`` is missing. True when both are set.
+    """
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's <malloc.h>
+    ok = mallopt(M_MMAP_THRESHOLD, 32 << 20)  # glibc's largest allowed value; 0 = refused
+    return bool(ok) and bool(mallopt(M_TRIM_THRESHOLD, 1 << 30))
+
+
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # the real command line, not a test calling main() in-process
+        _reuse_freed_memory()
     for sig in (signal.SIGTERM, signal.SIGHUP):
         try:
             signal.signal(sig, _terminate)

@@ -175,7 +175,21 @@ def write_field_vtu(
     return atomic_write(path, "".join(out))
 
 
-def _data_array(name: str | None, a: np.ndarray, binary: bool, indent: str) -> str:
+_INT32_MAX = np.iinfo(np.int32).max
+
+
+def _index_array(a: np.ndarray) -> np.ndarray:
+    """Connectivity and offsets as Int32 where every value fits (half the bytes to write)."""
+    a = np.asarray(a)
+    if a.dtype.kind in "iu" and (a.size == 0 or (a.min() >= 0 and a.max() <= _INT32_MAX)):
+        return a.astype(np.int32)
+    return a
+
+
+def _data_array(name: str | None, a: np.ndarray, binary: bool, indent: str) -> list[bytes]:
+    """One VTK XML ``DataArray`` as byte pieces. Binary is inline base64 of a UInt64 size header
+    and the little-endian values, encoded from one buffer: a layer stack of 800k vertices is
+    written without the five copies a str round trip makes."""
     a = np.ascontiguousarray(a)
     if a.dtype.kind == "f" and a.dtype.itemsize not in (4, 8):
         a = a.astype(np.float64)
@@ -187,14 +201,62 @@ def _data_array(name: str | None, a: np.ndarray, binary: bool, indent: str) -> s
         attrs += f" Name={quoteattr(name)}"
     attrs += f' NumberOfComponents="{ncomp}"'
     if binary:
-        raw = a.tobytes()
-        body = base64.b64encode(np.uint64(len(raw)).tobytes() + raw).decode("ascii")
-        return f'{indent}<DataArray {attrs} format="binary">{body}</DataArray>\n'
+        buf = np.empty(8 + a.nbytes, np.uint8)
+        buf[:8] = np.frombuffer(np.uint64(a.nbytes).astype("<u8").tobytes(), np.uint8)
+        buf[8:] = a.reshape(-1).view(np.uint8)
+        head = f'{indent}<DataArray {attrs} format="binary">'.encode()
+        return [head, base64.b64encode(buf), b"</DataArray>\n"]
     if a.dtype.kind == "f":
         body = " ".join(repr(float(x)) for x in a.ravel().tolist())
     else:
         body = " ".join(str(int(x)) for x in a.ravel().tolist())
-    return f'{indent}<DataArray {attrs} format="ascii">{body}</DataArray>\n'
+    return [f'{indent}<DataArray {attrs} format="ascii">{body}</DataArray>\n'.encode()]
+
+
+def _polydata_pieces(
+    V,
+    *,
+    polys=None,
+    lines=None,
+    point_data: dict | None = None,
+    cell_data: dict | None = None,
+    point_attributes: str = "",
+    binary: bool = True,
+) -> list[bytes]:
+    ind = "        "
+    n_polys = 0 if polys is None else len(polys)
+    n_lines = 0 if lines is None else len(lines[1])
+    out = [
+        b'<?xml version="1.0"?>\n',
+        b'<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n',
+        b"  <PolyData>\n",
+        f'    <Piece NumberOfPoints="{len(V)}" NumberOfVerts="0" NumberOfLines="{n_lines}" '
+        f'NumberOfStrips="0" NumberOfPolys="{n_polys}">\n'.encode(),
+        b"      <Points>\n",
+        *_data_array("Points", V, binary, ind),
+        b"      </Points>\n",
+    ]
+    if lines is not None:
+        conn, offs = lines
+        out += [b"      <Lines>\n", *_data_array("connectivity", _index_array(conn), binary, ind)]
+        out += [*_data_array("offsets", _index_array(offs), binary, ind), b"      </Lines>\n"]
+    if polys is not None:
+        offs = np.arange(3, 3 * n_polys + 1, 3, dtype=np.int64)
+        conn = _index_array(np.asarray(polys).reshape(-1))
+        out += [b"      <Polys>\n", *_data_array("connectivity", conn, binary, ind)]
+        out += [*_data_array("offsets", _index_array(offs), binary, ind), b"      </Polys>\n"]
+    for tag, data in (("PointData", point_data), ("CellData", cell_data)):
+        if data:
+            attr = f" {point_attributes}" if tag == "PointData" and point_attributes else ""
+            normals = data.get("Normals")
+            if not attr and normals is not None and normals.ndim == 2:
+                attr = ' Normals="Normals"'
+            out.append(f"      <{tag}{attr}>\n".encode())
+            for k, v in data.items():
+                out += _data_array(k, v, binary, ind)
+            out.append(f"      </{tag}>\n".encode())
+    out += [b"    </Piece>\n", b"  </PolyData>\n", b"</VTKFile>\n"]
+    return out
 
 
 def polydata_xml(
@@ -213,39 +275,18 @@ def polydata_xml(
     ``point_attributes``: the PointData tag's attributes (e.g. ``'Vectors="direction"'``); by
     default a 3-component ``Normals`` array is marked as the normals (ParaView shading).
     Binary arrays are inline base64 with a UInt64 size header; ParaView and VTK read both forms.
+    Connectivity and offsets are Int32 where they fit.
     """
-    ind = "        "
-    n_polys = 0 if polys is None else len(polys)
-    n_lines = 0 if lines is None else len(lines[1])
-    out = [
-        '<?xml version="1.0"?>\n',
-        '<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n',
-        "  <PolyData>\n",
-        f'    <Piece NumberOfPoints="{len(V)}" NumberOfVerts="0" NumberOfLines="{n_lines}" '
-        f'NumberOfStrips="0" NumberOfPolys="{n_polys}">\n',
-        "      <Points>\n",
-        _data_array("Points", V, binary, ind),
-        "      </Points>\n",
-    ]
-    if lines is not None:
-        conn, offs = lines
-        out += ["      <Lines>\n", _data_array("connectivity", conn, binary, ind)]
-        out += [_data_array("offsets", offs, binary, ind), "      </Lines>\n"]
-    if polys is not None:
-        offs = np.arange(3, 3 * n_polys + 1, 3, dtype=np.int64)
-        out += ["      <Polys>\n", _data_array("connectivity", polys.reshape(-1), binary, ind)]
-        out += [_data_array("offsets", offs, binary, ind), "      </Polys>\n"]
-    for tag, data in (("PointData", point_data), ("CellData", cell_data)):
-        if data:
-            attr = f" {point_attributes}" if tag == "PointData" and point_attributes else ""
-            normals = data.get("Normals")
-            if not attr and normals is not None and normals.ndim == 2:
-                attr = ' Normals="Normals"'
-            out.append(f"      <{tag}{attr}>\n")
-            out.extend(_data_array(k, v, binary, ind) for k, v in data.items())
-            out.append(f"      </{tag}>\n")
-    out += ["    </Piece>\n", "  </PolyData>\n", "</VTKFile>\n"]
-    return "".join(out)
+    pieces = _polydata_pieces(
+        V,
+        polys=polys,
+        lines=lines,
+        point_data=point_data,
+        cell_data=cell_data,
+        point_attributes=point_attributes,
+        binary=binary,
+    )
+    return b"".join(pieces).decode("utf-8")
 
 
 def write_polydata_vtp(
@@ -271,8 +312,8 @@ def write_polydata_vtp(
     V, F = _check_arrays(V, F, 3, "F", src)
     pdata = _check_data(point_data, len(V), "point_data", src)
     cdata = _check_data(cell_data, len(F), "cell_data", src)
-    text = polydata_xml(V, polys=F, point_data=pdata, cell_data=cdata, binary=binary)
-    return atomic_write(path, text)
+    pieces = _polydata_pieces(V, polys=F, point_data=pdata, cell_data=cdata, binary=binary)
+    return atomic_write(path, pieces)  # the pieces go to the file as they are, not joined
 
 
 def write_vtm(path, block_files: Sequence, names: Sequence[str] | None = None) -> Path:
