@@ -25,9 +25,12 @@ compas_slicer is installed into its own virtualenv under ``.peers/`` (git-ignore
 project dependency) on the first run.
 
 Run: ``.venv/bin/python bench/bench_peer.py [--pairs 2] [--models kitten,3holes]
-[--curvelab-root DIR] [--baseline-root DIR]`` (``--curvelab-root``: run another checkout's
-``curvelab`` package; ``--baseline-root``: also run that one in every round, e.g. the code
-before a change, so that before, after and the peer are measured side by side).
+[--curvelab-root DIR] [--baseline-root DIR] [--workers 2 --baseline-workers 1]``
+(``--curvelab-root``: run another checkout's ``curvelab`` package; ``--baseline-root``: also
+run that one in every round, e.g. the code before a change, so that before, after and the peer
+are measured side by side; ``--workers``: curvelab's processes for the split and the contours,
+``plan_toolpath(workers=...)``; compas_slicer runs on one core either way, so the CPU ratio
+is printed beside the wall ratio).
 """
 
 from __future__ import annotations
@@ -102,7 +105,7 @@ def result_line(out: str) -> dict:
 
 
 # -- the curvelab side (runs in its own process) -----------------------------------------------
-def curvelab_once(path: str, up: str, scale: float, remesh: bool = False) -> dict:
+def curvelab_once(path: str, up: str, scale: float, remesh: bool = False, workers: int = 1) -> dict:
     """Surface file to toolpath points through the pipeline API; per-stage seconds."""
     t_start = time.perf_counter()
 
@@ -122,8 +125,9 @@ def curvelab_once(path: str, up: str, scale: float, remesh: bool = False) -> dic
     if remesh:
         tp = pipeline.plan_toolpath(mesh, sliced.layers, params, collision=False)
     else:  # split where the contours run instead (plan_toolpath's default since the change)
+        more = {"workers": workers} if workers > 1 else {}  # a baseline may predate it
         tp = pipeline.plan_toolpath(
-            mesh, sliced.layers, params, collision=False, contour_mesh="split"
+            mesh, sliced.layers, params, collision=False, contour_mesh="split", **more
         )
     timings["toolpath"] = time.perf_counter() - t
     for k, v in tp.timings.items():
@@ -166,10 +170,10 @@ def peer_cmd(py: Path, model: str) -> list[str]:
     return [str(py), "-c", code, str(ROOT / "out" / "peer_compas_slicer" / model)]
 
 
-def curvelab_cmd(model: str, remesh: bool = False) -> list[str]:
+def curvelab_cmd(model: str, remesh: bool = False, workers: int = 1) -> list[str]:
     surface, up, _, scale, _ = MODELS[model]
     cmd = [sys.executable, __file__, "--one", str(SHARED / "data" / surface), "--up", up, *scale]
-    return cmd + (["--remesh"] if remesh else [])
+    return cmd + (["--remesh"] if remesh else []) + ["--workers", str(workers)]
 
 
 def _stage_line(name: str, res: dict) -> str:
@@ -196,13 +200,18 @@ def main(argv=None):
         help="the baseline remeshes the layers at the line width (the path before the split)",
     )
     ap.add_argument("--no-peer", action="store_true", help="curvelab only (no ratios)")
+    ap.add_argument(
+        "--workers", type=int, default=1, help="curvelab's processes for the contours (default 1)"
+    )
+    ap.add_argument("--baseline-workers", type=int, default=1, help="the same for the baseline")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)  # child: one curvelab run
     ap.add_argument("--up", default="+z", help=argparse.SUPPRESS)
     ap.add_argument("--scale", type=float, default=1.0, help=argparse.SUPPRESS)
     ap.add_argument("--remesh", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.one:
-        print("RESULT " + json.dumps(curvelab_once(a.one, a.up, a.scale, a.remesh)), flush=True)
+        res = curvelab_once(a.one, a.up, a.scale, a.remesh, a.workers)
+        print("RESULT " + json.dumps(res), flush=True)
         _print_own_rss()
         return
 
@@ -221,10 +230,10 @@ def main(argv=None):
         for pair in range(a.pairs):
             bw = bm = bc = pc = nan
             if base is not None:  # order per round: baseline, curvelab, compas_slicer
-                bcmd = curvelab_cmd(model, a.baseline_remesh)
+                bcmd = curvelab_cmd(model, a.baseline_remesh, a.baseline_workers)
                 bw, bm, bc, bout = run_child(bcmd, env=env_for(base))
                 bres = result_line(bout)
-            cw, cm, cc, cout = run_child(curvelab_cmd(model), env=env_for(root))
+            cw, cm, cc, cout = run_child(curvelab_cmd(model, workers=a.workers), env=env_for(root))
             cres = result_line(cout)
             pw, pm, pres = nan, nan, {}
             if py is not None:

@@ -53,7 +53,8 @@ import numpy as np
 from curvelab.errors import InputError
 
 __all__ = ["SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "die_with_parent",
-           "guided_chunks", "START_METHODS", "blas_threads", "limit_blas_threads"]  # fmt: skip
+           "guided_chunks", "START_METHODS", "blas_threads", "limit_blas_threads",
+           "runs_of", "map_runs"]  # fmt: skip
 
 _WORKER: dict = {}  # per worker process: the evaluator(s) it built
 _INHERIT: dict = {}  # in the parent: token -> evaluator, for the workers forked while it lives
@@ -109,6 +110,41 @@ def guided_chunks(n: int, workers: int) -> list[tuple[int, int]]:
 
 
 _BLAS_SYMBOLS = ("openblas", "scipy_openblas", "scipy_openblas64_", "openblas64_")
+
+
+def runs_of(items: list, workers: int) -> list[list]:
+    """Consecutive runs of ``items``: one for a single worker, about 4 per worker otherwise
+    (so the workers finish within about a run of each other)."""
+    n = 1 if workers == 1 else min(len(items), 4 * int(workers))
+    bounds = np.linspace(0, len(items), n + 1).round().astype(int) if items else [0, 0]
+    return [items[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+
+def map_runs(fn, runs: list, *args, workers: int = 1, progress=None, desc: str = "") -> list:
+    """``[fn(run, *args) for run in runs]``, here or in a pool of ``workers`` processes forked
+    for this call (``fn`` and its arguments then travel to the workers by pickling; the results
+    come back the same way, in order). ``progress``: a wrapper ``progress(iterable, desc=...)``
+    or the ``enabled`` flag of :func:`curvelab.progress.progress`."""
+    from curvelab.progress import progress as _bar
+
+    def bar(it, total, desc, enabled):
+        return (
+            enabled(it, desc=desc)
+            if callable(enabled)
+            else _bar(it, total=total, desc=desc, enabled=enabled)
+        )
+
+    if workers == 1 or len(runs) <= 1:
+        return [fn(r, *args) for r in bar(runs, total=len(runs), desc=desc, enabled=progress)]
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    with cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx) as ex:
+        futs = [ex.submit(fn, r, *args) for r in runs]
+        for _ in bar(cf.as_completed(futs), total=len(futs), desc=desc, enabled=progress):
+            pass
+        return [f.result() for f in futs]
 
 
 def _blas_libraries() -> list:

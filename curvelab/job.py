@@ -269,6 +269,7 @@ def _stage_toolpath(st: _State) -> None:
         orient=spec.orient,
         collision=spec.collision,
         contour_mesh=_CONTOUR_MESH,
+        workers=spec.workers,
         progress=st.progress,
     )
     st._toolpath = result.toolpath

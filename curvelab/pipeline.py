@@ -322,6 +322,7 @@ def plan_toolpath(
     max_violations: int | None = None,
     collision: bool = True,
     contour_mesh: str = "split",
+    workers: int = 1,
     progress=None,
 ) -> ToolpathResult:
     """Contours, nozzle vectors (Eq. 12), extrusion (Eq. 13), overhang and collision checks.
@@ -342,6 +343,8 @@ def plan_toolpath(
         contour levels cross split down to the line width, the surface unchanged:
         :func:`curvelab.toolpath.layers_for_contours`), "remesh" (isotropic remesh at the line
         width, the earlier default; contours farther from the layer's own) or "raw" (as given)
+    workers : processes for the split and the contours, layer by layer (the same paths on any
+        number; timed together as ``split_contours_s`` when above 1)
     """
     from curvelab.collision import Nozzle
     from curvelab.toolpath import ToolpathParams, build_toolpath, overhang_check, print_time
@@ -351,7 +354,8 @@ def plan_toolpath(
     P.check_choice("orient", orient, ("fixed", "auto", "repair"))
     P.check_choice("contour_mesh", contour_mesh, CONTOUR_MESHES)
     timings = {}
-    layers, geom, report = _contours(mesh, layers, params, contour_mesh, timings, progress)
+    layers, geom, report = _contours(mesh, layers, params, contour_mesh, timings, progress,
+                                     workers)  # fmt: skip
     floor = float((mesh.V @ mesh.up).min())
     found = None
     if orient == "auto":
@@ -392,11 +396,16 @@ def _timed(timings: dict, key: str):
     timings[key] = time.perf_counter() - t0
 
 
-def _contours(mesh, layers, params, contour_mesh: str, timings: dict, progress):
+def _contours(mesh, layers, params, contour_mesh: str, timings: dict, progress, workers=1):
     """Triangulate for contouring (``contour_mesh``) and contour: ``(layers, geometry, report)``."""
-    from curvelab.toolpath import layers_for_contours, plan_geometry
+    from curvelab.toolpath import contour_layers, layers_for_contours, plan_geometry
 
-    if contour_mesh == "split":
+    if workers != 1 and contour_mesh != "remesh":
+        with _timed(timings, "split_contours_s"):
+            layers, geom, report = contour_layers(
+                layers, params, split=contour_mesh == "split", workers=workers, progress=progress
+            )
+    elif contour_mesh == "split":
         with _timed(timings, "split_s"):
             layers = layers_for_contours(layers, params)
     elif contour_mesh == "remesh":
@@ -404,8 +413,9 @@ def _contours(mesh, layers, params, contour_mesh: str, timings: dict, progress):
 
         with _timed(timings, "remesh_s"):
             layers, _ = remesh_layers(layers, params.line_width)
-    with _timed(timings, "contours_s"):
-        geom, report = plan_geometry(layers, params, progress=progress)
+    if "split_contours_s" not in timings:
+        with _timed(timings, "contours_s"):
+            geom, report = plan_geometry(layers, params, progress=progress)
     if len(geom) == 0:
         raise InputError(f"no toolpath: {len(layers)} layers gave no contour", mesh.source)
     return layers, geom, report

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from conftest import box_file, box_mesh
@@ -182,3 +183,23 @@ def test_toolpath_nozzle_from_a_cell_file(part, tmp_path, capsys):
     assert main(bad) == 2 and not (tmp_path / "x").exists()
     err = capsys.readouterr().err
     assert "--cone-angle" in err and "--cell" in err and "\n" not in err.strip()
+
+
+def test_toolpath_on_two_workers_is_the_same_bit_for_bit(part):
+    from curvelab import pipeline
+    from curvelab.errors import InputError
+    from curvelab.toolpath import ToolpathParams
+
+    mesh = pipeline.load_model(part)
+    layers = pipeline.slice_model(mesh, pipeline.SliceParams(method="geodesic")).layers
+    params = ToolpathParams(contours=2)
+    one = pipeline.plan_toolpath(mesh, layers, params, collision=False)
+    two = pipeline.plan_toolpath(mesh, layers, params, collision=False, workers=2)
+    assert "split_contours_s" in two.timings and "split_s" in one.timings
+    for name in ("points", "normals", "mean_normals", "thickness", "layer", "island", "travel"):
+        assert np.array_equal(getattr(one.geometry, name), getattr(two.geometry, name)), name
+    assert one.report == two.report
+    assert [len(a.F) for a in one.layers] == [len(b.F) for b in two.layers]
+    assert len(one.toolpath) > 100
+    with pytest.raises(InputError, match="workers"):
+        pipeline.plan_toolpath(mesh, layers, params, collision=False, workers=0)

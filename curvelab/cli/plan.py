@@ -36,7 +36,10 @@ def register(sub) -> None:
     g = add_machine_args(p)
     g.add_argument("--gcode", action="store_true", help="write DIR/print.gcode")
     p.add_argument("--robot", action="store_true", help="plan the UR5 cell into DIR/robot/")
-    p.add_argument("--workers", type=int, default=1, help="processes for the metrics (default 1)")
+    p.add_argument(
+        "--workers", type=int, default=1,
+        help="processes for the metrics and the toolpath's contours (default 1)",
+    )  # fmt: skip
     add_out_args(p, "job folder")
     p.set_defaults(func=cmd_plan)
 

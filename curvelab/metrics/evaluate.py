@@ -259,29 +259,16 @@ def _check_inputs(params, workers, layers) -> tuple[MetricParams, list]:
 
 def _chunks(layers: list, workers: int) -> list[list]:
     """Consecutive runs of layers: one for a single worker, about 4 per worker otherwise."""
-    n_chunks = 1 if workers == 1 else min(len(layers), 4 * int(workers))
-    bounds = np.linspace(0, len(layers), n_chunks + 1).round().astype(int) if layers else [0, 0]
-    return [layers[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+    from curvelab.executors import runs_of
+
+    return runs_of(layers, workers)
 
 
 def _run_chunks(chunks: list, params: MetricParams, workers: int, progress) -> list:
     """``_chunk`` of every chunk, in order: here, or in a pool of ``workers`` processes."""
-    from curvelab.progress import progress as bar
+    from curvelab.executors import map_runs
 
-    if workers == 1 or len(chunks) <= 1:
-        return [
-            _chunk(c, params)
-            for c in bar(chunks, total=len(chunks), desc="metrics", enabled=progress)
-        ]
-    import concurrent.futures as cf
-    import multiprocessing as mp
-
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    with cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx) as ex:
-        futs = [ex.submit(_chunk, c, params) for c in chunks]
-        for _ in bar(cf.as_completed(futs), total=len(futs), desc="metrics", enabled=progress):
-            pass
-        return [f.result() for f in futs]
+    return map_runs(_chunk, chunks, params, workers=workers, progress=progress, desc="metrics")
 
 
 def _join_volume_errors(results: list, params: MetricParams) -> tuple[list[float], float]:

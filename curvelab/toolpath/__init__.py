@@ -45,6 +45,7 @@ from curvelab.toolpath.distance import boundary_distance, contour_values, refine
 from curvelab.toolpath.formats import CSV_COLUMNS, toolpath_csv, toolpath_vtp, waypoints_text
 from curvelab.toolpath.orient import (
     build_toolpath,
+    contour_layers,
     extrusion,
     nozzle_directions,
     plan_geometry,
@@ -89,6 +90,7 @@ __all__ = [
     "extrusion",
     "build_toolpath",
     "plan_geometry",
+    "contour_layers",
     "plan_toolpath",
     "print_time",
     "overhang_check",

@@ -120,11 +120,40 @@ def plan_geometry(layers, params: ToolpathParams = ToolpathParams(), *, progress
         ``empty_layers`` (layer indices with no path).
     """
     it = layers if progress is None else progress(layers, desc="toolpath")
+    return _assemble([(layer, layer_paths(layer, params)) for layer in it])
+
+
+def contour_layers(layers, params: ToolpathParams, *, split: bool, workers: int = 1,
+                   progress=None):  # fmt: skip
+    """``(layers, geom, report)``: the layers split where the contours run (``split``, see
+    :func:`~curvelab.toolpath.layers_for_contours`; as given otherwise) and their
+    :func:`plan_geometry`, layer by layer in ``workers`` processes (each layer is independent:
+    the same paths, bit for bit, on any number of workers)."""
+    from curvelab.executors import map_runs, runs_of
+
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise InputError(f"workers: must be an integer >= 1, got {workers!r}")
+    runs = runs_of(list(layers), workers)
+    done = map_runs(_split_and_contour, runs, params, split, workers=workers, progress=progress,
+                    desc="toolpath")  # fmt: skip
+    pairs = [pair for run in done for pair in run]
+    geom, report = _assemble(pairs)
+    return [layer for layer, _ in pairs], geom, report
+
+
+def _split_and_contour(layers, params: ToolpathParams, split: bool) -> list:
+    from curvelab.toolpath.refine import layers_for_contours
+
+    layers = layers_for_contours(layers, params) if split else layers
+    return [(layer, layer_paths(layer, params)) for layer in layers]
+
+
+def _assemble(pairs) -> tuple[PathGeometry, dict]:
+    """One :class:`PathGeometry` and the report from ``(layer, layer_paths(layer))`` pairs."""
     parts = []
     islands = skipped = 0
     empty = []
-    for layer in it:
-        r = layer_paths(layer, params)
+    for layer, r in pairs:
         islands += r["islands"]
         skipped += r["skipped"]
         if len(r["points"]) == 0:
