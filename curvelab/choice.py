@@ -4,6 +4,9 @@
 full metric of the best) and accepts a design only when it is no worse than the geodesic field
 (:func:`full_acceptable`); :func:`refine_by_full_metric` / :func:`refine_choice` search
 on from the re-ranked designs with the full metric ((mu+lambda), :class:`RefineParams`).
+The search ranks its parents by :func:`full_rank_key` (the sum of the two ratios); the choice
+among everything scored is by :func:`full_choice_key` (both gains at once, each against its
+margin, :data:`CHOICE_MARGINS`).
 :class:`FineCache` keeps every sliced / full-metric evaluation once per design. The GA itself
 is :mod:`curvelab.optimize`, which calls these from :func:`~curvelab.optimize.optimize_model`.
 """
@@ -34,6 +37,9 @@ __all__ = [
     "FullChoice",
     "full_acceptable",
     "full_rank_key",
+    "CHOICE_MARGINS",
+    "margin_fraction",
+    "full_choice_key",
     "rerank_candidates",
     "full_scores_of",
     "screen_by_slicing",
@@ -65,9 +71,11 @@ def full_acceptable(f: Scores, baseline: Scores, params: OptimizeParams | None =
 
 
 def full_rank_key(f: Scores, baseline: Scores, params: OptimizeParams | None = None) -> tuple:
-    """Sort key of full-metric scores: acceptable designs (:func:`full_acceptable`) that also
-    beat the geodesic V_U first, then the other acceptable ones, then the rest; within each, by
-    ``W1 VE / VE_geo + W2 V_U / V_U_geo`` (W = 1, 1 unless the run sets weights)."""
+    """Sort key of full-metric scores in the full-metric search (its parents and step size):
+    acceptable designs (:func:`full_acceptable`) that also beat the geodesic V_U first, then
+    the other acceptable ones, then the rest; within each, by ``W1 VE / VE_geo + W2 V_U /
+    V_U_geo`` (W = 1, 1 unless the run sets weights). The choice itself is
+    :func:`full_choice_key`."""
     params = params or OptimizeParams()
     if not f.finite:
         return (3, math.inf)
@@ -76,6 +84,39 @@ def full_rank_key(f: Scores, baseline: Scores, params: OptimizeParams | None = N
     if not full_acceptable(f, baseline, params):
         return (2, total)
     return (0 if f.VU < baseline.VU else 1, total)
+
+
+#: The relative gains over the geodesic field that the choice asks of VE and of V_U at once
+#: (issue 11's Table 1 margins: VE -15 %, V_U -25 %; the paper's Table 1 has VE -12..-42 %,
+#: V_U -23..-49 %). They only weigh the two gains against each other in the choice.
+CHOICE_MARGINS = (0.15, 0.25)
+
+
+def margin_fraction(f: Scores, baseline: Scores, margins=CHOICE_MARGINS) -> float:
+    """The smaller of the two full-metric gains over the geodesic field, each as a fraction of
+    its margin: ``min((1 - VE / VE_geo) / m_VE, (1 - V_U / V_U_geo) / m_VU)``; 1 when both
+    margins are reached, below 0 when one objective is worse than the geodesic field's."""
+    g_ve = 1.0 - f.VE / max(baseline.VE, 1e-12)
+    g_vu = 1.0 - f.VU / max(baseline.VU, 1.0)
+    return float(min(g_ve / margins[0], g_vu / margins[1]))
+
+
+def full_choice_key(f: Scores, baseline: Scores, params: OptimizeParams | None = None) -> tuple:
+    """Sort key of the choice among full-metric scores: the tiers of :func:`full_rank_key`, then
+    the largest common gain, each objective's gain as a fraction of its margin
+    (:func:`margin_fraction`, larger first), then ``VE / VE_geo + V_U / V_U_geo``. With the
+    run's weights set, the weighted sum alone (what the user asked for).
+
+    Why not the sum: it lets a large V_U gain pay for a small VE gain (YogaNew, 40 x 25 and 100
+    full-metric designs: the sum chose V_U -54.6 %, VE -11.8 % where V_U -47.9 %, VE -14.2 %
+    was scored). Why the margins and not the plain relative gains: the plain max-min follows
+    the objective that moves least and takes a design 0.02 % better on VE for 29 points less
+    V_U (the same run: V_U -18.9 %, VE -14.2 %)."""
+    params = params or OptimizeParams()
+    tier, total = full_rank_key(f, baseline, params)
+    if params.weights is not None or not f.finite:
+        return (tier, total, total)
+    return (tier, -margin_fraction(f, baseline), total)
 
 
 @dataclass(frozen=True, eq=False)
@@ -357,10 +398,10 @@ def _choice_message(f: Scores, b: Scores, fallback: bool, n: int) -> str:
 def _choose_among(ev: Evaluator, result: OptimizeResult, X: list, full: list, rows: list,
                   base_full: Scores, *, workers: int, measure: bool, t0: float,
                   **extra) -> FullChoice:  # fmt: skip
-    """The best of ``X`` by :func:`full_rank_key` if acceptable, else the geodesic field; its
+    """The best of ``X`` by :func:`full_choice_key` if acceptable, else the geodesic field; its
     layers and metrics measured again when ``measure`` (the run folder needs them)."""
     p = ev.params
-    keys = [full_rank_key(f, base_full, p) for f in full]
+    keys = [full_choice_key(f, base_full, p) for f in full]
     best = min(range(len(X)), key=lambda i: keys[i]) if X else -1
     # the geodesic field itself (all values 1) chosen: nothing scored beats it
     fallback = best < 0 or not rows[best]["acceptable"] or ev.design_key(X[best]) == b"geodesic"
@@ -407,7 +448,7 @@ def choose_by_full_metric(
     whose sliced layers are no thicker out of range than the geodesic field's go to the full
     metric (~20 s each), with the GA vectors in ``extra``; ``screen=0`` skips the slicing and
     sends the first ``k`` by the estimate. Choice: the best
-    by :func:`full_rank_key` if it is acceptable (:func:`full_acceptable`: VE and printed-layer
+    by :func:`full_choice_key` if it is acceptable (:func:`full_acceptable`: VE and printed-layer
     thickness violations no worse than the geodesic field's, V_O within tolerance); otherwise
     the geodesic field itself, with ``fallback=True`` and a message saying so.
 
@@ -569,7 +610,8 @@ def refine_by_full_metric(
     """The full-metric stage: a (mu + lambda) evolution strategy on the full metric, started
     from ``seeds`` (GA vectors already scored by the full metric: the re-rank's designs) and the
     geodesic field (all values 1), selecting by :func:`full_rank_key` (acceptable designs that
-    beat the geodesic V_U first, then by ``W1 VE / VE_geo + W2 V_U / V_U_geo``).
+    beat the geodesic V_U first, then by ``W1 VE / VE_geo + W2 V_U / V_U_geo``). The designs it
+    scores do not depend on the choice rule (:func:`full_choice_key`), which is applied after.
 
     Each generation makes children (:func:`_children`), slices them first (``cache``, sliced
     objective, ~1 s each) and sends the first ``children`` that pass the screen
@@ -683,7 +725,7 @@ def refine_choice(
 ) -> FullChoice:
     """The full-metric stage after a re-rank (``first``, from :func:`choose_by_full_metric`
     with the same ``cache``), and the final choice among every design either scored: the best
-    by :func:`full_rank_key` if acceptable, else the geodesic field. ``first`` is kept as the
+    by :func:`full_choice_key` if acceptable, else the geodesic field. ``first`` is kept as the
     result's ``rerank``; the chosen design's layers and metrics are measured.
 
     ``cache``: the run's :class:`FineCache` (None: one on a pool of ``workers`` processes made

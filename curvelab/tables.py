@@ -30,9 +30,10 @@ Table 2 runs the N_B ranges in increasing order, nested: each larger range is se
 design chosen for the smaller one, padded with centres whose kernel weights are zero (their
 values are the smaller design's interpolant there, never clipped: :func:`pad_design`), which is
 the same field. The padded design competes in the range's full-metric choice (rerank > 0, both
-modes), which takes the best by :func:`curvelab.choice.full_rank_key`, so a larger range never
-reports a worse objective than the smaller one (tier, then ``W1 VE / VE_geo + W2 V_U /
-V_U_geo``): Table 2 prints the objective per range and whether it is monotone. Table 1's RBF
+modes), which takes the best by :func:`curvelab.choice.full_choice_key`, so a larger range never
+reports a worse choice key than the smaller one (tier, then the common gain as a fraction of
+the margins, then ``VE / VE_geo + V_U / V_U_geo``): Table 2 prints both numbers per range and
+whether the key is monotone. Table 1's RBF
 column is the 8–10 run.
 """
 
@@ -74,7 +75,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 DATA_ENV = "CURVELAB_DATA"  # environment variable naming the folder of the table models
 NB_RANGES = ((2, 3), (4, 6), (8, 10))  # paper Table 2
-MONOTONE_RTOL = 1e-9  # Table 2's objective may grow by this fraction (round-off) and be monotone
+MONOTONE_RTOL = 1e-9  # Table 2: a choice key this fraction worse (round-off) is still monotone
 #: The paper's Table 1 (its own meshes): per model and method (V_O, V_U, VE mm^3); planar V_U
 #: is not given. Nintendo is not available to this project (DESIGN.md "Data").
 PAPER_TABLE1 = {
@@ -290,7 +291,7 @@ def _row(model: str, method: str, s, extra: dict | None = None, lm=None) -> dict
 def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None, data=None) -> dict:
     """Table 1 and Table 2 rows of one model (full-metric numbers); ``data`` as for
     :func:`data_root`."""
-    from curvelab.choice import choose_by_full_metric, full_rank_key
+    from curvelab.choice import choose_by_full_metric, full_choice_key, margin_fraction
     from curvelab.design import Evaluator, OptimizeParams, full_metrics
     from curvelab.estimate import EstimateParams
     from curvelab.field import planar_field
@@ -335,20 +336,21 @@ def run_model(spec: ModelSpec, cfg: TableConfig, *, progress=None, data=None) ->
             s, lm, _ = full_metrics(ev, ev.field_of(res.X[res.best]), workers=cfg.workers)
             chosen = res.designs[res.best]
         prev = chosen
-        tier, total = full_rank_key(s, s_geo, params)
+        key = full_choice_key(s, s_geo, params)
+        tier, total = key[0], key[2]
         log.info("tables: %s N_B %d-%d: %s", spec.name, lo, hi, s)
         rows2.append(
             _row(spec.label, f"rbf N_B {lo}-{hi}", s,
                  {"N_B": prev.n_centres, "evals": res.n_evals, "objective": float(total),
-                  "tier": int(tier), "run_s": round(time.perf_counter() - t, 1)}, lm=lm)
+                  "margins": margin_fraction(s, s_geo), "tier": int(tier),
+                  "choice_key": [float(v) for v in key],
+                  "run_s": round(time.perf_counter() - t, 1)}, lm=lm)
         )  # fmt: skip
         best_rbf = (s, prev, res, lm)
     s, design, res, lm = best_rbf
     rows1.append(_row(spec.label, "rbf", s, {"N_B": design.n_centres}, lm=lm))
-    keys = [(r["tier"], r["objective"]) for r in rows2 if "objective" in r]
-    # a larger range's seed is the same field, measured again: equal to round-off (~1e-16)
-    monotone = all(b[0] < a[0] or (b[0] == a[0] and b[1] <= a[1] * (1 + MONOTONE_RTOL))
-                   for a, b in zip(keys, keys[1:], strict=False))  # fmt: skip
+    keys = [r["choice_key"] for r in rows2 if "choice_key" in r]
+    monotone = all(_not_worse(b, a) for a, b in zip(keys, keys[1:], strict=False))
     return {
         "model": spec.label,
         "table2_monotone": monotone,
@@ -420,12 +422,31 @@ def _table1_rows(m: dict) -> list[list]:
     return rows
 
 
+def _not_worse(b, a) -> bool:
+    """Whether choice key ``b`` (:func:`curvelab.choice.full_choice_key`) is not worse than
+    ``a``: lexicographic, the numbers equal within :data:`MONOTONE_RTOL` (a larger range's
+    seed is the same field, measured again: equal to round-off, ~1e-16)."""
+    if b[0] != a[0]:
+        return b[0] < a[0]
+    for x, y in zip(b[1:], a[1:], strict=True):
+        tol = MONOTONE_RTOL * max(1.0, abs(y))
+        if x < y - tol:
+            return True
+        if x > y + tol:
+            return False
+    return True
+
+
 def _objective(row: dict) -> str:
-    """Table 2's objective cell: ``W1 VE / VE_geo + W2 V_U / V_U_geo`` (the full-metric choice's
-    rank within its tier), with a mark where the design is not acceptable (tier 2)."""
+    """Table 2's objective cell: the common gain as a fraction of the margins (the full-metric
+    choice's rank within its tier, :func:`curvelab.choice.margin_fraction`) and ``VE / VE_geo +
+    V_U / V_U_geo``, with a mark where the design is not acceptable (tier 2)."""
     if "objective" not in row:
         return "-"
-    return f"{row['objective']:.3f}" + (" (not acceptable)" if row.get("tier") == 2 else "")
+    m = row.get("margins")
+    head = "" if m is None else f"{m:.3f} of margins, "
+    return (head + f"sum {row['objective']:.3f}"
+            + (" (not acceptable)" if row.get("tier") == 2 else ""))  # fmt: skip
 
 
 def to_markdown(result: dict) -> str:

@@ -501,6 +501,57 @@ def test_full_acceptance_never_takes_a_design_worse_than_geodesic():
     assert keys == sorted(keys)
 
 
+def test_choice_takes_both_gains_at_once_not_the_sum(ev):
+    """The choice among full-metric designs (YogaNew's, 40 x 25, geodesic+10: the numbers of
+    three of its 100): the sum of ratios took V_U -54.6 % / VE -11.8 %, the plain max-min
+    V_U -18.9 % / VE -14.21 %; both gains against their margins take V_U -47.9 % / VE -14.19 %."""
+    from curvelab.optimize import (
+        _candidate_row,
+        _choose_among,
+        full_acceptable,
+        full_choice_key,
+        full_rank_key,
+        margin_fraction,
+    )
+
+    b = _full(VE=1661.5, VU=1675.0, VO=6.0, n=20.0, layers=310)
+    sum_pick = _full(VE=1464.7, VU=760.0, VO=6.0, n=14.0, layers=321)
+    ve_pick = _full(VE=1425.4, VU=1358.0, VO=6.0, n=14.0, layers=341)
+    both = _full(VE=1425.8, VU=873.0, VO=6.0, n=17.0, layers=327)
+    cands = [sum_pick, ve_pick, both]
+    p = OptimizeParams(layer_budget="geodesic+10")
+    assert all(full_acceptable(f, b, p) for f in cands)
+    assert min(cands, key=lambda f: full_rank_key(f, b, p)) is sum_pick  # the old rule
+    assert min(cands, key=lambda f: max(f.VE / b.VE, f.VU / b.VU)) is ve_pick  # plain max-min
+    assert min(cands, key=lambda f: full_choice_key(f, b, p)) is both
+    assert margin_fraction(both, b) == pytest.approx((1 - 1425.8 / 1661.5) / 0.15)
+    # the run's own choice goes by it
+    rng = np.random.default_rng(5)
+    X = [rng.uniform(ev.xl, ev.xu) for _ in cands]
+    rows = [_candidate_row(i, f, f, full_acceptable(f, b, ev.params)) for i, f in enumerate(cands)]
+    res = optimize(ev, progress=False)
+    ch = _choose_among(ev, res, X, cands, rows, b, workers=1, measure=False, t0=0.0)
+    assert not ch.fallback and ch.x is X[2] and ch.scores is both and rows[2]["chosen"]
+    # with the run's weights the choice is their sum, as the user asked
+    pw = OptimizeParams(layer_budget="geodesic+10", weights=(1.0, 1.0))
+    assert min(cands, key=lambda f: full_choice_key(f, b, pw)) is sum_pick
+
+
+def test_table2_monotone_is_the_choice_key():
+    """Table 2 compares the ranges by the choice's own key: a larger N_B whose sum of ratios
+    grew but whose common gain grew too is not worse; round-off (the seed measured again) is
+    equal; a smaller common gain is worse whatever the sum."""
+    from curvelab.tables import _not_worse, _objective
+
+    a = (0, -0.79, 1.335)
+    assert _not_worse((0, -0.946, 1.379), a)
+    assert _not_worse((0, -0.79 * (1 + 1e-12), 1.335 * (1 + 1e-12)), a)
+    assert not _not_worse((0, -0.75, 1.0), a)
+    assert _not_worse((0, -0.1, 5.0), (1, -2.0, 0.1))  # a better tier first
+    cell = _objective({"objective": 1.379, "margins": 0.946, "tier": 0})
+    assert cell == "0.946 of margins, sum 1.379"
+
+
 def test_history_keeps_rejection_rates_per_constraint(ev):
     from curvelab.design import CONSTRAINTS
 
