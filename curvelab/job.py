@@ -77,6 +77,11 @@ class JobSpec:
     pictures: bool = True
     workers: int = 1
 
+    def __post_init__(self):  # refused before any stage runs, not when the metrics start
+        w = self.workers
+        if isinstance(w, bool) or not isinstance(w, int) or w < 1:
+            raise InputError(f"workers: must be an integer >= 1, got {w!r}")
+
 
 @dataclass
 class _State:

@@ -71,6 +71,8 @@ def test_plan_refuses_a_bad_option_before_any_work(part, tmp_path, capsys):
     assert not (tmp_path / "job").exists()
     assert plan(part, tmp_path / "job", "--method", "rbf", "--pop", "0") == 2
     assert not (tmp_path / "job").exists()
+    assert plan(part, tmp_path / "job", "--workers", "0") == 2  # before any stage, none kept
+    assert not (tmp_path / "job").exists()
 
 
 def test_gcode_with_collisions_is_refused_unless_allowed(part, tmp_path):
