@@ -57,15 +57,16 @@ def wall_then_floor(tilt_deg: float):
     return _stack(lines, list(range(len(zs))) + [100], dirs)
 
 
-def slot(width: float = 3.0):
-    """Two 10 mm walls ``width`` apart (x = -w/2, +w/2), then a line along the slot's bottom."""
+def slot(width: float = 3.0, length: float = 20.0):
+    """Two 10 mm walls ``width`` apart (x = -w/2, +w/2) and ``length`` long, then a line along
+    the middle half of the slot's bottom."""
     zs = np.arange(0.5, 10.01, 0.5)
-    h = width / 2
+    h, e = width / 2, length / 2
     lines, dirs = [], []
     for z in zs:
-        lines += [_line([-h, -10, z], [-h, 10, z]), _line([h, 10, z], [h, -10, z])]
+        lines += [_line([-h, -e, z], [-h, e, z]), _line([h, e, z], [h, -e, z])]
         dirs += [np.array([-1.0, 0, 0]), np.array([1.0, 0, 0])]
-    lines.append(_line([0, -5, 0.5], [0, 5, 0.5]))
+    lines.append(_line([0, -e / 2, 0.5], [0, e / 2, 0.5]))
     dirs.append(np.array([0, 0, 1.0]))
     layers = list(np.repeat(np.arange(len(zs)), 2)) + [100]
     return _stack(lines, layers, dirs)
@@ -479,3 +480,63 @@ def test_held_points_of_a_too_fast_turn_share_it_as_far_as_they_stay_free():
 
 def tp_with(tp, D):
     return Toolpath(**{**{k: getattr(tp, k) for k in tp.__dataclass_fields__}, "directions": D})
+
+
+def leaning_past_the_limit(lean0=100.0, lean1=150.0):
+    """A free 20 mm line (nothing printed near it) whose Eq. 12 direction leans, in the x-z
+    plane, from ``lean0`` to ``lean1`` deg from up along it (2.5 deg/mm: within the bound)."""
+    line = _line([0, -10, 0.5], [0, 10, 0.5])
+    a = np.radians(np.linspace(lean0, lean1, len(line)))
+    D = np.stack([np.sin(a), np.zeros(len(a)), np.cos(a)], axis=1)
+    T = np.zeros(len(line), bool)
+    T[0] = True
+    return _tp(line, D, np.zeros(len(line), np.int64), T)
+
+
+def test_a_free_point_beyond_the_tilt_limit_is_repaired_within_it():
+    """It meets nothing, but the machine cannot reach it: it is searched as a hit is, to the
+    nearest free admissible direction (here on the limit, in its own plane)."""
+    tp = leaning_past_the_limit()
+    up = np.array([0, 0, 1.0])
+    tilt0 = np.degrees(_angle(tp.directions, up))
+    past = np.flatnonzero(tilt0 > 120)
+    assert 10 < len(past) < len(tp) - 10
+    assert check_collisions(tp, PrintedPart(tp, platform=False), Nozzle()).hits == 0
+    res = repair_orientation(tp, Nozzle(), platform=False)
+    tilt = np.degrees(_angle(res.directions, up))
+    assert tilt.max() <= 120 + 1e-6 and res.beyond_tilt_after == 0
+    assert res.beyond_tilt_before == len(past) and np.array_equal(res.tilted, past)
+    assert res.hits_after == 0 and len(res.infeasible) == 0 and len(res.unresolved) == 0
+    again = check_collisions(res.toolpath, PrintedPart(res.toolpath, platform=False), Nozzle())
+    assert again.hits == 0
+    # the nearest admissible direction: on the limit, in the point's own plane
+    assert tilt[past].min() >= 119.5
+    assert np.abs(res.directions[past, 1]).max() < math.sin(math.radians(0.5))
+    # the points within the limit keep theirs; the bound holds
+    assert np.allclose(res.directions[tilt0 <= 120], tp.directions[tilt0 <= 120])
+    assert res.max_turn_deg_per_mm <= 10 * (1 + 1e-6)
+
+
+def test_infeasible_points_follow_the_smoothing_within_the_limits():
+    """The slot's bottom has no free direction; its Eq. 12 directions zig-zag by +-20 deg every
+    0.5 mm (80 deg/mm) and lean past the tilt limit at one end: they follow the smoothing
+    instead of holding that, within the tilt limit; nothing free is made to collide."""
+    tp = slot(3.0)
+    bottom = np.flatnonzero(tp.layer == 100)
+    a = np.radians(np.where(np.arange(len(bottom)) % 2, 20.0, -20.0))
+    a[-3:] = np.radians(150.0)
+    D = np.array(tp.directions, float)
+    D[bottom] = np.stack([np.zeros(len(a)), np.sin(a), np.cos(a)], axis=1)
+    zig = tp_with(tp, D)
+    pr = np.zeros(len(tp) - 1, bool)  # the moves along the bottom
+    pr[bottom[:-1]] = True
+    res = repair_orientation(zig, Nozzle(), platform=False)
+    stuck = np.union1d(res.infeasible, res.unproved)
+    assert len(stuck) >= len(bottom) - 4 and set(stuck.tolist()) <= set(bottom.tolist())
+    assert res.hits_after == len(res.infeasible) + len(res.unresolved)
+    assert set(res.unresolved.tolist()) <= set(bottom.tolist())
+    tr = turn_per_mm(res.toolpath.points, res.directions)
+    assert tr[pr].max() <= 10 * (1 + 1e-6)
+    up_angle = np.degrees(_angle(res.directions, np.array([0, 0, 1.0])))
+    assert up_angle.max() <= 120 + 1e-6
+    assert (turn_per_mm(zig.points, D)[pr] > 30).sum() >= len(bottom) - 3  # held: kept

@@ -7,24 +7,32 @@ of Eq. 11); gives new directions with which no point meets the part printed befo
 the points where no admissible direction is free, which are reported as infeasible with their
 layer and position (:class:`RepairResult`).
 
+A point whose Eq. 12 direction lies beyond the tilt limit is searched as a colliding one is
+(the machine cannot reach it), nearest the admissible direction nearest its own: on the limit,
+turned towards the build direction.
+
 For a colliding point the candidates are a cap of directions around the local normal (rings
 ``step_deg`` apart up to ``cap_deg``); admissible are those within ``tilt_limit_deg`` of the
 build direction and, at a layer-boundary point, less than ``overhang_deg`` from the outward
-normal (θ_B < 135°, paper §3.1). They are tried nearest the Eq. 12 direction first, in
-growing batches for all colliding points at once, against the same :class:`PrintedPart`
-(the beads do not depend on the directions); the first free one is taken, then bisected
-towards its target while it stays free (``REFINE_STEPS``: the samples are a step apart, and
-neighbours that take different samples turn fast against each other). Then the path is
-smoothed so that the direction turns by at most ``max_turn_deg_per_mm`` per mm of path, the
-repaired (and infeasible) points held: by default along the whole path, the Eq. 12
-directions included (a forward and a backward clamp of each direction into the cone its
-neighbour allows); with ``smooth="repaired"`` only near repaired points (each point clamped
-into the cones its nearest held points before and after allow at its path distance). The
-points that changed are checked again; those that now collide or break a rule are searched in
-turn (nearest the smoothed direction, which their neighbours ask for), as are runs of repaired
-points that turn too fast against each other (nearest the mean direction of their neighbours
-in the run, which is tried first). This repeats until no point changes or ``max_iter``
-rounds. Then the held points of moves still over the bound, and those within a few moves of
+normal (θ_B < 135°, paper §3.1). They are tried nearest the Eq. 12 direction first, in growing
+batches for all colliding points at once, against the same :class:`PrintedPart` (the beads do
+not depend on the directions); the first free one is taken, then bisected towards its target
+while it stays free (``REFINE_STEPS``: the samples are a step apart, and neighbours that take
+different samples turn fast against each other). Then the path is smoothed so that the
+direction turns by at most ``max_turn_deg_per_mm`` per mm of path, the repaired points held: by
+default along the whole path, the Eq. 12 directions included (a forward and a backward clamp of
+each direction into the cone its neighbour allows); with ``smooth="repaired"`` only near
+repaired points (each point clamped into the cones its nearest held points before and after
+allow at its path distance). The points that changed are checked again; those that now collide
+or break a rule are searched in turn (nearest the smoothed direction, which their neighbours
+ask for), as are runs of repaired points that turn too fast against each other (nearest the
+mean direction of their neighbours in the run, which is tried first). This repeats until no
+point changes or ``max_iter`` rounds. Points with no free admissible direction (proved
+infeasible or unproved) are not held: they collide whichever direction they take, so they
+follow the smoothing like the Eq. 12 directions, from their own (turned onto the tilt limit
+where beyond it), kept within the tilt limit and, where their own direction keeps the overhang
+rule, within it (:func:`~curvelab.repair.directions._smooth_following`); they are not checked
+again. Then the held points of moves still over the bound, and those within a few moves of
 them, are let go and smoothed from where they stand; each takes its smoothed direction where
 that is free and admissible, or the farthest free one towards it (:func:`_relax`), and the
 rounds resume (checking what moved), up to :data:`RELAX_ROUNDS` times.
@@ -67,6 +75,7 @@ from curvelab.repair.directions import (  # noqa: F401 (_clamp, _frame: for the 
     _frame,
     _rank,
     _smooth,
+    _smooth_following,
     _smooth_path,
     _unit,
     cap_directions,
@@ -137,6 +146,10 @@ class RepairResult:
     overhang_bound : (m,) bool per infeasible point: not platform-bound, but a direction in
         the cap within the tilt limit is free if the overhang rule is set aside (the rule,
         not the part, leaves no room: e.g. an underside facing the platform)
+    tilted : (t,) int64 points that did not collide but whose Eq. 12 direction lay beyond the
+        tilt limit, and are free within it now
+    beyond_tilt_before, beyond_tilt_after : int, checked points beyond the tilt limit with
+        the Eq. 12 directions and after the repair
     """
 
     toolpath: object
@@ -160,6 +173,9 @@ class RepairResult:
     timings: dict = field(default_factory=dict)
     pedestal: np.ndarray = field(default_factory=lambda: np.zeros(0))
     overhang_bound: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    tilted: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    beyond_tilt_before: int = 0
+    beyond_tilt_after: int = 0
     original: object = field(default=None, repr=False)
     report_before: object = field(default=None, repr=False)
     report_after: object = field(default=None, repr=False)
@@ -221,6 +237,9 @@ class RepairResult:
             "converged": self.converged,
             "overhang_before": self.overhang_before,
             "overhang_after": self.overhang_after,
+            "tilted": len(self.tilted),
+            "beyond_tilt_before": self.beyond_tilt_before,
+            "beyond_tilt_after": self.beyond_tilt_after,
             **self.infeasible_summary(),
             **self.timings,
         }
@@ -514,6 +533,7 @@ def repair_orientation(
     overhang_fallback: bool = True,
     proof_levels: int = PROOF_LEVELS,
     relax: bool = True,
+    follow: bool = True,
 ) -> RepairResult:
     """Give every colliding point the free admissible direction nearest its Eq. 12 direction,
     bend the path towards it within a turn-rate bound, and repeat (see the module docstring).
@@ -552,6 +572,11 @@ def repair_orientation(
         faster than the bound towards the directions the smoothing asks of them, as far as
         they stay free and admissible (:func:`_relax`; up to :data:`RELAX_ROUNDS` times, each
         followed by a round of smoothing and checking)
+    follow : bool, points left with no free admissible direction (proved infeasible or
+        unproved) follow the smoothing like the Eq. 12 directions, from their own (turned onto
+        the tilt limit where beyond it), within the tilt limit and, where their direction keeps
+        the overhang rule, keeping it; they collide whichever they take, and a smooth path is
+        what the machine needs (``False``: they hold their direction and their neighbours)
 
     Returns
     -------
@@ -615,23 +640,38 @@ def repair_orientation(
         if D_prev is not None:  # after a relaxation: nor those it made break it again
             was |= _admissible(D_prev[idx][:, None, :], up, OUT[idx], params["tilt"],
                                params["over"])[:, 0]  # fmt: skip
-        return idx[~ok & was]  # only points the repair made break a rule
+        # only points the repair made break a rule, and any beyond the machine's tilt
+        return idx[(~ok & was) | (_angle(D[idx], up) > params["tilt"] + 1e-12)]
 
     D = D0.copy()
+    base = D0.copy()  # where the smoothing starts a point it does not hold
     fixed = np.zeros(n, bool)
     infeasible = np.zeros(n, bool)
     unproved = np.zeros(n, bool)  # no free direction found, none proved absent
+    stuck = np.zeros(n, bool)  # infeasible or unproved: they follow the smoothing
     on_platform = np.zeros(n, bool)  # proved infeasible with the platform's help
-    bad = np.flatnonzero(before.hit & tested)
+    # points beyond the machine's tilt limit are searched as the colliding ones: the nearest
+    # free admissible direction (the G-code cannot reach them as they are)
+    beyond = tested & (_angle(D0, up) > params["tilt"] + 1e-12)
+    bad = np.flatnonzero((before.hit | beyond) & tested)
     targets = D0[bad]
     again = np.zeros(0, np.int64)  # repaired points searched again (they had a free direction)
     searched = np.zeros(n, np.int64)  # times each point was searched again for a fast turn
     relax_left = RELAX_ROUNDS if relax else 0
     relaxing = False  # the round before relaxed held points
+
+    def smoother(start, Dh, h):  # ``start`` where not held (``h``), ``Dh`` where held
+        if smooth == "path":
+            return _smooth_path(start, Dh, h, np.diff(S), rate)
+        return _smooth(start, Dh, h, S, rate)
+
     it = 0
     converged = False
     for it in range(1, max_iter + 1):  # noqa: B007 (reported)
         if len(bad):
+            # a target beyond the tilt limit: the admissible direction nearest it, on the limit
+            targets = _clamp(targets, np.broadcast_to(up, targets.shape),
+                             np.full(len(targets), params["tilt"]))  # fmt: skip
             found = _search(
                 part, nozzle, tp, bad, N[bad], targets, up, OUT[bad], params, tolerance,
                 lower_all[bad], waive[bad],
@@ -656,11 +696,13 @@ def repair_orientation(
                 # no free admissible direction: the point collides whichever it takes, but the
                 # machine must still reach it (a tilted torus's G-code was refused at B 164 deg):
                 # one beyond the tilt limit is turned onto the limit, towards up
-                stuck = h[~ok]
-                D[stuck] = _clamp(
-                    D[stuck], np.broadcast_to(up, (len(stuck), 3)),
-                    np.full(len(stuck), params["tilt"]),
+                s = h[~ok]
+                D[s] = _clamp(
+                    D[s], np.broadcast_to(up, (len(s), 3)), np.full(len(s), params["tilt"])
                 )  # fmt: skip
+                stuck[s] = True
+                if follow:
+                    base[s] = D[s]
             got = bad[~none]
             found[~none] = _refine(
                 part, nozzle, tp, got, found[~none], targets[~none], up, OUT[got], params,
@@ -668,16 +710,24 @@ def repair_orientation(
             )  # fmt: skip
             D[got] = found[~none]
             fixed[got] = True
-        # infeasible points keep their direction and hold their neighbours like repaired ones
-        held = fixed | infeasible | unproved
-        if smooth == "path":
-            D_new = _smooth_path(D0, D, held, np.diff(S), rate)
+        # points with no free direction follow the smoothing (follow) or hold their
+        # direction and their neighbours like repaired ones
+        held = fixed if follow else fixed | stuck
+        if follow and stuck.any():
+            # within the tilt limit, and keeping the overhang rule where their own does
+            f = np.flatnonzero(stuck)
+            wv = np.ones(n, bool)
+            wv[f] = waive[f] | (_angle(base[f], OUT[f]) >= params["over"])
+            D_new = _smooth_following(
+                smoother, base, D, held, f, up, OUT, params["tilt"], params["over"], wv
+            )  # fmt: skip
         else:
-            D_new = _smooth(D0, D, held, S, rate)
+            D_new = smoother(base, D, held)
         moved = np.flatnonzero(_angle(D_new, D) > 1e-9)
         D_prev, D = D, D_new
         # what moved is checked again: points that now collide or break a rule come next
-        chk = moved[tested[moved] & ~fixed[moved]]
+        # (not the followers: they collide whichever way they turn)
+        chk = moved[tested[moved] & ~fixed[moved] & ~stuck[moved]]
         new_bad = np.zeros(0, np.int64)
         if len(chk):
             free, _ = _free(part, nozzle, tp.points[chk], D[chk], chk, lower_all[chk], tolerance)
@@ -699,7 +749,7 @@ def repair_orientation(
             if relax_left > 0:
                 relax_left -= 1
                 relaxed = _relax(
-                    part, nozzle, tp, D0, D, held & ~infeasible & ~unproved, held, tested, S,
+                    part, nozzle, tp, base, D, held & ~stuck, held, tested, S,
                     rate, up, OUT, params, tolerance, lower_all, max_turn_deg_per_mm,
                 )  # fmt: skip
             if not len(relaxed):
@@ -737,6 +787,8 @@ def repair_orientation(
     after = check_collisions(new_tp, part, nozzle, tolerance=tolerance)
     hit_before = before.hit
     repaired = np.flatnonzero(hit_before & ~after.hit)
+    past = tested & (_angle(D_final, up) > params["tilt"] + 1e-12)
+    tilted = np.flatnonzero(beyond & ~hit_before & ~after.hit & ~past)
     inf = np.flatnonzero(infeasible & after.hit)
     # what blocks the infeasible points: the platform, the overhang rule or the part
     # (sampled over the whole sphere within the tilt limit, as the proof searched it)
@@ -801,6 +853,9 @@ def repair_orientation(
         timings={"check_s": t1 - t0, "repair_s": t2 - t1},
         pedestal=pedestal,
         overhang_bound=overhang_bound,
+        tilted=tilted,
+        beyond_tilt_before=int(beyond.sum()),
+        beyond_tilt_after=int(past.sum()),
         original=tp,
         report_before=before,
         report_after=after,

@@ -168,3 +168,51 @@ def _rank(dirs, target, outward, over_rad):
         ang = _angle(dirs[has], outward[has][:, None, :])
         cost[has] = np.where(ang < over_rad, cost[has], 2 * math.pi + ang - over_rad + cost[has])
     return cost
+
+
+GUARD_ROUNDS = 4  # smoothings that hold the followers they took out of the admissible set
+
+
+def _towards_admissible(lo, hi, up, outward, tilt_rad, over_rad, waive, steps: int = 8):
+    """Per row, ``hi`` where it is admissible (:func:`_admissible`), else the farthest
+    direction from ``lo`` (admissible) towards ``hi`` along the great circle between them
+    that bisection (``steps`` halvings) finds admissible, ``(k,3)``."""
+    ok = _admissible(hi[:, None, :], up, outward, tilt_rad, over_rad, waive)[:, 0]
+    out = np.where(ok[:, None], hi, lo)
+    idx = np.flatnonzero(~ok)
+    a, b = lo[idx].copy(), hi[idx].copy()
+    for _ in range(steps):
+        s = a + b
+        ns = np.linalg.norm(s, axis=1)
+        mid = np.where((ns > 1e-9)[:, None], s / np.where(ns > 1e-9, ns, 1.0)[:, None], a)
+        m = _admissible(mid[:, None, :], up, outward[idx], tilt_rad, over_rad, waive[idx])[:, 0]
+        a[m] = mid[m]
+        b[~m] = mid[~m]
+    out[idx] = a
+    return out
+
+
+def _smooth_following(smoother, start, D, held, follow, up, outward, tilt_rad, over_rad, waive):
+    """``smoother(start, D, held)`` (:func:`_smooth_path` or :func:`_smooth`) with the points
+    ``follow`` (indices, not held; ``start`` admissible there) smoothed like the others but
+    kept admissible: those the smoothing takes out of the admissible set (``waive``: rows
+    whose rule is set aside) are moved from ``start`` as far towards their smoothed
+    direction as stays admissible and held there, and the path is smoothed again (up to
+    :data:`GUARD_ROUNDS` times; after the last, what is still out is moved without a further
+    smoothing)."""
+    h = held.copy()
+    Dh = D.copy()
+    out = smoother(start, Dh, h)
+    for r in range(GUARD_ROUNDS + 1):
+        f = follow[~h[follow]]
+        ok = _admissible(out[f][:, None, :], up, outward[f], tilt_rad, over_rad, waive[f])[:, 0]
+        if ok.all():
+            break
+        b = f[~ok]
+        Dh[b] = _towards_admissible(start[b], out[b], up, outward[b], tilt_rad, over_rad, waive[b])
+        if r == GUARD_ROUNDS:
+            out[b] = Dh[b]
+            break
+        h[b] = True
+        out = smoother(start, Dh, h)
+    return out
