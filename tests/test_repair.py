@@ -180,20 +180,32 @@ def test_a_point_in_a_narrow_slot_is_infeasible_not_repaired():
     assert len(wide.infeasible) == 0 and wide.hits_after == 0
 
 
-def test_an_infeasible_point_beyond_the_tilt_limit_is_turned_onto_it():
-    """It collides whatever it takes, but the machine must reach it: the G-code refuses a
-    direction past its B travel (the slot's bottom leaning 150 deg from up, limit 120)."""
+def test_infeasible_points_are_turned_onto_the_tilt_limit_and_follow_the_smoothing():
+    """They collide whatever they take, but the machine must reach them (the G-code refuses a
+    direction past its B travel) and follow a smooth path: the slot's bottom leaning 150 deg
+    from up (limit 120), its azimuth zig-zagging by +-20 deg every 0.5 mm (about 70 deg/mm on
+    the limit), ends within the limit, near it, and within the turn bound."""
     tp = slot(3.0)
     bottom = np.flatnonzero(tp.layer == 100)
-    a = math.radians(150.0)
+    a, phi = math.radians(150.0), np.radians(np.where(np.arange(len(bottom)) % 2, 20.0, -20.0))
     D = np.array(tp.directions, float)
-    D[bottom] = [math.sin(a), 0.0, math.cos(a)]
+    D[bottom] = np.stack(
+        [math.sin(a) * np.cos(phi), math.sin(a) * np.sin(phi), np.full(len(phi), math.cos(a))],
+        axis=1,
+    )
+    pr = np.zeros(len(tp) - 1, bool)  # the moves along the bottom
+    pr[bottom[:-1]] = True
     res = repair_orientation(tp_with(tp, D), Nozzle(), platform=False)
     stuck = np.union1d(res.infeasible, res.unproved)
-    assert len(stuck) >= len(bottom) // 2 and set(stuck.tolist()) <= set(bottom.tolist())
+    assert len(stuck) >= len(bottom) - 2 and set(stuck.tolist()) <= set(bottom.tolist())
+    assert res.hits_after == len(res.infeasible) + len(res.unresolved)
+    assert set(res.unresolved.tolist()) <= set(bottom.tolist())
     tilt = np.degrees(_angle(res.directions, np.array([0, 0, 1.0])))
-    assert tilt[stuck].max() <= 120 + 1e-6 and tilt[stuck].min() >= 120 - 1e-6  # on the limit
-    assert np.allclose(res.directions[stuck, 1], 0.0)  # turned in its own plane, towards up
+    assert tilt.max() <= 120 + 1e-6 and tilt[stuck].min() >= 115  # near the limit
+    assert res.beyond_tilt_after == 0
+    # the zig-zag is gone
+    assert (turn_per_mm(tp.points, D)[pr] > 30).all()
+    assert turn_per_mm(res.toolpath.points, res.directions)[pr].max() <= 10 * (1 + 1e-6)
 
 
 def test_the_tilt_limit_is_respected():
@@ -272,19 +284,21 @@ def test_the_turn_bound_holds_along_the_whole_path_where_the_normals_kink():
         repair_orientation(kinked, SLIM, smooth="all")
 
 
-def _sequential_smooth(D0, D_fixed, fixed, L, rate, passes=2):
-    """The turn-rate clamp one point after the other (the reference for the fronts)."""
+def _sequential_smooth(D0, D_fixed, fixed, L, rate, passes=2, project=None):
+    """The turn-rate clamp one point after the other (the reference for the fronts), each
+    clamped row mapped by ``project`` where given."""
     from curvelab.repair import _clamp
 
     D = np.where(fixed[:, None], D_fixed, D0)
     lim = rate * L
+    p = (lambda k, x: x) if project is None else project
     for _ in range(passes):
         for k in range(1, len(D)):
             if not fixed[k]:
-                D[k] = _clamp(D[k : k + 1], D[k - 1 : k], lim[k - 1 : k])[0]
+                D[k] = p(np.array([k]), _clamp(D[k : k + 1], D[k - 1 : k], lim[k - 1 : k]))[0]
         for k in range(len(D) - 2, -1, -1):
             if not fixed[k]:
-                D[k] = _clamp(D[k : k + 1], D[k + 1 : k + 2], lim[k : k + 1])[0]
+                D[k] = p(np.array([k]), _clamp(D[k : k + 1], D[k + 1 : k + 2], lim[k : k + 1]))[0]
     return D
 
 
@@ -305,6 +319,31 @@ def test_the_smoothing_fronts_give_the_sequential_clamp(seed):
     got = _smooth_path(D0, Df, fixed, L, rate)
     assert np.allclose(got, _sequential_smooth(D0, Df, fixed, L, rate), atol=1e-12)
     assert np.allclose(got[fixed], Df[fixed])
+    # with a projection of some rows (here: into 30 deg of +z, from their start)
+    from curvelab.repair.directions import _towards_admissible
+
+    n = 150
+    D0, Df, fixed, L = D0[:n], Df[:n], fixed[:n], L[: n - 1]
+    some = rng.random(n) < 0.5
+    up, cone = np.array([0, 0, 1.0]), math.radians(30.0)
+    start = D0.copy()
+    nan = np.full((some.sum(), 3), np.nan)
+    start[some] = _towards_admissible(np.tile(up, (some.sum(), 1)), D0[some], up, nan, cone,
+                                      0.0, None)  # fmt: skip
+
+    def project(k, x):
+        m = some[k]
+        x = x.copy()
+        x[m] = _towards_admissible(start[k[m]], x[m], up, np.full((m.sum(), 3), np.nan), cone,
+                                   0.0, None)  # fmt: skip
+        return x
+
+    got = _smooth_path(start, Df, fixed, L, rate, project=project)
+    ref = _sequential_smooth(start, Df, fixed, L, rate, project=project)
+    assert np.allclose(got, ref, atol=1e-12)
+    assert (_angle(got[some & ~fixed], up) <= cone + 1e-12).all()
+    plain = _smooth_path(start, Df, fixed, L, rate)  # the projection binds
+    assert (_angle(plain[some & ~fixed], up) > cone + 0.01).sum() > 5
 
 
 def test_the_margin_is_the_depth_over_the_distance_and_keeps_the_point_inside():
@@ -517,26 +556,33 @@ def test_a_free_point_beyond_the_tilt_limit_is_repaired_within_it():
     assert res.max_turn_deg_per_mm <= 10 * (1 + 1e-6)
 
 
-def test_infeasible_points_follow_the_smoothing_within_the_limits():
-    """The slot's bottom has no free direction; its Eq. 12 directions zig-zag by +-20 deg every
-    0.5 mm (80 deg/mm) and lean past the tilt limit at one end: they follow the smoothing
-    instead of holding that, within the tilt limit; nothing free is made to collide."""
-    tp = slot(3.0)
-    bottom = np.flatnonzero(tp.layer == 100)
-    a = np.radians(np.where(np.arange(len(bottom)) % 2, 20.0, -20.0))
-    a[-3:] = np.radians(150.0)
-    D = np.array(tp.directions, float)
-    D[bottom] = np.stack([np.zeros(len(a)), np.sin(a), np.cos(a)], axis=1)
-    zig = tp_with(tp, D)
-    pr = np.zeros(len(tp) - 1, bool)  # the moves along the bottom
-    pr[bottom[:-1]] = True
-    res = repair_orientation(zig, Nozzle(), platform=False)
-    stuck = np.union1d(res.infeasible, res.unproved)
-    assert len(stuck) >= len(bottom) - 4 and set(stuck.tolist()) <= set(bottom.tolist())
-    assert res.hits_after == len(res.infeasible) + len(res.unresolved)
-    assert set(res.unresolved.tolist()) <= set(bottom.tolist())
-    tr = turn_per_mm(res.toolpath.points, res.directions)
-    assert tr[pr].max() <= 10 * (1 + 1e-6)
-    up_angle = np.degrees(_angle(res.directions, np.array([0, 0, 1.0])))
-    assert up_angle.max() <= 120 + 1e-6
-    assert (turn_per_mm(zig.points, D)[pr] > 30).sum() >= len(bottom) - 3  # held: kept
+def test_followers_keep_their_overhang_rule_and_their_neighbours_follow_them():
+    """A held point tilted 60 deg to +x, then free points upright whose outward normal, 100 deg
+    from up towards -x, allows them 35 deg towards +x at most: each is clamped into its rule
+    (from where it starts) and the next follows it from there, within the bound."""
+    from curvelab.repair.directions import _smooth_following, _smooth_path
+
+    n = 20
+    up = np.array([0, 0, 1.0])
+    t = math.radians(60.0)
+    D = np.tile(up, (n, 1))
+    D[0] = [math.sin(t), 0, math.cos(t)]
+    held = np.zeros(n, bool)
+    held[0] = True
+    o = math.radians(100.0)
+    out = np.tile([-math.sin(o), 0, math.cos(o)], (n, 1))
+    L = np.full(n - 1, 0.5)
+    rate = math.radians(10.0)
+    follow = np.arange(1, n)
+    got = _smooth_following(
+        lambda a, b, h, project=None: _smooth_path(a, b, h, L, rate, project=project),
+        D, D, held, follow, up, out, math.radians(120.0), math.radians(135.0), np.zeros(n, bool),
+    )  # fmt: skip
+    tilt = np.degrees(_angle(got, up))
+    assert tilt[1] == pytest.approx(35.0, abs=0.5)  # on its rule's bound
+    assert (np.degrees(_angle(got[1:], out[1:])) < 135).all()
+    assert np.allclose(tilt[2:8], tilt[1] - 5.0 * np.arange(1, 7)) and np.allclose(tilt[8:], 0)
+    assert turn_per_mm(np.c_[np.arange(n) * 0.5, np.zeros((n, 2))], got)[1:].max() <= 10 + 1e-6
+    # without the rule the followers ramp down from the held point
+    free = _smooth_path(D, D, held, L, rate)
+    assert np.degrees(_angle(free[1], up)) == pytest.approx(55.0)

@@ -660,9 +660,9 @@ def repair_orientation(
     relax_left = RELAX_ROUNDS if relax else 0
     relaxing = False  # the round before relaxed held points
 
-    def smoother(start, Dh, h):  # ``start`` where not held (``h``), ``Dh`` where held
+    def smoother(start, Dh, h, project=None):  # ``start`` where not held (``h``), ``Dh`` there
         if smooth == "path":
-            return _smooth_path(start, Dh, h, np.diff(S), rate)
+            return _smooth_path(start, Dh, h, np.diff(S), rate, project=project)
         return _smooth(start, Dh, h, S, rate)
 
     it = 0

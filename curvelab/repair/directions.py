@@ -106,9 +106,10 @@ def _smooth(D0, D_fixed, fixed, S, rate, rounds: int = 4):
     return D
 
 
-def _clamp_pass(D, fixed, lim):
+def _clamp_pass(D, fixed, lim, project=None):
     """One forward clamp of the rows of ``D`` in place: each free row ``k`` into the cone of
-    half-angle ``lim[k-1]`` around row ``k-1`` as it stands after the clamp (a recurrence).
+    half-angle ``lim[k-1]`` around row ``k-1`` as it stands after the clamp (a recurrence),
+    then, with ``project(rows, dirs) -> dirs``, mapped by it (e.g. into its admissible set).
 
     Only fronts move: a row changes only where the move into it breaks the bound, and a change
     travels on while it changes the next row. All fronts advance together, one row a step;
@@ -124,6 +125,8 @@ def _clamp_pass(D, fixed, lim):
     k = k[_angle(init[k], init[k - 1]) > lim[k - 1]]
     while len(k):
         new = _clamp(init[k], D[k - 1], lim[k - 1])
+        if project is not None:
+            new = project(k, new)
         moved = (new != D[k]).any(axis=1)
         D[k] = new
         k = k[moved] + 1
@@ -132,15 +135,18 @@ def _clamp_pass(D, fixed, lim):
     return D
 
 
-def _smooth_path(D0, D_fixed, fixed, L, rate, passes: int = 2):
+def _smooth_path(D0, D_fixed, fixed, L, rate, passes: int = 2, project=None):
     """Directions ``D0`` clamped along the whole path so that each move ``k -> k+1`` of length
     ``L[k]`` turns by at most ``rate * L[k]`` (radians), forward then backward, the fixed
-    points held at ``D_fixed``."""
+    points held at ``D_fixed``; each clamped row mapped by ``project`` where given (see
+    :func:`_clamp_pass`; rows numbered along the path)."""
     D = np.where(fixed[:, None], D_fixed, D0)
     lim = rate * np.asarray(L, float)
+    n = len(D)
+    back = None if project is None else (lambda k, x: project(n - 1 - k, x))
     for _ in range(passes):
-        D = _clamp_pass(D, fixed, lim)
-        D = _clamp_pass(D[::-1].copy(), fixed[::-1], lim[::-1])[::-1].copy()
+        D = _clamp_pass(D, fixed, lim, project)
+        D = _clamp_pass(D[::-1].copy(), fixed[::-1], lim[::-1], back)[::-1].copy()
     return D
 
 
@@ -170,9 +176,6 @@ def _rank(dirs, target, outward, over_rad):
     return cost
 
 
-GUARD_ROUNDS = 4  # smoothings that hold the followers they took out of the admissible set
-
-
 def _towards_admissible(lo, hi, up, outward, tilt_rad, over_rad, waive, steps: int = 8):
     """Per row, ``hi`` where it is admissible (:func:`_admissible`), else the farthest
     direction from ``lo`` (admissible) towards ``hi`` along the great circle between them
@@ -185,34 +188,62 @@ def _towards_admissible(lo, hi, up, outward, tilt_rad, over_rad, waive, steps: i
         s = a + b
         ns = np.linalg.norm(s, axis=1)
         mid = np.where((ns > 1e-9)[:, None], s / np.where(ns > 1e-9, ns, 1.0)[:, None], a)
-        m = _admissible(mid[:, None, :], up, outward[idx], tilt_rad, over_rad, waive[idx])[:, 0]
+        w = None if waive is None else waive[idx]
+        m = _admissible(mid[:, None, :], up, outward[idx], tilt_rad, over_rad, w)[:, 0]
         a[m] = mid[m]
         b[~m] = mid[~m]
     out[idx] = a
     return out
 
 
+def _nearest_admissible(x, start, up, outward, tilt_rad, over_rad, waive, rounds: int = 4):
+    """Per row, ``x`` where it is admissible (:func:`_admissible`), else a nearby admissible
+    direction: ``x`` turned onto the tilt limit (towards ``up``) and onto the overhang bound
+    (towards the outward normal, where the rule holds), in turns (``rounds``); where that
+    is still not admissible, :func:`_towards_admissible` from ``start`` (admissible), ``(k,3)``."""
+    out = x.copy()
+    idx = np.flatnonzero(~_admissible(x[:, None, :], up, outward, tilt_rad, over_rad, waive)[:, 0])
+    if not len(idx):
+        return out
+    y = x[idx]
+    o = outward[idx]
+    rule = np.isfinite(o[:, 0]) & (True if waive is None else ~np.asarray(waive, bool)[idx])
+    k = len(idx)
+    for _ in range(rounds):
+        y = _clamp(y, np.broadcast_to(up, (k, 3)), np.full(k, tilt_rad))
+        if rule.any():
+            y[rule] = _clamp(y[rule], o[rule], np.full(int(rule.sum()), over_rad - 1e-9))
+    w = None if waive is None else np.asarray(waive, bool)[idx]
+    good = _admissible(y[:, None, :], up, o, tilt_rad, over_rad, w)[:, 0]
+    out[idx[good]] = y[good]
+    b = idx[~good]
+    wb = None if waive is None else np.asarray(waive, bool)[b]
+    out[b] = _towards_admissible(start[b], x[b], up, outward[b], tilt_rad, over_rad, wb)
+    return out
+
+
 def _smooth_following(smoother, start, D, held, follow, up, outward, tilt_rad, over_rad, waive):
-    """``smoother(start, D, held)`` (:func:`_smooth_path` or :func:`_smooth`) with the points
-    ``follow`` (indices, not held; ``start`` admissible there) smoothed like the others but
-    kept admissible: those the smoothing takes out of the admissible set (``waive``: rows
-    whose rule is set aside) are moved from ``start`` as far towards their smoothed
-    direction as stays admissible and held there, and the path is smoothed again (up to
-    :data:`GUARD_ROUNDS` times; after the last, what is still out is moved without a further
-    smoothing)."""
-    h = held.copy()
-    Dh = D.copy()
-    out = smoother(start, Dh, h)
-    for r in range(GUARD_ROUNDS + 1):
-        f = follow[~h[follow]]
-        ok = _admissible(out[f][:, None, :], up, outward[f], tilt_rad, over_rad, waive[f])[:, 0]
-        if ok.all():
-            break
-        b = f[~ok]
-        Dh[b] = _towards_admissible(start[b], out[b], up, outward[b], tilt_rad, over_rad, waive[b])
-        if r == GUARD_ROUNDS:
-            out[b] = Dh[b]
-            break
-        h[b] = True
-        out = smoother(start, Dh, h)
+    """``smoother(start, D, held, project)`` (:func:`_smooth_path`) with the points ``follow``
+    (indices, not held; ``start`` admissible there) smoothed like the others but kept
+    admissible (``waive``: rows whose overhang rule is set aside): each clamp of one of them
+    is mapped into its admissible set, near the clamped direction (:func:`_nearest_admissible`),
+    so that its neighbours follow it there. A smoother that ignores ``project``
+    (:func:`_smooth`) has its followers moved in after."""
+    isf = np.zeros(len(start), bool)
+    isf[follow] = True
+
+    def project(k, x):
+        m = isf[k]
+        if not m.any():
+            return x
+        i = k[m]
+        x = x.copy()
+        x[m] = _nearest_admissible(x[m], start[i], up, outward[i], tilt_rad, over_rad, waive[i])
+        return x
+
+    out = smoother(start, D, held, project)
+    ok = _admissible(out[follow][:, None, :], up, outward[follow], tilt_rad, over_rad,
+                     waive[follow])[:, 0]  # fmt: skip
+    b = follow[~ok]
+    out[b] = _nearest_admissible(out[b], start[b], up, outward[b], tilt_rad, over_rad, waive[b])
     return out
