@@ -104,19 +104,22 @@ def margin_fraction(f: Scores, baseline: Scores, margins=CHOICE_MARGINS) -> floa
 def full_choice_key(f: Scores, baseline: Scores, params: OptimizeParams | None = None) -> tuple:
     """Sort key of the choice among full-metric scores: the tiers of :func:`full_rank_key`, then
     the largest common gain, each objective's gain as a fraction of its margin
-    (:func:`margin_fraction`, larger first), then ``VE / VE_geo + V_U / V_U_geo``. With the
-    run's weights set, the weighted sum alone (what the user asked for).
+    (:func:`margin_fraction`, larger first) up to 1 (both margins reached), then
+    ``VE / VE_geo + V_U / V_U_geo``. With the run's weights set, the weighted sum alone (what
+    the user asked for).
 
-    Why not the sum: it lets a large V_U gain pay for a small VE gain (YogaNew, 40 x 25 and 100
-    full-metric designs: the sum chose V_U -54.6 %, VE -11.8 % where V_U -47.9 %, VE -14.2 %
-    was scored). Why the margins and not the plain relative gains: the plain max-min follows
-    the objective that moves least and takes a design 0.02 % better on VE for 29 points less
-    V_U (the same run: V_U -18.9 %, VE -14.2 %)."""
+    Why not the sum alone: it lets a large V_U gain pay for a small VE gain (YogaNew, 40 x 25
+    and 100 full-metric designs, geodesic+10: the sum chose V_U -54.6 %, VE -11.8 % where V_U
+    -47.9 %, VE -14.2 % was scored). Why the margins and not the plain relative gains: the
+    plain max-min follows the objective that moves least and takes a design 0.02 % better on
+    VE for 29 points less V_U (the same run: V_U -18.9 %, VE -14.2 %). Why up to 1: past both
+    margins they ask nothing more, and the sum decides (YogaNew, free layer count: without the
+    cap V_U -58.9 %, VE -43.1 % over the sum's V_U -52.3 %, VE -50.2 %)."""
     params = params or OptimizeParams()
     tier, total = full_rank_key(f, baseline, params)
     if params.weights is not None or not f.finite:
         return (tier, total, total)
-    return (tier, -margin_fraction(f, baseline), total)
+    return (tier, -min(margin_fraction(f, baseline), 1.0), total)
 
 
 @dataclass(frozen=True, eq=False)

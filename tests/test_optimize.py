@@ -504,7 +504,8 @@ def test_full_acceptance_never_takes_a_design_worse_than_geodesic():
 def test_choice_takes_both_gains_at_once_not_the_sum(ev):
     """The choice among full-metric designs (YogaNew's, 40 x 25, geodesic+10: the numbers of
     three of its 100): the sum of ratios took V_U -54.6 % / VE -11.8 %, the plain max-min
-    V_U -18.9 % / VE -14.21 %; both gains against their margins take V_U -47.9 % / VE -14.19 %."""
+    V_U -18.9 % / VE -14.21 %; both gains against their margins take V_U -47.9 % / VE -14.19 %;
+    past both margins the sum decides."""
     from curvelab.optimize import (
         _candidate_row,
         _choose_among,
@@ -525,6 +526,14 @@ def test_choice_takes_both_gains_at_once_not_the_sum(ev):
     assert min(cands, key=lambda f: max(f.VE / b.VE, f.VU / b.VU)) is ve_pick  # plain max-min
     assert min(cands, key=lambda f: full_choice_key(f, b, p)) is both
     assert margin_fraction(both, b) == pytest.approx((1 - 1425.8 / 1661.5) / 0.15)
+    # past both margins the sum decides (YogaNew, free layer count: 648 against 537 layers)
+    bf = _full(VE=1661.5, VU=1671.0, VO=6.0, n=20.0, layers=310)
+    by_sum = _full(VE=827.4, VU=797.0, VO=5.0, n=9.0, layers=648)
+    by_margin = _full(VE=945.5, VU=686.0, VO=6.0, n=12.0, layers=537)
+    pf = OptimizeParams(layer_budget=None)
+    assert full_acceptable(by_sum, bf, pf) and full_acceptable(by_margin, bf, pf)
+    assert margin_fraction(by_margin, bf) > margin_fraction(by_sum, bf) > 1.0
+    assert min([by_margin, by_sum], key=lambda f: full_choice_key(f, bf, pf)) is by_sum
     # the run's own choice goes by it
     rng = np.random.default_rng(5)
     X = [rng.uniform(ev.xl, ev.xu) for _ in cands]
