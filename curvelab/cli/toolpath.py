@@ -298,7 +298,8 @@ def _print_result(result, source, out, gsum, gpath) -> None:
             f"{s['unproved']} unproved), overhang at the rim points {s['overhang_before']} -> "
             f"{s['overhang_after']} (the count above is the layers' Eq. 12 directions), largest "
             f"turn {s['max_turn_deg_per_mm']:.3g} deg/mm, {s['moves_over_bound']} moves over "
-            "the bound"
+            f"the bound; {s['beyond_tilt_before']} points beyond the tilt limit -> "
+            f"{s['beyond_tilt_after']}"
         )
     if gsum is not None:
         print(
