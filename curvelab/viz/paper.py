@@ -75,7 +75,8 @@ def table_orderings(result, which: str = "geodesic_vs_planar") -> str:
     ``which``: ``"geodesic_vs_planar"`` (Geodesic beats Planar on V_O and VE),
     ``"rbf_vs_geodesic"`` (RBF no worse on V_O, better on V_U and VE), ``"nb"`` (Table 2:
     more centres give a smaller V_U and VE) or ``"nb_objective"`` (Table 2: the choice's own
-    score, tier then ``W1 VE/VE_geo + W2 V_U/V_U_geo``, is not worse with more centres: the
+    key, tier, then the common gain as a fraction of the margins (up to 1), then
+    ``VE/VE_geo + V_U/V_U_geo``, is not worse with more centres: the
     model's ``table2_monotone``; ``VE/VE_geo + V_U/V_U_geo`` for a result without it). Only
     booleans, no numbers, so the lines can be a checked notebook output.
     """
