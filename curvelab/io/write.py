@@ -259,34 +259,17 @@ def _polydata_pieces(
     return out
 
 
-def polydata_xml(
-    V,
-    *,
-    polys=None,
-    lines=None,
-    point_data: dict | None = None,
-    cell_data: dict | None = None,
-    point_attributes: str = "",
-    binary: bool = True,
-) -> str:
+def polydata_xml(V, **kw) -> str:
     """VTK XML PolyData text of points with triangles (``polys (k,3)``) or polylines
-    (``lines = (connectivity (c,), offsets (l,))``), and point/cell arrays.
+    (``lines = (connectivity (c,), offsets (l,))``), and point/cell arrays (keywords
+    ``polys``, ``lines``, ``point_data``, ``cell_data``, ``point_attributes``, ``binary``).
 
     ``point_attributes``: the PointData tag's attributes (e.g. ``'Vectors="direction"'``); by
     default a 3-component ``Normals`` array is marked as the normals (ParaView shading).
     Binary arrays are inline base64 with a UInt64 size header; ParaView and VTK read both forms.
     Connectivity and offsets are Int32 where they fit.
     """
-    pieces = _polydata_pieces(
-        V,
-        polys=polys,
-        lines=lines,
-        point_data=point_data,
-        cell_data=cell_data,
-        point_attributes=point_attributes,
-        binary=binary,
-    )
-    return b"".join(pieces).decode("utf-8")
+    return b"".join(_polydata_pieces(V, **kw)).decode("utf-8")
 
 
 def write_polydata_vtp(
