@@ -54,7 +54,7 @@ from curvelab.errors import InputError
 
 __all__ = ["SerialExecutor", "ProcessExecutor", "DaskExecutor", "make_executor", "die_with_parent",
            "guided_chunks", "START_METHODS", "blas_threads", "limit_blas_threads",
-           "runs_of", "map_runs"]  # fmt: skip
+           "runs_of", "map_runs", "check_workers"]  # fmt: skip
 
 _WORKER: dict = {}  # per worker process: the evaluator(s) it built
 _INHERIT: dict = {}  # in the parent: token -> evaluator, for the workers forked while it lives
@@ -110,6 +110,17 @@ def guided_chunks(n: int, workers: int) -> list[tuple[int, int]]:
 
 
 _BLAS_SYMBOLS = ("openblas", "scipy_openblas", "scipy_openblas64_", "openblas64_")
+
+
+def check_workers(workers) -> int:
+    """``workers`` as an int, or InputError unless it is an integer >= 1."""
+    try:
+        ok = not isinstance(workers, bool) and int(workers) == workers and workers >= 1
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
+    return int(workers)
 
 
 def runs_of(items: list, workers: int) -> list[list]:
@@ -461,8 +472,7 @@ def make_executor(ev, *, workers: int = 1, dask=None, dask_timeout: float = 5.0,
     dask_timeout : float, s, how long to wait for the scheduler
     start : how local workers start (:class:`ProcessExecutor`): "auto", "fork" or "spawn"
     """
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
+    check_workers(workers)
     if dask is not None:
         return DaskExecutor(ev.spec(), dask, dask_timeout)
     if workers > 1:

@@ -78,9 +78,9 @@ class JobSpec:
     workers: int = 1
 
     def __post_init__(self):  # refused before any stage runs, not when the metrics start
-        w = self.workers
-        if isinstance(w, bool) or not isinstance(w, int) or w < 1:
-            raise InputError(f"workers: must be an integer >= 1, got {w!r}")
+        from curvelab.executors import check_workers
+
+        check_workers(self.workers)
 
 
 @dataclass

@@ -82,7 +82,7 @@ from curvelab.design import (
 )
 from curvelab.errors import InputError
 from curvelab.estimate import EstimateParams, Scores
-from curvelab.executors import make_executor
+from curvelab.executors import check_workers, make_executor
 from curvelab.field import Field
 from curvelab.rbf import RBFDesign
 from curvelab.tetmesh import TetMesh
@@ -397,8 +397,7 @@ def optimize(
     t0 = time.perf_counter()
     ev = _as_evaluator(mesh_or_evaluator, params)
     params = ev.params
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
+    check_workers(workers)
     ckpt, state = _start(ev, checkpoint, resume, seeds)
     archive, history = dict(state.archive), list(state.history)
     replay = len(history)

@@ -347,10 +347,12 @@ def plan_toolpath(
         number; timed together as ``split_contours_s`` when above 1)
     """
     from curvelab.collision import Nozzle
+    from curvelab.executors import check_workers
     from curvelab.toolpath import ToolpathParams, build_toolpath, overhang_check, print_time
 
     params = ToolpathParams() if params is None else params
     nozzle = Nozzle() if nozzle is None else nozzle
+    check_workers(workers)
     P.check_choice("orient", orient, ("fixed", "auto", "repair"))
     P.check_choice("contour_mesh", contour_mesh, CONTOUR_MESHES)
     timings = {}
@@ -400,22 +402,26 @@ def _contours(mesh, layers, params, contour_mesh: str, timings: dict, progress, 
     """Triangulate for contouring (``contour_mesh``) and contour: ``(layers, geometry, report)``."""
     from curvelab.toolpath import contour_layers, layers_for_contours, plan_geometry
 
-    if workers != 1 and contour_mesh != "remesh":
-        with _timed(timings, "split_contours_s"):
-            layers, geom, report = contour_layers(
-                layers, params, split=contour_mesh == "split", workers=workers, progress=progress
-            )
-    elif contour_mesh == "split":
-        with _timed(timings, "split_s"):
-            layers = layers_for_contours(layers, params)
-    elif contour_mesh == "remesh":
+    if contour_mesh == "remesh":
         from curvelab.remesh import remesh_layers
 
         with _timed(timings, "remesh_s"):
             layers, _ = remesh_layers(layers, params.line_width)
-    if "split_contours_s" not in timings:
-        with _timed(timings, "contours_s"):
-            geom, report = plan_geometry(layers, params, progress=progress)
+    elif workers != 1:  # split and contour each layer on a worker: one pass, timed together
+        with _timed(timings, "split_contours_s"):
+            layers, geom, report = contour_layers(
+                layers, params, split=contour_mesh == "split", workers=workers, progress=progress
+            )
+        return _no_empty_toolpath(mesh, layers, geom, report)
+    elif contour_mesh == "split":
+        with _timed(timings, "split_s"):
+            layers = layers_for_contours(layers, params)
+    with _timed(timings, "contours_s"):
+        geom, report = plan_geometry(layers, params, progress=progress)
+    return _no_empty_toolpath(mesh, layers, geom, report)
+
+
+def _no_empty_toolpath(mesh, layers, geom, report):
     if len(geom) == 0:
         raise InputError(f"no toolpath: {len(layers)} layers gave no contour", mesh.source)
     return layers, geom, report

@@ -851,11 +851,11 @@ def test_ball_pairs_and_fit_sums_match_the_plain_formulation():
 
 
 def test_chunks_cover_the_layers_in_order():
-    from curvelab.metrics.evaluate import _chunks
+    from curvelab.executors import runs_of  # the metrics' (and the toolpath's) chunks
 
     layers = list(range(23))
     for workers in (1, 2, 3, 8):
-        chunks = _chunks(layers, workers)
+        chunks = runs_of(layers, workers)
         assert [x for c in chunks for x in c] == layers
         assert len(chunks) == (1 if workers == 1 else min(23, 4 * workers))
-    assert _chunks([], 2) == []
+    assert runs_of([], 2) == []

@@ -79,6 +79,8 @@ class Run:
 
 
 def _layer_arrays(layers) -> dict[str, np.ndarray]:
+    from curvelab.io.write import ids_int32
+
     nv = np.array([len(layer.V) for layer in layers], dtype=np.int64)
     nf = np.array([len(layer.F) for layer in layers], dtype=np.int64)
     cat = lambda name, shape, dt: (  # noqa: E731
@@ -93,16 +95,11 @@ def _layer_arrays(layers) -> dict[str, np.ndarray]:
         "n_faces": nf,
         "V": cat("V", (0, 3), np.float64),
         # ids as Int32 where they fit (read back as int64): 27 % fewer bytes to write at scale
-        "F": _ids(cat("F", (0, 3), np.int64)),  # per-layer vertex ids
+        "F": ids_int32(cat("F", (0, 3), np.int64)),  # per-layer vertex ids
         "normals": cat("normals", (0, 3), np.float64),
         "thickness": cat("thickness", (0,), np.float64),
-        "face_tet": _ids(cat("face_tet", (0,), np.int64)),
+        "face_tet": ids_int32(cat("face_tet", (0,), np.int64)),
     }
-
-
-def _ids(a: np.ndarray) -> np.ndarray:
-    fits = a.size == 0 or (a.min() >= 0 and a.max() <= np.iinfo(np.int32).max)
-    return a.astype(np.int32) if fits else a
 
 
 def _write_layer_files(folder: Path, layers, layer_format: str) -> None:

@@ -178,8 +178,9 @@ def write_field_vtu(
 _INT32_MAX = np.iinfo(np.int32).max
 
 
-def _index_array(a: np.ndarray) -> np.ndarray:
-    """Connectivity and offsets as Int32 where every value fits (half the bytes to write)."""
+def ids_int32(a: np.ndarray) -> np.ndarray:
+    """Ids (connectivity, offsets, face and tet indices) as Int32 where every value fits: half
+    the bytes to write; other arrays as they are."""
     a = np.asarray(a)
     if a.dtype.kind in "iu" and (a.size == 0 or (a.min() >= 0 and a.max() <= _INT32_MAX)):
         return a.astype(np.int32)
@@ -238,13 +239,13 @@ def _polydata_pieces(
     ]
     if lines is not None:
         conn, offs = lines
-        out += [b"      <Lines>\n", *_data_array("connectivity", _index_array(conn), binary, ind)]
-        out += [*_data_array("offsets", _index_array(offs), binary, ind), b"      </Lines>\n"]
+        out += [b"      <Lines>\n", *_data_array("connectivity", ids_int32(conn), binary, ind)]
+        out += [*_data_array("offsets", ids_int32(offs), binary, ind), b"      </Lines>\n"]
     if polys is not None:
         offs = np.arange(3, 3 * n_polys + 1, 3, dtype=np.int64)
-        conn = _index_array(np.asarray(polys).reshape(-1))
+        conn = ids_int32(np.asarray(polys).reshape(-1))
         out += [b"      <Polys>\n", *_data_array("connectivity", conn, binary, ind)]
-        out += [*_data_array("offsets", _index_array(offs), binary, ind), b"      </Polys>\n"]
+        out += [*_data_array("offsets", ids_int32(offs), binary, ind), b"      </Polys>\n"]
     for tag, data in (("PointData", point_data), ("CellData", cell_data)):
         if data:
             attr = f" {point_attributes}" if tag == "PointData" and point_attributes else ""

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from curvelab.errors import InputError
+from curvelab.executors import check_workers, map_runs, runs_of
 from curvelab.layers import Layer
 from curvelab.meshops import face_islands, face_normals, tet_gradient
 from curvelab.metrics.curvature import curvedness, high_risk, principal_curvatures, shape_index
@@ -248,27 +249,12 @@ def _check_inputs(params, workers, layers) -> tuple[MetricParams, list]:
     params = MetricParams() if params is None else params
     if not isinstance(params, MetricParams):
         raise InputError(f"params: expected MetricParams, got {type(params).__name__}")
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise InputError(f"workers: must be an integer >= 1, got {workers!r}")
+    check_workers(workers)
     layers = list(layers)
     for k, lay in enumerate(layers):
         if not isinstance(lay, Layer):
             raise InputError(f"layers[{k}]: expected a Layer, got {type(lay).__name__}")
     return params, layers
-
-
-def _chunks(layers: list, workers: int) -> list[list]:
-    """Consecutive runs of layers: one for a single worker, about 4 per worker otherwise."""
-    from curvelab.executors import runs_of
-
-    return runs_of(layers, workers)
-
-
-def _run_chunks(chunks: list, params: MetricParams, workers: int, progress) -> list:
-    """``_chunk`` of every chunk, in order: here, or in a pool of ``workers`` processes."""
-    from curvelab.executors import map_runs
-
-    return map_runs(_chunk, chunks, params, workers=workers, progress=progress, desc="metrics")
 
 
 def _join_volume_errors(results: list, params: MetricParams) -> tuple[list[float], float]:
@@ -380,7 +366,9 @@ def evaluate_layers(
     timings = {}
 
     t = time.perf_counter()
-    results = _run_chunks(_chunks(layers, workers), params, workers, progress)
+    # consecutive runs of layers, here or on forked workers, in order
+    runs = runs_of(layers, workers)
+    results = map_runs(_chunk, runs, params, workers=workers, progress=progress, desc="metrics")
     parts = [p for ps, _, _ in results for p in ps]
     HV, t_vol = _join_volume_errors(results, params)
     timings["remesh"] = float(sum(p.t_remesh for p in parts))

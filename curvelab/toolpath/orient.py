@@ -129,11 +129,9 @@ def contour_layers(layers, params: ToolpathParams, *, split: bool, workers: int 
     :func:`~curvelab.toolpath.layers_for_contours`; as given otherwise) and their
     :func:`plan_geometry`, layer by layer in ``workers`` processes (each layer is independent:
     the same paths, bit for bit, on any number of workers)."""
-    from curvelab.executors import map_runs, runs_of
+    from curvelab.executors import check_workers, map_runs, runs_of
 
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
-        raise InputError(f"workers: must be an integer >= 1, got {workers!r}")
-    runs = runs_of(list(layers), workers)
+    runs = runs_of(list(layers), check_workers(workers))
     done = map_runs(_split_and_contour, runs, params, split, workers=workers, progress=progress,
                     desc="toolpath")  # fmt: skip
     pairs = [pair for run in done for pair in run]
